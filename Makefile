@@ -1,0 +1,28 @@
+# Two commands: `make demo` and `make test`. Each creates .venv if missing and installs the project.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: demo test bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/survey-replay design --scene-depth 1.5 --fov 40 --nodes 1060 --line-length 30 \
+	    --d 0.1:1.0:0.05 --h 0.1:1.5:0.05 --max-std 0.05 \
+	    --mark G=0.2,0.5 --mark H=0.45,0.3 --mark I=0.5,0.6 \
+	    --png out/design.png --json out/design.json
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	for f in benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
+
+clean:
+	rm -rf out .pytest_cache

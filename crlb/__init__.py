@@ -1,0 +1,15 @@
+"""crlb: the Cramer-Rao lower bound of AUV survey pose graphs (numbers in, numbers out).
+
+No file formats, images or viewers here: `replay` builds on this package, never the reverse.
+"""
+from .fisher import fisher_information
+from .graph import PoseGraph, planned_graph, predicted_links
+from .marginals import UnboundedNodesError, node_covariances
+from .metrics import METRIC_DEFINITION, Evaluation, evaluate, xy_std
+from .sensors import DEG, SensorModel, gamma_from_overlap, overlap_ratio
+
+__all__ = [
+    "DEG", "Evaluation", "METRIC_DEFINITION", "PoseGraph", "SensorModel", "UnboundedNodesError",
+    "evaluate", "fisher_information", "gamma_from_overlap", "node_covariances", "overlap_ratio",
+    "planned_graph", "predicted_links", "xy_std",
+]

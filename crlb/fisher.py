@@ -1,0 +1,82 @@
+"""Sparse Fisher information of a PoseGraph (paper §II.B, eqs. 5-7).
+
+J = L_o + L_h + L_c + anchor. Every measurement is linearised at the true
+states: its information is G^T W G with Jacobian G and weight W = Sigma^-1.
+All factors of one kind are assembled at once (no Python loop over links).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .graph import PoseGraph
+from .sensors import SensorModel
+
+
+def _scatter_pairwise(i: np.ndarray, j: np.ndarray, G: np.ndarray, W: np.ndarray,
+                      n: int) -> sp.coo_matrix:
+    """Assemble sum_k G_k^T W_k G_k for factors on node pairs (i_k, j_k).
+
+    G : (k, m, 6) Jacobians with respect to [X_i, X_j]; W : (k, m, m) weights.
+    """
+    H = np.einsum("kai,kab,kbj->kij", G, W, G)          # (k, 6, 6)
+    idx = np.concatenate([3 * i[:, None] + np.arange(3), 3 * j[:, None] + np.arange(3)], axis=1)  # (k, 6)
+    rows = np.repeat(idx[:, :, None], 6, axis=2)
+    cols = np.repeat(idx[:, None, :], 6, axis=1)
+    return sp.coo_matrix((H.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * n, 3 * n))
+
+
+def camera_jacobians(states: np.ndarray, links: np.ndarray, frame: str = "world") -> np.ndarray:
+    """(k, 2, 6) Jacobians of [azimuth, relative heading] w.r.t. [X_i, X_j].
+
+    azimuth = atan2(y_j - y_i, x_j - x_i) (world) or that minus theta_i (body);
+    relative heading = theta_j - theta_i.
+    """
+    i, j = links[:, 0], links[:, 1]
+    dx = states[j, 0] - states[i, 0]
+    dy = states[j, 1] - states[i, 1]
+    r2 = dx * dx + dy * dy
+    if np.any(r2 <= 0):
+        raise ValueError("a camera link joins two nodes at the same position: its azimuth is undefined")
+    G = np.zeros((len(links), 2, 6))
+    G[:, 0, 0] = dy / r2
+    G[:, 0, 1] = -dx / r2
+    G[:, 0, 3] = -dy / r2
+    G[:, 0, 4] = dx / r2
+    if frame == "body":
+        G[:, 0, 2] = -1.0
+    G[:, 1, 2] = -1.0
+    G[:, 1, 5] = 1.0
+    return G
+
+
+def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
+    """Fisher information J (3n x 3n, CSC) of `graph` under `model`.
+
+    State order [x_0, y_0, theta_0, x_1, ...] (metres, radians). Node 0 gets
+    `model.anchor_information` on x, y and theta (the gauge, paper §II.C).
+    """
+    n = graph.n_nodes
+    parts = []
+    # Odometry z = x_j - x_i: G = [-I 0 | I 0] on xy.
+    e = graph.odometry_edges
+    if len(e):
+        G = np.zeros((len(e), 2, 6))
+        G[:, 0, 0] = G[:, 1, 1] = -1.0
+        G[:, 0, 3] = G[:, 1, 4] = 1.0
+        parts.append(_scatter_pairwise(e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov), n))
+    # Camera links.
+    c = graph.camera_links
+    if len(c):
+        G = camera_jacobians(graph.states, c, model.camera_frame)
+        w = 1.0 / graph.camera_sigma ** 2
+        W = w[:, None, None] * np.eye(2)
+        parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G, W, n))
+    # Compass and anchor: diagonal.
+    diag = np.zeros(3 * n)
+    diag[2::3] = 1.0 / graph.compass_sigma ** 2      # inf sigma -> 0 information
+    diag[0:3] += model.anchor_information
+    J = sp.diags(diag, format="coo")
+    for p in parts:
+        J = J + p
+    return sp.csc_matrix(J)

@@ -1,0 +1,113 @@
+"""Pose graph of a survey: node states and the measurements that tie them."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .sensors import SensorModel
+
+
+@dataclass
+class PoseGraph:
+    """Planar pose graph (paper §II, DESIGN.md §3).
+
+    Attributes
+    ----------
+    states : (n, 3) node states [x, y, theta] in a local ENU frame: metres, metres,
+        radians (theta = yaw, counter-clockwise from east).
+    odometry_edges : (m, 2) int node pairs (i, j) measured by integrated DVL
+        odometry z = x_j - x_i (world-frame xy). Usually consecutive nodes.
+    odometry_cov : (m, 2, 2) odometry covariances, m^2.
+    compass_sigma : (n,) compass noise per node, rad; np.inf where a node has no
+        heading measurement.
+    camera_links : (k, 2) int node pairs (i, j) with a camera measurement
+        [azimuth, relative heading].
+    camera_sigma : (k,) camera noise of each link (both components), rad.
+    """
+
+    states: np.ndarray
+    odometry_edges: np.ndarray
+    odometry_cov: np.ndarray
+    compass_sigma: np.ndarray
+    camera_links: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    camera_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        self.states = np.asarray(self.states, dtype=float).reshape(-1, 3)
+        n = len(self.states)
+        self.odometry_edges = np.asarray(self.odometry_edges, dtype=np.int64).reshape(-1, 2)
+        self.odometry_cov = np.asarray(self.odometry_cov, dtype=float).reshape(-1, 2, 2)
+        self.compass_sigma = np.broadcast_to(np.asarray(self.compass_sigma, dtype=float), (n,)).copy()
+        self.camera_links = np.asarray(self.camera_links, dtype=np.int64).reshape(-1, 2)
+        self.camera_sigma = np.broadcast_to(
+            np.asarray(self.camera_sigma, dtype=float), (len(self.camera_links),)).copy()
+        if len(self.odometry_edges) != len(self.odometry_cov):
+            raise ValueError("odometry_edges and odometry_cov differ in length")
+        for name, idx in (("odometry_edges", self.odometry_edges), ("camera_links", self.camera_links)):
+            if idx.size and (idx.min() < 0 or idx.max() >= n):
+                raise ValueError(f"{name} refers to a node outside 0..{n - 1}")
+            if idx.size and np.any(idx[:, 0] == idx[:, 1]):
+                raise ValueError(f"{name} holds a self-loop")
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.states)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 2) node positions, metres."""
+        return self.states[:, :2]
+
+    def with_camera_links(self, links: np.ndarray, sigma: np.ndarray) -> "PoseGraph":
+        """A copy of this graph with its camera links replaced."""
+        return PoseGraph(self.states, self.odometry_edges, self.odometry_cov,
+                         self.compass_sigma, links, sigma)
+
+    def subgraph(self, keep: np.ndarray) -> "PoseGraph":
+        """Keep the camera measurements of nodes where `keep` is True only.
+
+        Nodes stay (the vehicle still flies through them); links touching a
+        dropped node are removed. Use `crlb.survey` helpers to drop nodes.
+        """
+        keep = np.asarray(keep, dtype=bool)
+        ok = keep[self.camera_links[:, 0]] & keep[self.camera_links[:, 1]]
+        return self.with_camera_links(self.camera_links[ok], self.camera_sigma[ok])
+
+
+def predicted_links(positions: np.ndarray, c_thresh: float) -> np.ndarray:
+    """(k, 2) all node pairs i < j closer than c_thresh metres (KD-tree)."""
+    from scipy.spatial import cKDTree
+
+    pos = np.asarray(positions, dtype=float)[:, :2]
+    pairs = cKDTree(pos).query_pairs(r=c_thresh, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = np.sort(pairs.astype(np.int64), axis=1)
+    d = np.linalg.norm(pos[pairs[:, 1]] - pos[pairs[:, 0]], axis=1)
+    pairs = pairs[(d < c_thresh) & (d > 0)]   # strict threshold; coincident nodes carry no azimuth
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    return pairs[order]
+
+
+def planned_graph(states: np.ndarray, model: "SensorModel",
+                  camera_mask: np.ndarray | None = None) -> PoseGraph:
+    """Pose graph of a planned trajectory under the paper's model.
+
+    Odometry joins consecutive nodes with dt = leg length / model.speed;
+    compass on every node; camera links on every pair closer than C_thresh,
+    with noise sigma(r / C_thresh). `camera_mask` (n,) bool, if given, marks the
+    nodes that take an image (others are flown through: odometry only).
+    """
+    states = np.asarray(states, dtype=float).reshape(-1, 3)
+    n = len(states)
+    legs = np.linalg.norm(np.diff(states[:, :2], axis=0), axis=1)
+    edges = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
+    odo_cov = model.odometry_cov(legs / model.speed)
+    cam_nodes = np.arange(n) if camera_mask is None else np.flatnonzero(camera_mask)
+    links = cam_nodes[predicted_links(states[cam_nodes], model.c_thresh)] if len(cam_nodes) > 1 \
+        else np.zeros((0, 2), dtype=np.int64)
+    r = np.linalg.norm(states[links[:, 1], :2] - states[links[:, 0], :2], axis=1)
+    return PoseGraph(states, edges, odo_cov, np.full(n, model.sigma_h), links, model.camera_sigma(r))

@@ -1,0 +1,102 @@
+"""Typed sensor streams read from a survey log: the contract between readers,
+navigation, vision and the main job.
+
+Times are seconds since the log start (float64); `t0_ns` keeps the absolute
+start. Frames are converted to ROS REP 103/105 at read time: world ENU,
+yaw counter-clockwise from east, body x forward / y left (FLU). A NED log is
+converted when the reader is told `frame="ned"`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class DvlSeries:
+    """DVL bottom-track velocities in the body frame (FLU), m/s.
+
+    t: (k,) s; velocity: (k, 3) m/s; cov: (k, 3, 3) m^2/s^2, NaN where the driver
+    gave none; valid: (k,) bool (bottom lock and finite values); altitude: (k,) m,
+    NaN where unknown.
+    """
+
+    t: np.ndarray
+    velocity: np.ndarray
+    cov: np.ndarray
+    valid: np.ndarray
+    altitude: np.ndarray
+
+
+@dataclass
+class HeadingSeries:
+    """Vehicle yaw in ENU (rad, CCW from east), unwrapped or not. t: (k,) s."""
+
+    t: np.ndarray
+    yaw: np.ndarray
+
+
+@dataclass
+class AltitudeSeries:
+    """Altitude above the seabed (m) from a Range topic or the DVL. t: (k,) s."""
+
+    t: np.ndarray
+    altitude: np.ndarray
+
+
+@dataclass
+class PoseSeries:
+    """A ground-truth or reference pose topic: ENU x, y (m) and yaw (rad)."""
+
+    t: np.ndarray
+    xy: np.ndarray
+    yaw: np.ndarray
+
+
+@dataclass
+class TopicInfo:
+    """One topic of a log: name, ROS type (pkg/msg/Name), message count, rate (Hz)."""
+
+    name: str
+    msgtype: str
+    count: int
+    rate_hz: float | None
+    role: str | None = None
+
+
+@dataclass
+class Roles:
+    """Topic chosen for each role (None when absent), and why (for the report)."""
+
+    dvl: str | None = None
+    heading: str | None = None
+    images: str | None = None
+    altitude: str | None = None
+    ground_truth: str | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class SurveyLog:
+    """Everything the analysis needs from a log, except the image pixels.
+
+    Images are handed to an `image_sink(index, t, image)` callback while the
+    log streams (grayscale uint8 (H, W), or None if undecodable), so no
+    image is kept in memory. `image_t` holds the stamp of every image message.
+    """
+
+    path: str
+    format: str                     # "mcap", "ros1", "ros2"
+    t0_ns: int
+    duration_s: float
+    roles: Roles
+    frame: str                      # "enu" or "ned" (as given; data here is ENU)
+    dvl: DvlSeries
+    heading: HeadingSeries
+    image_t: np.ndarray
+    image_ok: np.ndarray            # (n_images,) bool: decoded
+    altitude: AltitudeSeries | None = None
+    ground_truth: PoseSeries | None = None
+    topics: list[TopicInfo] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
