@@ -1,0 +1,197 @@
+"""Survey design by CRLB: (d, h) sweeps of boustrophedon plans (paper §II.D, §III.A).
+
+For a fixed node count (the energy / image budget), every cell (d, h) of a grid
+is a plan: its maximum node xy standard deviation (crlb.metrics) and its
+coverage area (crlb.survey.plan_area). The best plan under an uncertainty
+budget is the one covering the largest area within it; the Pareto front is the
+set of plans no other plan beats on both area and uncertainty.
+
+`evaluate_plan` is pure (numbers and a frozen SensorModel in, a frozen record
+out), so a sweep can be mapped by any engine (`map_fn=` a
+concurrent.futures executor's map, Dask or Ray) without change (DESIGN.md §10).
+All lengths in metres, standard deviations in metres, areas in m^2.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import asdict, dataclass
+from typing import Callable, Iterable, Iterator, Optional
+
+import numpy as np
+
+from .graph import planned_graph
+from .marginals import UnboundedNodesError
+from .metrics import evaluate
+from .sensors import SensorModel
+from .survey import boustrophedon, plan_area, resolve_line_length
+
+ProgressFn = Callable[[int, int], None]
+MapFn = Callable[[Callable, Iterable], Iterator]
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """CRLB and coverage of one boustrophedon plan.
+
+    d, h, line_length: metres; max_std_m, mean_std_m, max_det_std_m: metres
+    (NaN when the plan cannot be evaluated, see `status`); area_m2: m^2;
+    camera_links: number of predicted camera links; status: "ok",
+    "unbounded" (some node not tied to node 0) or "infeasible" (no positive
+    trackline length for the requested width).
+    """
+
+    d: float
+    h: float
+    nodes: int
+    line_length: float
+    max_std_m: float
+    mean_std_m: float
+    max_det_std_m: float
+    area_m2: float
+    camera_links: int
+    status: str = "ok"
+
+    def to_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in asdict(self).items()}
+
+
+def evaluate_plan(d: float, h: float, nodes: int, model: SensorModel,
+                  line_length: float | None = None, width: float | None = None) -> PlanResult:
+    """CRLB metrics and coverage area of the boustrophedon plan (d, h, nodes, L or width).
+
+    Pure: depends only on its arguments. Lengths in metres.
+    """
+    nan = float("nan")
+    try:
+        L = resolve_line_length(d, h, nodes, line_length, width)
+    except ValueError:
+        if width is None:
+            raise
+        return PlanResult(d, h, nodes, nan, nan, nan, nan, nan, 0, "infeasible")
+    states = boustrophedon(d, h, nodes, line_length=L)
+    graph = planned_graph(states, model)
+    area = plan_area(d, h, nodes, L)
+    try:
+        ev = evaluate(graph, model)
+    except UnboundedNodesError:
+        return PlanResult(d, h, nodes, L, nan, nan, nan, area, len(graph.camera_links), "unbounded")
+    return PlanResult(float(d), float(h), int(nodes), float(L), ev.max_std_m, ev.mean_std_m,
+                      ev.max_det_std_m, area, len(graph.camera_links))
+
+
+@dataclass
+class SweepResult:
+    """A (d, h) sweep. Arrays are (len(h), len(d)): rows h, columns d.
+
+    d, h: grid values, metres. max_std_m, max_det_std_m, mean_std_m: metres (NaN
+    where a plan could not be evaluated); area_m2: m^2; camera_links: counts.
+    """
+
+    d: np.ndarray
+    h: np.ndarray
+    nodes: int
+    line_length: Optional[float]
+    width: Optional[float]
+    model: SensorModel
+    max_std_m: np.ndarray
+    max_det_std_m: np.ndarray
+    mean_std_m: np.ndarray
+    area_m2: np.ndarray
+    camera_links: np.ndarray
+    status: np.ndarray
+
+    def plan(self, i_h: int, i_d: int) -> PlanResult:
+        """The plan of cell (row i_h, column i_d)."""
+        L = self.line_length if self.line_length is not None else float("nan")
+        if self.width is not None:
+            try:
+                L = resolve_line_length(self.d[i_d], self.h[i_h], self.nodes, None, self.width)
+            except ValueError:
+                L = float("nan")
+        return PlanResult(float(self.d[i_d]), float(self.h[i_h]), self.nodes, float(L),
+                          float(self.max_std_m[i_h, i_d]), float(self.mean_std_m[i_h, i_d]),
+                          float(self.max_det_std_m[i_h, i_d]), float(self.area_m2[i_h, i_d]),
+                          int(self.camera_links[i_h, i_d]), str(self.status[i_h, i_d]))
+
+
+def _cell(dh: tuple[float, float], nodes: int, model: SensorModel, line_length: float | None,
+          width: float | None) -> PlanResult:
+    return evaluate_plan(dh[0], dh[1], nodes, model, line_length=line_length, width=width)
+
+
+def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int, model: SensorModel,
+          line_length: float | None = None, width: float | None = None,
+          progress: ProgressFn | None = None, map_fn: MapFn | None = None) -> SweepResult:
+    """Evaluate every (d, h) plan of the grid at a fixed node count.
+
+    progress(done, total) is called after each cell. map_fn(func, cells) maps
+    the pure per-cell function (default: the builtin map, in this process);
+    pass e.g. `ProcessPoolExecutor().map` to use several cores. It must yield
+    results in input order.
+    """
+    d = np.asarray(list(d_values), dtype=float)
+    h = np.asarray(list(h_values), dtype=float)
+    if d.size == 0 or h.size == 0:
+        raise ValueError("the (d, h) grid is empty")
+    if np.any(d <= 0) or np.any(h <= 0):
+        raise ValueError("spacings d and h must be positive")
+    if nodes < 2:
+        raise ValueError(f"nodes must be at least 2, got {nodes!r}")
+    if width is None:      # fail early on a bad trackline length, not inside every cell
+        resolve_line_length(float(d[0]), float(h[0]), nodes, line_length, None)
+    elif line_length is not None:
+        raise ValueError("give exactly one of line_length and width")
+    cells = [(float(dv), float(hv)) for hv in h for dv in d]      # row-major: rows h, columns d
+    func = functools.partial(_cell, nodes=nodes, model=model, line_length=line_length, width=width)
+    results = []
+    mapper = map if map_fn is None else map_fn
+    total = len(cells)
+    for k, r in enumerate(mapper(func, cells)):
+        results.append(r)
+        if progress is not None:
+            progress(k + 1, total)
+    shape = (len(h), len(d))
+
+    def grid(attr: str, dtype: type = float) -> np.ndarray:
+        return np.array([getattr(r, attr) for r in results], dtype=dtype).reshape(shape)
+
+    return SweepResult(d, h, int(nodes), line_length, width, model, grid("max_std_m"),
+                       grid("max_det_std_m"), grid("mean_std_m"), grid("area_m2"),
+                       grid("camera_links", int), grid("status", object))
+
+
+def best_plan(result: SweepResult, max_std: float) -> PlanResult | None:
+    """The plan with the largest area whose max std is <= max_std metres (None if none).
+
+    Ties in area go to the lower max std.
+    """
+    ok = np.isfinite(result.max_std_m) & (result.max_std_m <= max_std) & np.isfinite(result.area_m2)
+    if not ok.any():
+        return None
+    area = np.where(ok, result.area_m2, -np.inf)
+    best = np.flatnonzero(area == area.max())
+    k = best[np.argmin(result.max_std_m.ravel()[best])]
+    return result.plan(*np.unravel_index(k, area.shape))
+
+
+def pareto_front(result: SweepResult) -> list[PlanResult]:
+    """Plans not dominated in (larger area, lower max std), by increasing area.
+
+    A plan is dominated when another covers at least as much area with at most
+    its max std, and is strictly better in one of them.
+    """
+    std = result.max_std_m.ravel()
+    area = result.area_m2.ravel()
+    valid = np.flatnonzero(np.isfinite(std) & np.isfinite(area))
+    # Largest area first, then lowest std: a plan is on the front iff its std is
+    # below every std seen so far (those all have at least its area).
+    order = valid[np.lexsort((std[valid], -area[valid]))]
+    front = []
+    best = np.inf
+    for k in order:
+        if std[k] < best:
+            front.append(k)
+            best = std[k]
+    return [result.plan(*np.unravel_index(k, result.area_m2.shape)) for k in reversed(front)]
