@@ -7,9 +7,14 @@ from .graph import PoseGraph, planned_graph, predicted_links
 from .marginals import UnboundedNodesError, node_covariances
 from .metrics import METRIC_DEFINITION, Evaluation, evaluate, xy_std
 from .sensors import DEG, SensorModel, gamma_from_overlap, overlap_ratio
+from .survey import AREA_DEFINITION, boustrophedon, boustrophedon_waypoints, extend_boustrophedon, plan_area
+from .design import PlanResult, SweepResult, best_plan, evaluate_plan, pareto_front, sweep
 
 __all__ = [
     "DEG", "Evaluation", "METRIC_DEFINITION", "PoseGraph", "SensorModel", "UnboundedNodesError",
     "evaluate", "fisher_information", "gamma_from_overlap", "node_covariances", "overlap_ratio",
     "planned_graph", "predicted_links", "xy_std",
+    # survey design (crlb.survey, crlb.design)
+    "AREA_DEFINITION", "PlanResult", "SweepResult", "best_plan", "boustrophedon", "boustrophedon_waypoints",
+    "evaluate_plan", "extend_boustrophedon", "pareto_front", "plan_area", "sweep",
 ]
