@@ -63,6 +63,10 @@ class TopicInfo:
     count: int
     rate_hz: float | None
     role: str | None = None
+    # Roles the type fits by automatic detection, and when named on the command line (by
+    # structure, e.g. a custom DVL type with header + geometry_msgs/Vector3 velocity).
+    fits: tuple[str, ...] = ()
+    named_fits: tuple[str, ...] = ()
 
 
 @dataclass
@@ -99,4 +103,26 @@ class SurveyLog:
     altitude: AltitudeSeries | None = None
     ground_truth: PoseSeries | None = None
     topics: list[TopicInfo] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    # (H, W) of the images passed to image_sink (after `image_reduce`), None if none decoded
+    image_shape: tuple[int, int] | None = None
+    image_reduce: int = 1           # images were shrunk by this factor at decode time
+    images_decoded: bool = False    # False: no image_sink, image_ok is True for every image
+    stats: dict[str, int] = field(default_factory=dict)  # counters behind the warnings
+
+
+@dataclass
+class LogInfo:
+    """Summary of a log (`survey-replay info`), read from its index/summary where possible."""
+
+    format: str                     # "mcap", "ros1", "ros2"
+    path: str
+    t0_ns: int                      # first message (log time), ns since the Unix epoch
+    duration_s: float
+    size_bytes: int
+    topics: list[TopicInfo]
+    roles: Roles
+    end_ns: int = 0
+    message_count: int = 0
+    storage: str | None = None      # ROS 2 bags: "sqlite3" or "mcap"
     warnings: list[str] = field(default_factory=list)

@@ -1,0 +1,153 @@
+"""MCAP backend (mcap + mcap-ros2-support + mcap-ros1-support).
+
+Uses the summary section (statistics, channels, chunk indexes) when present: cheap `info` and
+log-time-ordered reading. A file without a usable summary (a recorder that was killed, a cut
+copy) is read with the non-seeking stream reader in file order up to the first damaged record;
+what was read is kept and a warning says where reading stopped.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any, Iterator
+
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+from ..errors import InputError
+from . import types as T
+from .source import LogSource, SourceTopic
+
+MAGIC = b"\x89MCAP0\r\n"
+_DECODABLE = {("cdr", "ros2msg"), ("ros1", "ros1msg")}
+
+
+def _factories() -> list:
+    return [Ros2DecoderFactory(), Ros1DecoderFactory()]
+
+
+class McapSource(LogSource):
+    """An MCAP file with ROS 2 (CDR) or ROS 1 messages."""
+
+    format = "mcap"
+
+    def __init__(self, path: str) -> None:
+        super().__init__()
+        self.path = path
+        self.size_bytes = os.path.getsize(path)
+        self._file = open(path, "rb")
+        try:
+            self._reader = make_reader(self._file, decoder_factories=_factories())
+        except Exception as exc:
+            self._file.close()
+            raise InputError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc}); "
+                             "check that it is an MCAP log") from None
+        self.summary = None
+        try:
+            summary = self._reader.get_summary()
+            if summary is not None and summary.statistics is not None and summary.chunk_indexes:
+                self.summary = summary
+        except Exception:
+            summary = None
+        if self.summary is None:
+            self._scan()
+        else:
+            self._from_summary()
+
+    # ------------------------------------------------------------ topics
+    def _topic(self, channel: Channel, schema: Schema | None, count: int) -> SourceTopic:
+        if schema is None:
+            return SourceTopic(channel.topic, "(no schema)", count, {}, decodable=False)
+        msgtype = T.normalize(schema.name)
+        try:
+            text = schema.data.decode()
+        except UnicodeDecodeError:
+            text = ""
+        decodable = (channel.message_encoding, schema.encoding) in _DECODABLE
+        typesdict = T.parse_definition(msgtype, text) if decodable else {}
+        return SourceTopic(channel.topic, msgtype, count, typesdict, decodable=decodable)
+
+    def _merge(self, chans: dict[int, Channel], schemas: dict[int, Schema],
+               counts: dict[int, int]) -> None:
+        by_name: dict[str, SourceTopic] = {}
+        for cid, ch in sorted(chans.items()):
+            t = self._topic(ch, schemas.get(ch.schema_id), counts.get(cid, 0))
+            if t.name in by_name:  # several channels, one topic (e.g. two recorders)
+                by_name[t.name].count += t.count
+            else:
+                by_name[t.name] = t
+        self.topics = sorted(by_name.values(), key=lambda t: t.name)
+
+    def _from_summary(self) -> None:
+        s = self.summary
+        st = s.statistics
+        self.start_ns, self.end_ns = st.message_start_time, st.message_end_time
+        self._merge(s.channels, s.schemas, dict(st.channel_message_counts))
+
+    def _scan(self) -> None:
+        """No summary: count messages with one pass over the records (no decoding)."""
+        chans: dict[int, Channel] = {}
+        schemas: dict[int, Schema] = {}
+        counts: dict[int, int] = {}
+        lo, hi = None, None
+        n = 0
+        with open(self.path, "rb") as f:
+            records = StreamReader(f, skip_magic=False).records
+            while True:
+                try:
+                    rec = next(records)
+                except StopIteration:
+                    break
+                except Exception as exc:
+                    self.warnings.append(self._damage_note(f.tell(), n, exc))
+                    break
+                if isinstance(rec, Message):
+                    n += 1
+                    counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+                    lo = rec.log_time if lo is None else min(lo, rec.log_time)
+                    hi = rec.log_time if hi is None else max(hi, rec.log_time)
+                elif isinstance(rec, Channel):
+                    chans[rec.id] = rec
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+        if not self.warnings:
+            self.warnings.append(f"{self.path}: MCAP has no summary section; read in file order")
+        self.start_ns, self.end_ns = lo or 0, hi or 0
+        self._merge(chans, schemas, counts)
+
+    def _damage_note(self, offset: int, n: int, exc: Exception) -> str:
+        return (f"{self.path}: MCAP damaged or truncated near byte {offset} of {self.size_bytes} "
+                f"({type(exc).__name__}: {exc}); kept the {n} messages read before it")
+
+    # ------------------------------------------------------------ messages
+    def messages(self, names: set[str]) -> Iterator[tuple[str, int, Any]]:
+        names = {t.name for t in self.topics if t.name in names and t.decodable}
+        if not names:
+            return
+        if self.summary is not None:
+            self._file.seek(0)
+            reader = make_reader(self._file, decoder_factories=_factories())
+            it = reader.iter_decoded_messages(topics=sorted(names), log_time_order=True)
+        else:
+            self._file.seek(0)
+            reader = NonSeekingReader(self._file, decoder_factories=_factories())
+            # log_time_order=True would sort the whole file in memory: read in file order.
+            it = reader.iter_decoded_messages(topics=sorted(names), log_time_order=False)
+        n = 0
+        while True:
+            try:
+                _, channel, message, decoded = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:  # a bad record: keep what was read
+                note = self._damage_note(self._file.tell(), n, exc)
+                if note not in self.warnings:
+                    self.warnings.append(note)
+                return
+            n += 1
+            yield channel.topic, message.log_time, decoded
+
+    def close(self) -> None:
+        self._file.close()

@@ -1,0 +1,101 @@
+"""ROS 1 `.bag` and ROS 2 bag (directory with metadata.yaml, sqlite3 or mcap storage) backend,
+through rosbags' AnyReader.
+
+Types come from the definitions stored in the bag; types the bag does not define (ROS 2 bags
+before Iron store none) come from rosbags' typestore (ROS 2 Humble / ROS 1 Noetic) plus the
+marine DVL types of `types.py`.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterator
+
+from rosbags.highlevel import AnyReader
+
+from ..errors import InputError
+from . import types as T
+from .source import LogSource, SourceTopic
+
+
+def _size(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.iterdir() if p.is_file())
+    return path.stat().st_size
+
+
+class RosbagSource(LogSource):
+    """A ROS 1 bag file or a ROS 2 bag directory."""
+
+    def __init__(self, path: str) -> None:
+        super().__init__()
+        self.path = path
+        p = Path(path)
+        self.format = "ros1" if p.suffix == ".bag" and p.is_file() else "ros2"
+        self.size_bytes = _size(p)
+        self._fallback = T.typestore(1 if self.format == "ros1" else 2)
+        try:
+            self._reader = AnyReader([p], default_typestore=self._fallback)
+            self._reader.open()
+        except Exception as exc:
+            hint = ("the bag is truncated or was not closed: run `rosbag reindex` on it"
+                    if self.format == "ros1" and "index" in str(exc).lower() else
+                    "check that it is a complete ROS bag")
+            raise InputError(f"{path}: cannot open as a {self.format.upper()} bag "
+                             f"({type(exc).__name__}: {exc}); {hint}") from None
+        self._complete_typestore()
+        r = self._reader
+        try:
+            # rosbags end_time is one ns after the last message
+            self.start_ns, self.end_ns = int(r.start_time), int(r.end_time) - 1
+        except Exception:  # empty bag
+            self.start_ns = self.end_ns = 0
+        if self.end_ns < self.start_ns:
+            self.start_ns = self.end_ns = 0
+        fielddefs = r.typestore.fielddefs
+        for name, info in r.topics.items():
+            msgtype = T.normalize(info.msgtype or "(mixed types)")
+            typesdict = T.dependencies(fielddefs, [msgtype])
+            self.topics.append(SourceTopic(name, msgtype, int(info.msgcount), typesdict,
+                                           decodable=msgtype in fielddefs))
+        self.topics.sort(key=lambda t: t.name)
+
+    def _complete_typestore(self) -> None:
+        """Register types used by connections but not defined in the bag."""
+        store = self._reader.typestore
+        missing = {c.msgtype for c in self._reader.connections} - set(store.fielddefs)
+        if missing:
+            extra = T.dependencies(self._fallback.fielddefs, missing)
+            extra = {k: v for k, v in extra.items() if k not in store.fielddefs}
+            if extra:
+                try:
+                    store.register(extra)
+                except Exception as exc:
+                    self.warnings.append(f"{self.path}: could not add definitions of "
+                                         f"{sorted(missing)}: {exc}")
+
+    def messages(self, names: set[str]) -> Iterator[tuple[str, int, Any]]:
+        conns = [c for c in self._reader.connections if c.topic in names
+                 and c.msgtype in self._reader.typestore.fielddefs]
+        if not conns:
+            return
+        it = self._reader.messages(connections=conns)
+        n = 0
+        while True:
+            try:
+                conn, t_ns, raw = next(it)
+                msg = self._reader.deserialize(raw, conn.msgtype)
+            except StopIteration:
+                return
+            except Exception as exc:  # damaged storage: keep what was read
+                self.warnings.append(f"{self.path}: bag damaged or truncated after {n} messages "
+                                     f"({type(exc).__name__}: {exc}); kept what was read")
+                return
+            n += 1
+            yield conn.topic, t_ns, msg
+
+    def close(self) -> None:
+        try:
+            self._reader.close()
+        except Exception:
+            pass
