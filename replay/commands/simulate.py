@@ -1,14 +1,96 @@
-"""`survey-replay simulate` (not yet implemented)."""
+"""`survey-replay simulate OUT`: write a synthetic survey log (ROS 2 MCAP, ROS 1 bag, ROS 2 bag).
+
+The vehicle flies a boustrophedon (crlb.survey) at constant speed with a little current and
+heading wander; DVL bottom track, IMU heading, rendered seabed images (JPEG) and the ground
+truth pose are written in log-time order. Same --seed -> identical samples in every format.
+"""
 from __future__ import annotations
 
 import argparse
+import math
+import sys
 
 from ..errors import UsageError
 
 
+
+def _floats(option: str, text: str, n: int) -> tuple[float, ...]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != n or not all(map(math.isfinite, values)):
+        raise UsageError(f"{option} {text!r}: need {n} comma-separated numbers")
+    return values
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise UsageError(f"--image-size {text!r}: need WxH in pixels, e.g. 640x480") from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("args", nargs="*")
+    parser.add_argument("out", metavar="OUT",
+                        help="output: FILE.mcap (ROS 2 MCAP), FILE.bag (ROS 1), or a directory (ROS 2 bag)")
+    parser.add_argument("--format", choices=("mcap", "ros1", "ros2"), default=None,
+                        help="output format (default: from OUT's suffix: .mcap, .bag, else ros2)")
+    parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    g = parser.add_argument_group("survey geometry")
+    g.add_argument("--nodes", type=int, default=200, help="number of images (nodes) [200]")
+    g.add_argument("--d", type=float, default=0.3, help="along-path image spacing, m [0.3]")
+    g.add_argument("--h", type=float, default=0.8, help="trackline spacing, m [0.8]")
+    g.add_argument("--line-length", type=float, default=10.0, help="trackline length L, m [10]")
+    g.add_argument("--speed", type=float, default=0.2, help="ground speed, m/s [0.2]")
+    g.add_argument("--current", default="0.02,0.01", metavar="CE,CN",
+                   help="water current east,north, m/s [0.02,0.01]")
+    g.add_argument("--heading-wander", type=float, default=2.0, metavar="DEG",
+                   help="amplitude of slow yaw wander, deg [2]")
+    c = parser.add_argument_group("camera and seabed")
+    c.add_argument("--scene-depth", type=float, default=1.5, help="altitude above the seabed, m [1.5]")
+    c.add_argument("--fov", type=float, default=40.0, help="horizontal field of view across the width, deg [40]")
+    c.add_argument("--image-size", default="640x480", metavar="WxH", help="image size, px [640x480]")
+    c.add_argument("--jpeg-quality", type=int, default=80, help="JPEG quality 1..100 [80]")
+    c.add_argument("--featureless", action="append", default=[], metavar="X0,Y0,X1,Y1",
+                   help="featureless sand rectangle in ENU metres (repeatable)")
+    c.add_argument("--seed", type=int, default=0, help="seed of the path noise, seabed and images [0]")
+    s = parser.add_argument_group("sensors")
+    s.add_argument("--dvl-rate", type=float, default=5.0, help="DVL rate, Hz [5]")
+    s.add_argument("--sigma-v", type=float, default=0.012, help="DVL velocity noise per axis, m/s [0.012]")
+    s.add_argument("--heading-rate", type=float, default=10.0, help="heading (IMU) rate, Hz [10]")
+    s.add_argument("--sigma-h", type=float, default=1.0, metavar="DEG", help="heading noise, deg [1]")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
+def config_from_args(args: argparse.Namespace):  # -> MissionConfig
+    from ..simulate import MissionConfig
+
+    cfg = MissionConfig(
+        nodes=args.nodes, d=args.d, h=args.h, line_length=args.line_length, speed=args.speed,
+        scene_depth=args.scene_depth, fov_deg=args.fov, image_size=_image_size(args.image_size),
+        featureless=tuple(_floats("--featureless", f, 4) for f in args.featureless),  # type: ignore[misc]
+        current=_floats("--current", args.current, 2),  # type: ignore[arg-type]
+        heading_wander_deg=args.heading_wander, sigma_v=args.sigma_v, sigma_h_deg=args.sigma_h,
+        dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, jpeg_quality=args.jpeg_quality,
+        seed=args.seed)
+    cfg.validate()
+    return cfg
 
 
 def run(args: argparse.Namespace) -> int:
-    raise UsageError("'simulate' is not implemented yet")
+    from ..simulate import TOPICS, write_mission
+
+    cfg = config_from_args(args)
+    summary = write_mission(cfg, args.out, fmt=args.format, force=args.force,
+                            progress=not args.quiet and sys.stderr.isatty())
+    if not args.quiet:
+        lines = [f"wrote {summary.path} ({summary.format}, {summary.bytes / 1e6:.2f} MB, "
+                 f"{summary.duration_s:.1f} s of mission)"]
+        for kind, (topic, msgtype) in TOPICS.items():
+            lines.append(f"  {topic:<30} {msgtype:<34} {summary.counts[kind]:>6}")
+        lines.append(f"  C_thresh {cfg.c_thresh:.4f} m, seabed raster {summary.seabed_resolution_m * 1000:.2f} mm/cell")
+        print("\n".join(lines))
+    return 0
