@@ -77,8 +77,6 @@ def build(st, msgtype: str, values: dict | None):
                     elif isinstance(v, (bytes, bytearray)):
                         v = np.frombuffer(bytes(v), np.uint8)
                     kwargs[name] = np.asarray(v, dtype=dt)
-    if "header" in kwargs and "stamp" in values:
-        pass
     return cls(**kwargs)
 
 
@@ -99,7 +97,8 @@ def to_dict(obj):
     return obj
 
 
-def write_log(path: Path, fmt: str, log: list, custom: bool = True) -> Path:
+def write_log(path: Path, fmt: str, log: list, custom: bool = True,
+              chunk_size: int = 4096) -> Path:
     """Write `log` as `fmt` at `path` (file or bag directory); return the path."""
     path = Path(path)
     ros1 = fmt in ("ros1", "mcap-ros1")
@@ -112,7 +111,7 @@ def write_log(path: Path, fmt: str, log: list, custom: bool = True) -> Path:
     if fmt == "mcap":
         from mcap_ros2.writer import Writer
         with open(path, "wb") as f:
-            w = Writer(f)
+            w = Writer(f, chunk_size=chunk_size)
             schemas = {}
             for topic, msgtype, _ in log:
                 if msgtype not in schemas:
@@ -124,7 +123,7 @@ def write_log(path: Path, fmt: str, log: list, custom: bool = True) -> Path:
     elif fmt == "mcap-ros1":
         from mcap.writer import Writer
         with open(path, "wb") as f:
-            w = Writer(f)
+            w = Writer(f, chunk_size=chunk_size)
             w.start(profile="ros1", library="test")
             chans = {}
             for topic, msgtype, _ in log:
