@@ -1,0 +1,343 @@
+"""Pairwise registration of ORB features and measured camera links (DESIGN.md §5).
+
+Geometry (camera convention, docs common.md): image +u = body forward (+x), image +v =
+body starboard (-y), so pixel coordinates are body coordinates reflected in the u axis.
+A fitted similarity `A` maps pixels of image b (node j) to pixels of image a (node i).
+If node j is yawed by dtheta = theta_j - theta_i (CCW positive) relative to node i, the
+rotation of `A` in (u, v) pixels is -dtheta, hence rel_heading = -atan2(A10, A00).
+The centre of image b lands at A c_b in image a; its body-frame offset from a's centre is
+(du, -dv). The footprint of the paper is the circle of diameter = image width centred on
+the image centre, so gamma = |A c_b - c_a| / D with D the mean of the two diameters in a's
+pixels (W_a and s * W_b: equal at equal altitude), and overlap = crlb.overlap_ratio(gamma).
+"""
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Sequence
+
+import cv2
+import numpy as np
+
+from crlb.graph import PoseGraph
+from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
+
+from .features import ImageFeatures
+from .pairs import candidate_pairs, default_margin
+
+
+@dataclass(frozen=True)
+class MatchParams:
+    """Registration settings.
+
+    ratio : Lowe ratio test on Hamming distances (best < ratio * second best).
+    ransac_px : RANSAC reprojection threshold, working pixels.
+    max_iters, confidence : RANSAC iterations cap and confidence.
+    min_matches : fewer ratio-test matches than this -> no fit.
+    max_scale_change : reject fits whose scale (b -> a) is outside [1/x, x]: altitude
+        does not change that much between overlapping images; wild scales are false fits.
+    estimator : "similarity" (4 DOF, cv2.estimateAffinePartial2D; right for a
+        downward camera over a locally flat seabed) or "homography" (8 DOF,
+        cv2.findHomography; rotation and scale then come from its Jacobian at b's centre).
+    min_inliers : a fit with fewer RANSAC inliers is not a link.
+    min_overlap : a fit whose measured footprint overlap is below this is not a link
+        (a thin shared strip registers translation but barely rotation; the paper's
+        sigma law is near sigma_c0 there anyway).
+    """
+
+    ratio: float = 0.8
+    ransac_px: float = 3.0
+    max_iters: int = 2000
+    confidence: float = 0.995
+    min_matches: int = 8
+    max_scale_change: float = 1.5
+    estimator: Literal["similarity", "homography"] = "similarity"
+    min_inliers: int = 20
+    min_overlap: float = 0.05
+
+
+@dataclass(frozen=True)
+class PairMatch:
+    """Registration of image b (node j) onto image a (node i).
+
+    matches : ratio-test survivors; inliers : RANSAC inliers.
+    transform : (2, 3) similarity, or (3, 3) homography, mapping b working px -> a working px.
+    scale : scale of the mapping (about 1 at equal altitude).
+    rel_heading : theta_j - theta_i, rad in (-pi, pi] (positive: j yawed CCW of i).
+    offset : (2,) body-frame offset (forward, left) of b's footprint centre from a's, in
+        footprint diameters (multiply by C_thresh for metres).
+    gamma : |offset| (centre distance over footprint diameter).
+    overlap : crlb.overlap_ratio(gamma), circular footprints.
+    """
+
+    matches: int
+    inliers: int
+    transform: np.ndarray
+    scale: float
+    rel_heading: float
+    offset: np.ndarray
+    gamma: float
+    overlap: float
+
+    @property
+    def bearing_body(self) -> float:
+        """Direction of node j seen from node i in i's body frame, rad (CCW from forward)."""
+        return float(math.atan2(self.offset[1], self.offset[0]))
+
+
+def _centre(size: tuple[int, int]) -> np.ndarray:
+    return np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0])
+
+
+def _wrap(a: float) -> float:
+    return float(math.atan2(math.sin(a), math.cos(a)))
+
+
+def _ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (qa, tb) of a's descriptors whose Hamming nearest neighbour in b passes the
+    ratio test. cv2.batchDistance(K=2) is the brute-force kNN that BFMatcher(NORM_HAMMING)
+    .knnMatch(k=2) runs, returned as arrays instead of DMatch objects (same matches)."""
+    dist, idx = cv2.batchDistance(da, db, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+    ok = dist[:, 0] < ratio * dist[:, 1]
+    q = np.flatnonzero(ok)
+    return q, idx[q, 0]
+
+
+def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchParams(),
+             subset_a: np.ndarray | None = None, subset_b: np.ndarray | None = None) -> PairMatch | None:
+    """Register b onto a without acceptance thresholds (min_inliers / min_overlap).
+
+    subset_a / subset_b : optional keypoint indices to match (e.g. those that can lie in
+    the predicted overlap). None when there are too few matches, RANSAC finds no model,
+    or the scale is implausible.
+    """
+    ia = np.arange(fa.n) if subset_a is None else np.asarray(subset_a, np.int64)
+    ib = np.arange(fb.n) if subset_b is None else np.asarray(subset_b, np.int64)
+    if len(ia) < params.min_matches or len(ib) < max(2, params.min_matches):
+        return None
+    q, t = _ratio_matches(fa.descriptors[ia], fb.descriptors[ib], params.ratio)
+    if len(q) < params.min_matches:
+        return None
+    pa = fa.keypoints[ia[q]].astype(np.float64)
+    pb = fb.keypoints[ib[t]].astype(np.float64)
+    ca, cb = _centre(fa.size), _centre(fb.size)
+    if params.estimator == "homography":
+        H, mask = cv2.findHomography(pb, pa, cv2.RANSAC, params.ransac_px, maxIters=params.max_iters,
+                                     confidence=params.confidence)
+        if H is None or mask is None or not np.all(np.isfinite(H)):
+            return None
+        pts = np.array([cb, cb + (1.0, 0.0), cb + (0.0, 1.0)]).reshape(-1, 1, 2)
+        m = cv2.perspectiveTransform(pts, H).reshape(-1, 2)
+        jac = np.stack([m[1] - m[0], m[2] - m[0]], axis=1)          # columns: d/du, d/dv
+        phi = math.atan2(jac[1, 0] - jac[0, 1], jac[0, 0] + jac[1, 1])  # closest rotation
+        scale = math.sqrt(abs(np.linalg.det(jac)))
+        centre_b_in_a = m[0]
+        transform = H
+    else:
+        A, mask = cv2.estimateAffinePartial2D(pb, pa, method=cv2.RANSAC,
+                                              ransacReprojThreshold=params.ransac_px,
+                                              maxIters=params.max_iters, confidence=params.confidence,
+                                              refineIters=10)
+        if A is None or mask is None or not np.all(np.isfinite(A)):
+            return None
+        phi = math.atan2(A[1, 0], A[0, 0])
+        scale = math.hypot(A[0, 0], A[1, 0])
+        centre_b_in_a = A[:, :2] @ cb + A[:, 2]
+        transform = A
+    if not (1.0 / params.max_scale_change <= scale <= params.max_scale_change):
+        return None
+    diameter = 0.5 * (fa.size[0] + scale * fb.size[0])
+    du, dv = centre_b_in_a - ca
+    offset = np.array([du, -dv]) / diameter
+    gamma = float(np.hypot(*offset))
+    return PairMatch(matches=int(len(q)), inliers=int(np.count_nonzero(mask)), transform=transform,
+                     scale=float(scale), rel_heading=_wrap(-phi), offset=offset, gamma=gamma,
+                     overlap=float(overlap_ratio(gamma)))
+
+
+def is_link(m: PairMatch | None, params: MatchParams = MatchParams()) -> bool:
+    """True when a registration is good enough to be a measured camera link."""
+    return m is not None and m.inliers >= params.min_inliers and m.overlap >= params.min_overlap \
+        and m.gamma < 1.0
+
+
+def match_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchParams(),
+               subset_a: np.ndarray | None = None, subset_b: np.ndarray | None = None) -> PairMatch | None:
+    """Register b (node j) onto a (node i): Hamming kNN + ratio test, RANSAC similarity
+    (or homography). The PairMatch if it is a link (>= min_inliers, overlap >= min_overlap),
+    else None."""
+    m = fit_pair(fa, fb, params, subset_a, subset_b)
+    return m if is_link(m, params) else None
+
+
+def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, state_b: np.ndarray,
+                    footprint_m: float, margin_m: float,
+                    heading_tol: float = math.radians(5.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints of a and of b that can lie in the two images' common area, given the
+    dead-reckoned states [x, y, theta] (ENU m, rad) of both nodes, the footprint width
+    footprint_m (= C_thresh) and the position uncertainty margin_m. Guided matching: only
+    these can match, and brute-force cost falls with the product of the subset sizes.
+    """
+    (wa, ha), (wb, hb) = fa.size, fb.size
+    mpp = footprint_m / wa                       # metres per working pixel of a
+    dth = float(state_b[2] - state_a[2])
+    c, s = math.cos(-dth), math.sin(-dth)
+    rot = (wa / wb) * np.array([[c, -s], [s, c]])   # b px -> a px (each width is one footprint)
+    ca, cb = _centre(fa.size), _centre(fb.size)
+    ct, st = math.cos(state_a[2]), math.sin(state_a[2])
+    dx, dy = float(state_b[0] - state_a[0]), float(state_b[1] - state_a[1])
+    body = np.array([ct * dx + st * dy, -st * dx + ct * dy]) / mpp     # R(-theta_a) d, a px
+    t = ca + np.array([body[0], -body[1]]) - rot @ cb
+    tol = margin_m / mpp + 0.5 * math.hypot(wa, ha) * math.sin(heading_tol)
+
+    def inside(p: np.ndarray, w: float, h: float, tl: float) -> np.ndarray:
+        return (p[:, 0] > -tl) & (p[:, 0] < w + tl) & (p[:, 1] > -tl) & (p[:, 1] < h + tl)
+
+    pb_in_a = fb.keypoints @ rot.T + t
+    pa_in_b = (fa.keypoints - t) @ np.linalg.inv(rot).T
+    sel_b = np.flatnonzero(inside(pb_in_a, wa, ha, tol))
+    sel_a = np.flatnonzero(inside(pa_in_b, wb, hb, tol * wb / wa))
+    return sel_a, sel_b
+
+
+@dataclass
+class MeasuredLinks:
+    """Camera links measured between the images of a mission.
+
+    links : (k, 2) int64 node pairs i < j that registered (feature a = node i).
+    inliers, matches : (k,) RANSAC inliers and ratio-test matches.
+    overlap, gamma : (k,) measured footprint overlap and centre distance / diameter.
+    rel_heading : (k,) theta_j - theta_i measured, rad.
+    bearing_body : (k,) direction of j from i in i's body frame, rad (add theta_i for ENU).
+    offset_m : (k, 2) body-frame offset of j's footprint centre from i's, metres
+        (offset in diameters times the footprint width used).
+    scale : (k,) fitted scale b -> a.
+    sigma : (k,) camera noise, rad: model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
+        floored by the model.
+    candidates : (c, 2) pairs tried; candidate_inliers : (c,) inliers of their best fit
+        (0 if none).
+    n_candidates : c; margin_m, radius_m : the search margin and radius used.
+    """
+
+    links: np.ndarray
+    inliers: np.ndarray
+    matches: np.ndarray
+    overlap: np.ndarray
+    gamma: np.ndarray
+    rel_heading: np.ndarray
+    bearing_body: np.ndarray
+    offset_m: np.ndarray
+    scale: np.ndarray
+    sigma: np.ndarray
+    candidates: np.ndarray
+    candidate_inliers: np.ndarray
+    margin_m: float
+    radius_m: float
+    n_candidates: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.n_candidates = int(len(self.candidates))
+
+    @property
+    def n_links(self) -> int:
+        return int(len(self.links))
+
+    def apply(self, graph: PoseGraph) -> PoseGraph:
+        """A copy of `graph` whose camera links are these measured ones."""
+        return graph.with_camera_links(self.links, self.sigma)
+
+
+def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, model: SensorModel,
+                  margin_m: float | None = None, min_inliers: int | None = None,
+                  params: MatchParams = MatchParams(), headings: np.ndarray | None = None,
+                  guided: bool = True, footprint_m: float | None = None, workers: int = 2,
+                  progress: Callable[[int, int], None] | None = None) -> MeasuredLinks:
+    """Measured camera links of a mission.
+
+    features : per node (same order as positions).
+    positions : (n, 2) dead-reckoned ENU positions, m, or (n, 3) states [x, y, theta].
+    model : gives C_thresh and the sigma(gamma) law.
+    margin_m : drift margin added to C_thresh for the candidate search (default
+        `default_margin(model)`; see `drift_margin`).
+    min_inliers : overrides params.min_inliers.
+    headings : (n,) ENU yaw, rad (taken from positions[:, 2] if absent). With headings and
+        guided=True only keypoints that can lie in the predicted common area are matched
+        (`overlap_subsets`), and fits are checked against the prior: the offset must be within
+        2 * margin + 0.1 footprint of the dead-reckoned one.
+    footprint_m : footprint width for the prior, m (default model.c_thresh).
+    workers : threads over pairs (OpenCV releases the GIL). Results do not depend on it.
+    progress : called as progress(done, total) after each chunk of pairs.
+    """
+    if min_inliers is not None:
+        params = MatchParams(**{**params.__dict__, "min_inliers": int(min_inliers)})
+    pos = np.asarray(positions, dtype=float)
+    n = len(features)
+    if pos.ndim != 2 or pos.shape[0] != n or pos.shape[1] < 2:
+        raise ValueError(f"positions must be ({n}, 2) or ({n}, 3), got {pos.shape}")
+    if headings is None and pos.shape[1] >= 3:
+        headings = pos[:, 2]
+    states = None
+    if headings is not None and guided:
+        states = np.column_stack([pos[:, :2], np.asarray(headings, dtype=float).reshape(n)])
+    margin = default_margin(model) if margin_m is None else float(margin_m)
+    foot = model.c_thresh if footprint_m is None else float(footprint_m)
+    radius = model.c_thresh + margin
+    cand = candidate_pairs(pos[:, :2], radius)
+    usable = np.array([f.ok and f.n >= params.min_matches for f in features], dtype=bool)
+    if len(cand):
+        cand = cand[usable[cand[:, 0]] & usable[cand[:, 1]]]
+    gate = 2.0 * margin + 0.1 * foot
+
+    def one(pair: np.ndarray) -> PairMatch | None:
+        i, j = int(pair[0]), int(pair[1])
+        fa, fb = features[i], features[j]
+        if states is not None and np.all(np.isfinite(states[[i, j]])):
+            sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, margin)
+            m = fit_pair(fa, fb, params, sa, sb)
+            if m is not None:
+                ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
+                d = states[j, :2] - states[i, :2]
+                pred = np.array([ct * d[0] + st * d[1], -st * d[0] + ct * d[1]])
+                if np.hypot(*(m.offset * foot - pred)) > gate:
+                    return None
+            return m
+        return fit_pair(fa, fb, params)
+
+    def chunk(rows: np.ndarray) -> list[PairMatch | None]:
+        return [one(p) for p in rows]
+
+    size = 32
+    chunks = [cand[k:k + size] for k in range(0, len(cand), size)]
+    results: list[PairMatch | None] = []
+    if workers > 1 and len(chunks) > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            for res in pool.map(chunk, chunks):      # map keeps order: deterministic
+                results.extend(res)
+                if progress is not None:
+                    progress(len(results), len(cand))
+    else:
+        for c in chunks:
+            results.extend(chunk(c))
+            if progress is not None:
+                progress(len(results), len(cand))
+
+    keep = [k for k, m in enumerate(results) if is_link(m, params)]
+    ms = [results[k] for k in keep]
+    links = cand[keep] if keep else np.zeros((0, 2), np.int64)
+    overlap = np.array([m.overlap for m in ms], dtype=float)
+    gamma = np.array([m.gamma for m in ms], dtype=float)
+    sigma = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)) if ms else np.zeros(0)
+    return MeasuredLinks(
+        links=np.asarray(links, np.int64).reshape(-1, 2),
+        inliers=np.array([m.inliers for m in ms], dtype=np.int64),
+        matches=np.array([m.matches for m in ms], dtype=np.int64),
+        overlap=overlap, gamma=gamma,
+        rel_heading=np.array([m.rel_heading for m in ms], dtype=float),
+        bearing_body=np.array([m.bearing_body for m in ms], dtype=float),
+        offset_m=np.array([m.offset * foot for m in ms], dtype=float).reshape(-1, 2),
+        scale=np.array([m.scale for m in ms], dtype=float),
+        sigma=np.asarray(sigma, dtype=float),
+        candidates=np.asarray(cand, np.int64).reshape(-1, 2),
+        candidate_inliers=np.array([0 if m is None else m.inliers for m in results], dtype=np.int64),
+        margin_m=margin, radius_m=radius)
