@@ -9,6 +9,7 @@ import argparse
 import json
 from datetime import datetime, timezone
 
+from ..errors import MissingDataError
 from ..logs.reader import inspect_log
 from ..logs.samples import LogInfo
 
@@ -55,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     info = inspect_log(args.log)
     if args.json:
         print(json.dumps(info_dict(info), indent=2))
-        return 0
+        return _check_roles(info)
     from rich.console import Console
     from rich.table import Table
 
@@ -83,13 +84,19 @@ def run(args: argparse.Namespace) -> int:
         table.add_row(t.name, t.msgtype, str(t.count),
                       f"{t.rate_hz:.2f}" if t.rate_hz is not None else "-", t.role or "")
     con.print(table)
-    r = info.roles
-    missing = [k for k in ("dvl", "heading", "images") if getattr(r, k) is None]
-    if missing:
-        con.print(f"[yellow]no {' / '.join(missing)} topic detected[/] (name it with "
-                  + ", ".join(f"--{m}" for m in missing) + " when analysing)")
-    for note in r.notes:
+    for note in info.roles.notes:
         con.print(f"note: {note}")
     for w in info.warnings:
         con.print(f"[yellow]warning:[/] {w}")
+    return _check_roles(info)
+
+
+def _check_roles(info: LogInfo) -> int:
+    """Exit 4 (after printing) when the log lacks a DVL, heading or image topic."""
+    missing = [k for k in ("dvl", "heading", "images") if getattr(info.roles, k) is None]
+    if missing:
+        listing = ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics) or "none"
+        raise MissingDataError(
+            f"{info.path}: no {' / '.join(missing)} topic detected; topics: {listing}; "
+            "name them with " + ", ".join(f"--{m}" for m in missing) + " when analysing")
     return 0

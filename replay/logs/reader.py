@@ -57,7 +57,18 @@ def open_source(path: str | os.PathLike) -> LogSource:
         p = p.parent
     if p.is_dir():
         if (p / "metadata.yaml").is_file():
-            return RosbagSource(str(p))
+            try:
+                return RosbagSource(str(p))
+            except InputError as exc:
+                mcaps = sorted(p.glob("*.mcap"))
+                if len(mcaps) != 1:
+                    raise
+                # rosbags needs an intact MCAP; the mcap reader recovers a truncated one
+                src = McapSource(str(mcaps[0]))
+                src.format, src.path = "ros2", str(p)
+                src.warnings.insert(0, f"{p}: rosbags could not open the bag ({exc}); read its "
+                                       f"MCAP storage file {mcaps[0].name} directly")
+                return src
         raise InputError(f"{p}: directory is not a ROS 2 bag (no metadata.yaml); "
                          "give an .mcap or .bag file or a ROS 2 bag directory")
     if not os.access(p, os.R_OK):
