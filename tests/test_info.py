@@ -99,7 +99,7 @@ def test_bad_inputs(logs, tmp_path):
 def test_truncated_mcap_warns(logs, tmp_path):
     data = logs["mcap"].read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.7)])
+    cut.write_bytes(data[: int(len(data) * 0.4)])
     r = _info(cut, "--json")
     assert r.returncode == 0, r.stderr
     j = json.loads(r.stdout)
