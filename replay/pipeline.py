@@ -402,6 +402,7 @@ def _build_report(opts, log, info, model: SensorModel, z, z_source, outputs: Out
         nodes=rp.graph.n_nodes, links_predicted=len(rp.graph.camera_links), links_measured=None,
         std_m=ev_rp.std_m, det_std_m=ev_rp.det_std_m, area_m2=rp_area,
         path_length_m=rp.path_length_m, removed_nodes=rp.removed_nodes, added_nodes=rp.added_nodes,
+        removed_node_ids=[int(i) for i in rp.removed],
         camera_nodes=int(rp.camera.sum()), waypoints=int(len(rp.waypoints)),
         pattern=rp.pattern.as_dict(),
         camera_links="predicted among camera nodes (none in featureless regions)",
