@@ -169,7 +169,7 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     # --- streams: sort, drop duplicates / non-finite stamps -----------------------------------
     dvl = log.dvl
     dvl_t = np.asarray(dvl.t, dtype=float)
-    vel = np.asarray(dvl.velocity, dtype=float).reshape(len(dvl_t), -1)
+    vel = np.asarray(dvl.velocity, dtype=float).reshape(len(dvl_t), 3)
     valid_in = np.asarray(dvl.valid, dtype=bool) & np.all(np.isfinite(vel[:, :2]), axis=1)
     d_idx, d_back, d_dup, d_nan = _clean_stamps(dvl_t, secondary=valid_in)
     h_t_in = np.asarray(log.heading.t, dtype=float)

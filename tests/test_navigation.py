@@ -443,3 +443,28 @@ def test_monte_carlo_endpoint_error_matches_odometry_covariance(msg_cov):
     Li = np.linalg.inv(np.linalg.cholesky(np.cumsum(truth.graph.odometry_cov, axis=0)))
     z = np.einsum("lab,rlb->rla", Li, nodes)
     assert abs(np.mean(np.sum(z ** 2, axis=-1)) / 2 - 1) < 0.1
+
+
+def test_nodes_beyond_dvl_coverage_dropped_and_heading_gap_warned():
+    dvl_t = pings(0.0, 10.0)
+    image_t = np.array([-3.0, -1.0, 1.0, 5.0, 9.0, 11.5, 14.0])
+    h_t = np.concatenate([np.arange(-40, 30) * 0.1, np.arange(60, 160) * 0.1])   # no heading 2.9..6.0 s
+    log = make_log(dvl_t, (0.3, 0.0), lambda t: np.zeros_like(t), image_t, heading_t=h_t)
+    tr = dead_reckon(log, model(), max_gap_s=2.0)
+    np.testing.assert_allclose(tr.t, [-1.0, 1.0, 5.0, 9.0, 11.5])      # within 2 s of the pings
+    np.testing.assert_allclose(tr.graph.states[:, 0], 0.3 * (tr.t + 1.0), atol=1e-12)  # held outside
+    assert any("2 image(s) more than 2 s outside the valid DVL coverage [0.000, 10.000] s" in m
+               for m in tr.warnings)
+    assert tr.stats["heading_gaps_long"] == 1
+    assert any("no heading for 3.10 s (t = 2.900 to 6.000 s)" in m for m in tr.warnings)
+
+
+def test_many_long_gaps_listed_then_summarised():
+    dvl_t = pings(0.0, 100.0)
+    valid = (np.floor(dvl_t / 4.0) % 2) == 0                 # 4 s on, 4 s off
+    log = make_log(dvl_t, (0.3, 0.0), lambda t: np.zeros_like(t), np.arange(0, 100) * 1.0, valid=valid)
+    tr = dead_reckon(log, model(), max_gap_s=3.0)
+    gap_msgs = [m for m in tr.warnings if "no valid velocity" in m]
+    assert tr.stats["dvl_gaps_long"] == 12 and len(gap_msgs) == 10
+    assert "... and 2 more DVL gaps" in tr.warnings
+    np.testing.assert_allclose(tr.graph.states[:, 0], 0.3 * np.arange(100), atol=1e-9)
