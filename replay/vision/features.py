@@ -26,6 +26,8 @@ class ImageFeatures:
     original_size : (width, height) of the input image, pixels; (0, 0) if unreadable.
     density : feature-density score in [0, 1] (see `FeatureExtractor.density`).
     ok : False when the image was missing, unreadable, too small or corrupt.
+    octaves : (k,) int8 ORB pyramid level of each keypoint, ascending (keypoints are
+        stored sorted by level), or None if unknown.
     """
 
     keypoints: np.ndarray
@@ -34,6 +36,7 @@ class ImageFeatures:
     original_size: tuple[int, int]
     density: float
     ok: bool
+    octaves: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -42,14 +45,15 @@ class ImageFeatures:
 
     @property
     def nbytes(self) -> int:
-        return int(self.keypoints.nbytes + self.descriptors.nbytes)
+        return int(self.keypoints.nbytes + self.descriptors.nbytes
+                   + (0 if self.octaves is None else self.octaves.nbytes))
 
     @staticmethod
     def empty(original_size: tuple[int, int] = (0, 0), size: tuple[int, int] = (0, 0),
               ok: bool = False) -> "ImageFeatures":
         """Zero features (a failed, blank or featureless image)."""
         return ImageFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8),
-                             size, original_size, 0.0, ok)
+                             size, original_size, 0.0, ok, np.zeros(0, np.int8))
 
 
 def to_gray8(image: np.ndarray) -> np.ndarray:
@@ -186,8 +190,11 @@ class FeatureExtractor:
             return ImageFeatures.empty(orig, size, ok=True)
         # numpy, not cv2.KeyPoint objects: ~100 bytes of Python object each would dominate memory.
         pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
-        desc = np.ascontiguousarray(desc, dtype=np.uint8)
-        return ImageFeatures(pts, desc, size, orig, self.density(pts, size), True)
+        octv = np.array([k.octave for k in kps], dtype=np.int8)
+        order = np.argsort(octv, kind="stable")     # grouped by level: see matching.octave_window
+        pts, octv = pts[order], octv[order]
+        desc = np.ascontiguousarray(desc[order], dtype=np.uint8)
+        return ImageFeatures(pts, desc, size, orig, self.density(pts, size), True, octv)
 
     def grid_shape(self, size: tuple[int, int]) -> tuple[int, int]:
         """(columns, rows) of the density grid for a working image of `size` (w, h)."""

@@ -44,6 +44,12 @@ class MatchParams:
     min_overlap : a fit whose measured footprint overlap is below this is not a link
         (a thin shared strip registers translation but barely rotation; the paper's
         sigma law is near sigma_c0 there anyway).
+    octave_window : match a keypoint only against keypoints of the other image within this
+        many ORB pyramid levels (None: against all). At survey altitude the scale between
+        overlapping images is near 1, so a corner is found at the same level +-1; the
+        window cuts the brute-force cost about 2.5x and keeps (often adds) inliers, because
+        the ratio test is not spoiled by look-alikes at unrelated scales. Use None or 2 if
+        altitude changes by more than ~20% between overlapping images.
     """
 
     ratio: float = 0.8
@@ -55,6 +61,7 @@ class MatchParams:
     estimator: Literal["similarity", "homography"] = "similarity"
     min_inliers: int = 20
     min_overlap: float = 0.05
+    octave_window: int | None = 1
 
 
 @dataclass(frozen=True)
@@ -98,10 +105,27 @@ def _ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.nda
     """Indices (qa, tb) of a's descriptors whose Hamming nearest neighbour in b passes the
     ratio test. cv2.batchDistance(K=2) is the brute-force kNN that BFMatcher(NORM_HAMMING)
     .knnMatch(k=2) runs, returned as arrays instead of DMatch objects (same matches)."""
+    if len(da) == 0 or len(db) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     dist, idx = cv2.batchDistance(da, db, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
     ok = dist[:, 0] < ratio * dist[:, 1]
     q = np.flatnonzero(ok)
-    return q, idx[q, 0]
+    return q, idx[q, 0].astype(np.int64)
+
+
+def _octave_matches(da: np.ndarray, oa: np.ndarray, db: np.ndarray, ob: np.ndarray, ratio: float,
+                    window: int) -> tuple[np.ndarray, np.ndarray]:
+    """`_ratio_matches` restricted to pyramid levels within +-window; oa, ob ascending."""
+    qs, ts = [], []
+    for level in np.unique(oa):
+        a0, a1 = np.searchsorted(oa, [level, level + 1])
+        b0, b1 = np.searchsorted(ob, [level - window, level + window + 1])
+        q, t = _ratio_matches(da[a0:a1], db[b0:b1], ratio)
+        qs.append(a0 + q)
+        ts.append(b0 + t)
+    if not qs:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(qs), np.concatenate(ts)
 
 
 def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchParams(),
@@ -116,7 +140,11 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
     ib = np.arange(fb.n) if subset_b is None else np.asarray(subset_b, np.int64)
     if len(ia) < params.min_matches or len(ib) < max(2, params.min_matches):
         return None
-    q, t = _ratio_matches(fa.descriptors[ia], fb.descriptors[ib], params.ratio)
+    if params.octave_window is not None and fa.octaves is not None and fb.octaves is not None:
+        q, t = _octave_matches(fa.descriptors[ia], fa.octaves[ia], fb.descriptors[ib], fb.octaves[ib],
+                               params.ratio, int(params.octave_window))
+    else:
+        q, t = _ratio_matches(fa.descriptors[ia], fb.descriptors[ib], params.ratio)
     if len(q) < params.min_matches:
         return None
     pa = fa.keypoints[ia[q]].astype(np.float64)
