@@ -45,9 +45,12 @@ Method
   `max_gap_s` are reported as warnings with their times.
 * Heading noise is not folded into the odometry covariance: in the paper's model
   (world-frame odometry, compass on the nodes) positions and headings decouple.
-  With white compass noise it adds about (v sigma_h)^2 * dt * period_h / 2 of
-  cross-track variance per leg (under 10 % at the paper's numbers); a compass
-  bias is not covered by any white-noise model.
+  White compass noise, sampled at the pings (independent there when the compass
+  runs at least twice as fast as the DVL), adds up to (v sigma_h)^2 * Delta * dt
+  of cross-track variance per leg (Delta the ping period): at 0.2 m/s, 1 deg and
+  5 Hz pings of 1.2 cm/s that is under 10 % of the DVL part (4 % of the trace
+  measured on a simulated mission). A compass bias is not covered by any
+  white-noise model: it bends the whole track.
 """
 from __future__ import annotations
 
