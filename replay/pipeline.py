@@ -192,8 +192,10 @@ class _Progress:
             self.bar.start()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *exc: object) -> None:
         if self.bar is not None:
+            if exc_type is not None:          # an error: leave only its one-line message
+                self.bar.live.transient = True
             self.bar.stop()
 
     def task(self, description: str, total: float | None, unit: str,
