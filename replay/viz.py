@@ -134,6 +134,9 @@ class Recorder:
 
         self.rr = rr
         self.rec = rr.RecordingStream(app_id)
+        # Only the two timelines of DESIGN.md §9 (no wall-clock `log_time` / `log_tick`).
+        self.rec.set_log_time_enabled(False)
+        self.rec.set_log_tick_enabled(False)
         sinks = []
         if self.rrd_path is not None:
             self._tmp = self._stack.enter_context(atomic_path(self.rrd_path))
