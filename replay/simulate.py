@@ -60,8 +60,9 @@ EPOCH_NS = 1_767_225_600 * 1_000_000_000
 #: Sensors run this long before the first image and after the last one (s), so every node
 #: has DVL and heading samples on both sides.
 LEAD_S = 1.0
-#: Seabed raster cap for simulate (cells); coarser raster beyond it (softer images).
-MAX_SEABED_CELLS = 30_000_000
+#: Seabed raster cap for simulate (cells, ~2.5 bytes each while building); beyond it the raster
+#: gets coarser (softer images) rather than memory growing.
+MAX_SEABED_CELLS = 80_000_000
 JANUS_DEG = 30.0   # DVL beam angle from vertical
 
 

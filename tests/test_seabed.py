@@ -45,7 +45,7 @@ def test_featureless_patch_has_almost_no_orb_keypoints(seabed: Seabed) -> None:
     c0, c1 = int(3.8 / seabed.resolution_m), int(5.2 / seabed.resolution_m)
     patch = seabed.texture[r0:r1, c0:c1]
     assert patch.std() < 4.0
-    assert np.abs(np.diff(patch, axis=1)).max() < 0.5
+    assert np.abs(np.diff(patch.astype(int), axis=1)).max() <= 1   # uint8 raster: 1-level steps at most
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -2.4])
