@@ -284,3 +284,35 @@ def test_bad_options_exit_2(tmp_path, extra: list[str], option: str) -> None:
     assert option in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("fmt,name", [("mcap", "a.mcap"), ("ros1", "a.bag"), ("ros2", "a")])
+def test_failure_midway_leaves_nothing(tmp_path, monkeypatch, fmt: str, name: str) -> None:
+    """Atomic output: an error while writing leaves neither OUT nor temporary files."""
+    import replay.simulate as sim
+
+    calls = {"n": 0}
+    real = sim.encode_jpeg
+
+    def failing(img, quality):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(img, quality)
+
+    monkeypatch.setattr(sim, "encode_jpeg", failing)
+    cfg = sim.MissionConfig(nodes=6, image_size=(32, 24), line_length=1.0)
+    with pytest.raises(KeyboardInterrupt):
+        sim.write_mission(cfg, tmp_path / name, fmt=fmt)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_negative_coordinates_parse(tmp_path) -> None:
+    from replay.commands.simulate import config_from_args
+    from replay.cli import build_parser
+
+    args = build_parser().parse_args(["simulate", str(tmp_path / "x.mcap"), "--featureless", "-3,-1.5,2,4",
+                                      "--current", "-0.02,0.01", "--featureless=1,1,2,2"])
+    cfg = config_from_args(args)
+    assert cfg.featureless == ((-3.0, -1.5, 2.0, 4.0), (1.0, 1.0, 2.0, 2.0))
+    assert cfg.current == (-0.02, 0.01)

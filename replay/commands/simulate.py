@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 
 from ..errors import UsageError
@@ -33,7 +34,14 @@ def _image_size(text: str) -> tuple[int, int]:
         raise UsageError(f"--image-size {text!r}: need WxH in pixels, e.g. 640x480") from None
 
 
+# Lets `--featureless -3,-1,2,4` and `--current -0.02,0.01` parse: argparse only treats "-1" or
+# "-.5" as values, not comma lists starting with a minus (the `=` form always works).
+_NEGATIVE_LIST = re.compile(r"^-\d+(\.\d*)?([eE][-+]?\d+)?(,[-+]?[\d.]+([eE][-+]?\d+)?)*$|^-\.\d+")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    if hasattr(parser, "_negative_number_matcher"):
+        parser._negative_number_matcher = _NEGATIVE_LIST
     parser.add_argument("out", metavar="OUT",
                         help="output: FILE.mcap (ROS 2 MCAP), FILE.bag (ROS 1), or a directory (ROS 2 bag)")
     parser.add_argument("--format", choices=("mcap", "ros1", "ros2"), default=None,
