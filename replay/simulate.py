@@ -529,7 +529,8 @@ class _Ros2Sink:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.ts = ts
-        self.w = Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
+        # Metadata version 8: the oldest that rosbags writes (older ROS 2 tools are stricter).
+        self.w = Writer(path, version=8, storage_plugin=StoragePlugin.SQLITE3)
         self.w.open()
         self.conns = {kind: self.w.add_connection(topic, msgtype, typestore=ts)
                       for kind, (topic, msgtype) in TOPICS.items()}
