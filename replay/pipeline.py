@@ -248,6 +248,7 @@ def run(opts: Options, console: Any = None) -> RunResult:
     finally:
         with timer("write rrd"):
             rec.close(ok=ok)
+    result.report["warnings"] += rec.warnings
     result.timings = dict(timer.timings)
     result.report["timings_s"] = {k: round(v, 3) for k, v in timer.timings.items()}
     # The report is written last so it carries every stage's timing (rrd included).
@@ -465,9 +466,15 @@ def _suggest(max_std: float, model: SensorModel, n: int, rp: Replan, prog: _Prog
     upd = prog.task("design sweep", len(d_values) * len(h_values), "plans")
     res = sweep(d_values, h_values, n, model, line_length=L, width=width, progress=upd)
     best = best_plan(res, max_std)
+    edge = None
+    if best is not None:
+        edge = [name for name, v, grid in (("d", best.d, d_values), ("h", best.h, h_values))
+                if np.isclose(v, grid.min()) or np.isclose(v, grid.max())]
     return {"max_std_m": max_std, "nodes": n, "line_length_m": L,
             "d_grid_m": d_values.tolist(), "h_grid_m": h_values.tolist(),
-            "best": None if best is None else best.to_dict()}
+            "grid": "d 0.1..1.0 x scene depth, h 0.1..1.5 x scene depth (paper Fig. 6 range)",
+            "best": None if best is None else best.to_dict(),
+            "best_at_grid_edge": edge or []}
 
 
 def _markdown(report: dict) -> str:

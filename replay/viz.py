@@ -94,6 +94,26 @@ def encode_image(gray: np.ndarray, max_width: int = IMAGE_MAX_WIDTH,
     return buf.tobytes() if ok else None
 
 
+def _check_viewer(url: str) -> None:
+    """Fail early (exit 5) when nothing listens at a --connect URL (else Rerun retries
+    in the background and the run ends with a flush error)."""
+    import socket
+    from urllib.parse import urlparse
+
+    from .errors import OutputError, UsageError
+
+    u = urlparse(url.replace("rerun+", "", 1))
+    if u.scheme not in ("http", "https") or not u.hostname:
+        raise UsageError(f"--connect {url!r}: expected a Rerun URL like "
+                         "rerun+http://127.0.0.1:9876/proxy")
+    port = u.port or (443 if u.scheme == "https" else 9876)
+    try:
+        socket.create_connection((u.hostname, port), timeout=3.0).close()
+    except OSError as exc:
+        raise OutputError(f"no Rerun viewer at {url} ({exc.strerror or exc}); start one with "
+                          "`rerun` or use --spawn / drop --connect") from None
+
+
 def blueprint():
     """Map on the left; image, plots and report stacked on the right."""
     import rerun.blueprint as rrb
@@ -128,8 +148,11 @@ class Recorder:
         self._stack = contextlib.ExitStack()
         self.rec: Any = None
         self.images_logged = 0
+        self.warnings: list[str] = []
         if not self.enabled:
             return
+        if connect:        # before any file is created
+            _check_viewer(connect)
         import rerun as rr
 
         self.rr = rr
@@ -276,7 +299,9 @@ class Recorder:
         if not self.enabled:
             return None
         try:
-            self.rec.flush()
+            self.rec.flush(timeout_sec=20.0)
+        except RuntimeError as exc:      # a live viewer went away; the file sink is unaffected
+            self.warnings.append(f"Rerun viewer stream incomplete: {exc}")
         finally:
             self.rec.disconnect()
         if ok:

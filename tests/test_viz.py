@@ -101,3 +101,34 @@ def test_aborted_and_disabled_recorders_leave_nothing(tmp_path: Path) -> None:
     off.image(0, 0, np.zeros((8, 8), np.uint8))
     off.text("nothing")
     assert off.close() is None and not off.enabled
+
+
+def test_connect_streams_live_and_still_saves(tmp_path: Path) -> None:
+    import socket
+
+    import rerun as rr
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = rr.RecordingStream("viewer-proxy")
+    url = server.serve_grpc(grpc_port=port)
+    rec = Recorder(rrd_path=tmp_path / "live.rrd", connect=url)
+    rec.text("# live")
+    rec.image(0, 0, np.zeros((32, 32), np.uint8))
+    assert rec.close() == tmp_path / "live.rrd"
+    assert rec.warnings == []
+    server.disconnect()
+
+
+def test_connect_without_viewer_fails_early(tmp_path: Path) -> None:
+    import socket
+
+    from replay.errors import OutputError
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]          # closed again: nothing listens there
+    with pytest.raises(OutputError, match="no Rerun viewer"):
+        Recorder(rrd_path=tmp_path / "x.rrd", connect=f"rerun+http://127.0.0.1:{port}/proxy")
+    assert list(tmp_path.iterdir()) == []

@@ -107,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"suggested plan ({sug['nodes']} nodes, lines {sug['line_length_m']:.3g} m, "
                           f"max std <= {sug['max_std_m']} m): d = {b['d']:.3g} m, h = {b['h']:.3g} m "
                           f"-> max std {b['max_std_m']:.4g} m, area {b['area_m2']:.4g} m^2")
+            if sug.get("best_at_grid_edge"):
+                console.print(f"  (at the edge of the sweep grid in {', '.join(sug['best_at_grid_edge'])}: "
+                              "a wider sweep with `survey-replay design` may do better)")
     timings = ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items())
     console.print(f"stage timings: {timings}")
     if rpt["warnings"]:
