@@ -193,7 +193,7 @@ def _progress_sweep(run_sweep, total: int, quiet: bool):
 
 
 def run(args: argparse.Namespace) -> int:
-    from crlb.design import best_plan, evaluate_plan, pareto_front, sweep
+    from crlb.design import best_plan, pareto_front, sweep
     from crlb.survey import AREA_DEFINITION
     from crlb.metrics import METRIC_DEFINITION
 
@@ -226,8 +226,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         result = _progress_sweep(run_sweep, total, args.quiet)
-        marks = {name: evaluate_plan(d * scale, h * scale, args.nodes, model, line_length=line_length_m,
-                                     width=width_m) for name, d, h in args.mark}
+        marks = {name: _mark_plan(result, d * scale, h * scale, model, line_length_m, width_m)
+                 for name, d, h in args.mark}
     except ValueError as exc:     # e.g. a trackline length that cannot be flown
         raise UsageError(str(exc)) from None
     best = best_plan(result, budget_m) if budget_m is not None else None
@@ -265,6 +265,17 @@ def run(args: argparse.Namespace) -> int:
                                                  args.normalised, line_length_m, width_m))
     _summary(sys.stdout, model, result, marks, best, budget_m, args)
     return 0
+
+
+def _mark_plan(result, d: float, h: float, model, line_length_m, width_m):
+    """The marked plan: the sweep's cell when the mark is on the grid, else evaluated."""
+    from crlb.design import evaluate_plan
+
+    i = np.flatnonzero(np.isclose(result.h, h, rtol=0, atol=1e-9))
+    j = np.flatnonzero(np.isclose(result.d, d, rtol=0, atol=1e-9))
+    if i.size and j.size:
+        return result.plan(int(i[0]), int(j[0]))
+    return evaluate_plan(d, h, result.nodes, model, line_length=line_length_m, width=width_m)
 
 
 def _nan_to_none(a: np.ndarray) -> list:
@@ -311,7 +322,10 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
     D, H = result.d / s, result.h / s
     std = np.ma.masked_invalid(result.max_std_m / s)
     area = np.ma.masked_invalid(result.area_m2 / s ** 2)
+    from matplotlib.lines import Line2D
+
     fig, ax = plt.subplots(figsize=(9.5, 7.0), dpi=120)
+    legend: list = []
     if std.count() and D.size >= 2 and H.size >= 2:
         lo, hi = float(std.min()), float(std.max())
         if hi <= lo * 1.0001:
@@ -332,8 +346,9 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
                 cs = ax.contour(D, H, area, levels=a_levels, colors="white", linewidths=1.0)
                 ax.clabel(cs, fmt=lambda v: f"{v:g}" + ("" if normalised else " m²"), fontsize=8)
         if budget_m is not None and lo < budget_m / s < hi:
-            cb_ = ax.contour(D, H, std, levels=[budget_m / s], colors="red", linewidths=2.0)
-            ax.clabel(cb_, fmt=lambda v: f"budget {v:g}", fontsize=8)
+            ax.contour(D, H, std, levels=[budget_m / s], colors="red", linewidths=2.0)
+            legend.append(Line2D([], [], color="red", lw=2.0,
+                                 label=f"max std = budget {budget_m / s:g}" + ("" if normalised else " m")))
     elif std.count():
         mesh = ax.pcolormesh(D, H, std, shading="nearest", cmap="viridis", norm=colors.LogNorm())
         fig.colorbar(mesh, ax=ax, label="max node std" + unit)
@@ -344,8 +359,8 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
                 bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
     if D.min() < ct < D.max():
         ax.axvline(ct, color="orange", ls=":", lw=1.2)
-        ax.annotate("d = C_thresh", (ct, H.max()), xytext=(4, -12), textcoords="offset points",
-                    color="orange", fontsize=8)
+        ax.annotate("d = C_thresh", (ct, H.max()), xytext=(4, -14), textcoords="offset points",
+                    color="darkorange", fontsize=8, bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
     mid = 0.5 * (D.min() + D.max())
 
     def offset(x: float, dy: int) -> dict:    # keep labels inside the axes
@@ -363,6 +378,15 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
                     (best.d / s, best.h / s), **offset(best.d / s, -14), fontsize=9,
                     color="red", fontweight="bold",
                     bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
+    legend.append(Line2D([], [], color="orange", ls="--", lw=1.5,
+                         label="C_thresh = 2 z tan(FOV/2): no cross-track links above"))
+    if best is not None:
+        legend.append(Line2D([], [], color="red", marker="*", ms=12, ls="", mec="white",
+                             label="best: largest area within the budget"))
+    if marks:
+        legend.append(Line2D([], [], color="black", marker="o", mfc="white", ls="", label="marked plans"))
+    ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8,
+              frameon=False)
     size = (f"L = {line_length_m / s:g}" + ("" if normalised else " m")) if line_length_m else \
         (f"width {width_m / s:g}" + ("" if normalised else " m"))
     ax.set_title(f"Boustrophedon design: {result.nodes} nodes, {size}, scene depth {z:g} m, "
