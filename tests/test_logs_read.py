@@ -286,3 +286,50 @@ def test_truncated_mcap_keeps_what_was_read(tmp_path):
     np.testing.assert_array_equal(s.dvl.velocity, full.dvl.velocity[:n])
     assert any("truncated" in w for w in s.warnings)
     assert got == list(range(len(s.image_t)))
+
+
+@pytest.mark.parametrize("which", ["all", "dvl only"])
+def test_bag_without_stored_definitions(tmp_path, which):
+    """Older ROS 2 bags store no definitions: types come from rosbags' typestore + marine types."""
+    import sqlite3
+
+    p = _write(tmp_path, "ros2", basic_log(n_img=2))
+    db = next(p.glob("*.db3"))
+    con = sqlite3.connect(db)
+    if which == "all":
+        con.execute("DELETE FROM message_definitions")
+    else:
+        con.execute("DELETE FROM message_definitions WHERE topic_type = ?", (T.DVL,))
+    con.commit()
+    con.close()
+    s = read_survey(p)
+    np.testing.assert_allclose(s.dvl.velocity[:2, 0], [0.5, 0.51])
+    assert s.roles.dvl == "/dvl" and len(s.heading.t) == 20
+
+
+def test_marine_definitions_match_reference():
+    """The embedded marine DVL definitions equal the reference .msg files (field names/types)."""
+    from pathlib import Path
+
+    from rosbags.typesys import get_types_from_msg
+
+    ref = Path("/work/shared/reference/ros-msgs")
+    if not ref.is_dir():
+        pytest.skip("reference definitions not available")
+    mine = T.marine_types()
+    for fname, name in [("marine_acoustic_msgs__msg__Dvl.msg", T.DVL),
+                        ("waterlinked_a50_ros_driver__msg__DVL.msg", T.A50),
+                        ("waterlinked_a50_ros_driver__msg__DVLBeam.msg", T.A50_BEAM)]:
+        theirs = get_types_from_msg((ref / fname).read_text(), name)[name]
+        assert mine[name][1] == theirs[1], name
+        assert sorted(c[0] for c in mine[name][0]) == sorted(c[0] for c in theirs[0])
+
+
+def test_dvl_beam_flag_never_set_falls_back_to_beam_count(tmp_path):
+    log = basic_log(n_img=2, dvl_type=T.DVL)
+    for k, (t, v) in enumerate(log[0][2]):
+        v["beam_velocities_valid"] = False
+        v["num_good_beams"] = 2 if k == 3 else 4
+    s = read_survey(_write(tmp_path, "mcap", log))
+    assert s.dvl.valid.sum() == len(s.dvl.t) - 1 and not s.dvl.valid[3]
+    assert any("beam_velocities_valid is never set" in w for w in s.warnings)
