@@ -333,3 +333,30 @@ def test_dvl_beam_flag_never_set_falls_back_to_beam_count(tmp_path):
     s = read_survey(_write(tmp_path, "mcap", log))
     assert s.dvl.valid.sum() == len(s.dvl.t) - 1 and not s.dvl.valid[3]
     assert any("beam_velocities_valid is never set" in w for w in s.warnings)
+
+
+def test_one_bad_message_is_skipped(tmp_path):
+    """A message whose bytes do not decode is skipped and counted; the rest is read."""
+    from mcap.writer import Writer
+
+    from test_logs_fixtures import build, store
+
+    st = store(2)
+    p = tmp_path / "bad_msg.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        chans = {}
+        for topic, msgtype, items in basic_log(n_img=2):
+            sid = w.register_schema(name=msgtype, encoding="ros2msg",
+                                    data=st.generate_msgdef(msgtype, ros_version=2)[0].encode())
+            chans[topic] = w.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
+            for k, (t, v) in enumerate(items):
+                data = bytes(st.serialize_cdr(build(st, msgtype, v), msgtype))
+                if topic == "/imu" and k == 5:
+                    data = data[:10]  # cut inside the message
+                w.add_message(chans[topic], log_time=t, publish_time=t, data=data)
+        w.finish()
+    s = read_survey(p)
+    assert len(s.heading.t) == 19 and len(s.dvl.t) == 10
+    assert any("1 messages could not be decoded" in w for w in s.warnings)

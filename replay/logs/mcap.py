@@ -126,28 +126,44 @@ class McapSource(LogSource):
         names = {t.name for t in self.topics if t.name in names and t.decodable}
         if not names:
             return
+        self._file.seek(0)
         if self.summary is not None:
-            self._file.seek(0)
-            reader = make_reader(self._file, decoder_factories=_factories())
-            it = reader.iter_decoded_messages(topics=sorted(names), log_time_order=True)
+            it = make_reader(self._file).iter_messages(topics=sorted(names), log_time_order=True)
         else:
-            self._file.seek(0)
-            reader = NonSeekingReader(self._file, decoder_factories=_factories())
             # log_time_order=True would sort the whole file in memory: read in file order.
-            it = reader.iter_decoded_messages(topics=sorted(names), log_time_order=False)
-        n = 0
+            it = NonSeekingReader(self._file).iter_messages(topics=sorted(names),
+                                                            log_time_order=False)
+        # Decode each message ourselves with the library's decoders (what iter_decoded_messages
+        # does) so that one undecodable message is skipped and counted, not fatal.
+        factories = _factories()
+        decoders: dict[int, Any] = {}
+        n = bad = 0
         while True:
             try:
-                _, channel, message, decoded = next(it)
+                schema, channel, message = next(it)
             except StopIteration:
-                return
+                break
             except Exception as exc:  # a bad record: keep what was read
                 note = self._damage_note(self._file.tell(), n, exc)
                 if note not in self.warnings:
                     self.warnings.append(note)
-                return
+                break
+            dec = decoders.get(channel.id)
+            if dec is None:
+                for f in factories:
+                    dec = f.decoder_for(channel.message_encoding, schema)
+                    if dec is not None:
+                        break
+                decoders[channel.id] = dec
+            try:
+                msg = dec(message.data)
+            except Exception:
+                bad += 1
+                continue
             n += 1
-            yield channel.topic, message.log_time, decoded
+            yield channel.topic, message.log_time, msg
+        if bad:
+            self.warnings.append(f"{self.path}: {bad} messages could not be decoded, skipped")
 
     def close(self) -> None:
         self._file.close()

@@ -80,19 +80,25 @@ class RosbagSource(LogSource):
         if not conns:
             return
         it = self._reader.messages(connections=conns)
-        n = 0
+        n = bad = 0
         while True:
             try:
                 conn, t_ns, raw = next(it)
-                msg = self._reader.deserialize(raw, conn.msgtype)
             except StopIteration:
-                return
+                break
             except Exception as exc:  # damaged storage: keep what was read
                 self.warnings.append(f"{self.path}: bag damaged or truncated after {n} messages "
                                      f"({type(exc).__name__}: {exc}); kept what was read")
-                return
+                break
+            try:
+                msg = self._reader.deserialize(raw, conn.msgtype)
+            except Exception:
+                bad += 1
+                continue
             n += 1
             yield conn.topic, t_ns, msg
+        if bad:
+            self.warnings.append(f"{self.path}: {bad} messages could not be decoded, skipped")
 
     def close(self) -> None:
         try:
