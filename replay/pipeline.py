@@ -296,6 +296,10 @@ def _run_stages(opts, info, outputs: Outputs, rec: Recorder, timer: StageTimer, 
         pos = graph0.positions
         t_ns = (log.t0_ns + np.round(np.asarray(traj.t) * 1e9)).astype(np.int64)
         img_idx = np.asarray(traj.image_index, dtype=np.int64)
+        if not np.array_equal(img_idx, np.arange(n)):
+            warnings.append("some image stamps were dropped or reordered: in the recording, "
+                            "camera/image is indexed by the image's position in the log on the "
+                            "`node` timeline (use the `time` timeline to match it to a node)")
         feats = [features_all[i] for i in img_idx]
         density = np.array([f.density for f in feats], dtype=float)
         node_ids = np.arange(n)
@@ -307,7 +311,13 @@ def _run_stages(opts, info, outputs: Outputs, rec: Recorder, timer: StageTimer, 
         with timer("vision links"):
             upd = prog.task("matching images", None, "pairs")
             ml = measure_links(feats, graph0.states, model, workers=opts.workers, progress=upd)
-            flown = graph0.with_camera_links(ml.links, ml.sigma)
+            links, sigma = np.asarray(ml.links).reshape(-1, 2), np.asarray(ml.sigma)
+            r = np.linalg.norm(pos[links[:, 1]] - pos[links[:, 0]], axis=1) if len(links) else np.zeros(0)
+            if np.any(r <= 1e-9):      # a bearing between coincident dead-reckoned nodes is undefined
+                warnings.append(f"{int(np.sum(r <= 1e-9))} measured link(s) join nodes at the same "
+                                "dead-reckoned position (vehicle stationary): left out of the CRLB")
+                links, sigma = links[r > 1e-9], sigma[r > 1e-9]
+            flown = graph0.with_camera_links(links, sigma)
         rec.links("world/flown/links/measured", pos, flown.camera_links, (40, 120, 255, 160))
         # ---------------------------------------------------------------- CRLB flown
         with timer("crlb flown"):

@@ -178,3 +178,20 @@ def test_simulated_bags(bag_run) -> None:
     if fmt == "ros2":
         assert sorted(p.name for p in (d / "m").iterdir()) == sorted(
             p.name for p in (d / "m").iterdir() if not p.name.endswith((".rrd", ".json", ".csv", ".png")))
+
+
+def test_mission_without_featureless_region_is_not_replanned(tmp_path: Path) -> None:
+    from replay.pipeline import Options, run
+
+    log = tmp_path / "plain.mcap"
+    cli("simulate", log, "--nodes", 60, "--line-length", 4, "--image-size", "320x240", "--seed", 5,
+        "--quiet")
+    res = run(Options(log=log, out_dir=tmp_path / "out", quiet=True, png=False, no_rrd=True))
+    rep = res.report
+    check_contract(rep)
+    assert rep["featureless"]["regions"] == []
+    assert rep["replanned"]["removed_nodes"] == rep["replanned"]["added_nodes"] == 0
+    # Nothing removed: the re-plan is the flown trajectory with all predicted links.
+    assert rep["replanned"]["max_std_m"] == pytest.approx(rep["flown_predicted"]["max_std_m"], rel=1e-9)
+    assert rep["replanned"]["links_predicted"] == rep["flown_predicted"]["links_predicted"]
+    assert rep["outputs"]["rrd"] is None and not list((tmp_path / "out").glob("*.rrd"))
