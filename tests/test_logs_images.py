@@ -139,3 +139,18 @@ def test_bad_raw_images_are_counted(tmp_path):
     s, imgs = _read_images(tmp_path, "mcap", [short, weird, ok])
     assert list(s.image_ok) == [False, False, True]
     assert any("yuv422" in w for w in s.warnings)
+
+
+def test_sink_error_propagates_once(tmp_path):
+    log = basic_log(n_img=8)
+    p = write_log(tmp_path / "s.mcap", "mcap", log)
+    calls = []
+
+    def sink(i, t, im):
+        calls.append(i)
+        if i == 2:
+            raise RuntimeError("sink failed")
+
+    with pytest.raises(RuntimeError, match="sink failed"):
+        read_survey(p, image_sink=sink)
+    assert calls == [0, 1, 2]

@@ -293,7 +293,12 @@ class _ImagePipe:
             while self.pending:
                 self._deliver()
         finally:
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.abort()
+
+    def abort(self) -> None:
+        """Drop what is still decoding (after an error: the sink is not called again)."""
+        self.pending.clear()
+        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _require(roles: Roles, topics: list[TopicInfo]) -> None:
@@ -410,9 +415,12 @@ def _stream(src: LogSource, topics: list[TopicInfo], roles: Roles, frame: str,
             done += 1
             if progress is not None and done % PROGRESS_EVERY == 0:
                 progress(done, total)
-    finally:
+    except BaseException:
         if pipe is not None:
-            pipe.finish()
+            pipe.abort()
+        raise
+    if pipe is not None:
+        pipe.finish()
     if progress is not None:
         progress(done, total)
     warnings[:0] = src.warnings
