@@ -116,10 +116,11 @@ def _ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.nda
 def _octave_matches(da: np.ndarray, oa: np.ndarray, db: np.ndarray, ob: np.ndarray, ratio: float,
                     window: int) -> tuple[np.ndarray, np.ndarray]:
     """`_ratio_matches` restricted to pyramid levels within +-window; oa, ob ascending."""
+    levels = np.unique(oa)
+    a_lo, a_hi = np.searchsorted(oa, levels), np.searchsorted(oa, levels + 1)
+    b_lo, b_hi = np.searchsorted(ob, levels - window), np.searchsorted(ob, levels + window + 1)
     qs, ts = [], []
-    for level in np.unique(oa):
-        a0, a1 = np.searchsorted(oa, [level, level + 1])
-        b0, b1 = np.searchsorted(ob, [level - window, level + window + 1])
+    for a0, a1, b0, b1 in zip(a_lo.tolist(), a_hi.tolist(), b_lo.tolist(), b_hi.tolist()):
         q, t = _ratio_matches(da[a0:a1], db[b0:b1], ratio)
         qs.append(a0 + q)
         ts.append(b0 + t)
