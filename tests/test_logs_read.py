@@ -159,8 +159,8 @@ def test_ned_conversion(tmp_path):
     np.testing.assert_allclose(ned.ground_truth.yaw[0], math.pi / 2 - yaw_ned)
 
 
-@pytest.mark.parametrize("units,scale", [("deg", math.pi / 180), ("rad", 1.0)])
-def test_float64_compass(tmp_path, units, scale):
+@pytest.mark.parametrize("units", ["deg", "rad"])
+def test_float64_compass(tmp_path, units):
     """Compass: 0 = north, clockwise. 90 (deg) = east -> ENU yaw 0; 0 -> pi/2; 180 -> -pi/2."""
     vals = [90.0, 0.0, 180.0, 45.0] if units == "deg" else [math.pi / 2, 0.0, math.pi, 0.25 * math.pi]
     log = basic_log(n_img=1, heading_type=T.FLOAT64)
@@ -173,7 +173,6 @@ def test_float64_compass(tmp_path, units, scale):
                                atol=1e-12)
     # Float64 has no header: log times
     np.testing.assert_allclose(s.heading.t, [0.0, 0.1, 0.2, 0.3], atol=1e-9)
-    del scale
 
 
 def test_float64_needs_a_heading_name(tmp_path):

@@ -248,6 +248,9 @@ class _Clock:
                     f"header stamps {abs(st - log_ns) / 1e9:.3g} s away from log time")
                 if st is not None:
                     self.warnings.append(f"{topic}: {why}; using log (receive) times")
+                elif getattr(msg, "header", None) is not None:
+                    self.warnings.append(f"{topic}: header stamps are zero; using log "
+                                         "(receive) times")
         ns = st if (use and st is not None) else log_ns
         return (ns - self.t0) / 1e9
 

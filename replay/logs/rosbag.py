@@ -7,7 +7,6 @@ marine DVL types of `types.py`.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any, Iterator
 
