@@ -165,8 +165,27 @@ class Recorder:
             self._tmp = self._stack.enter_context(atomic_path(self.rrd_path))
             sinks.append(rr.FileSink(str(self._tmp)))
         if spawn:
-            rr.spawn(connect=False, hide_welcome_screen=True)
-            sinks.append(rr.GrpcSink())
+            port = 9876
+            url = f"rerun+http://127.0.0.1:{port}/proxy"
+            try:
+                import shutil
+                import sys
+
+                # The viewer installed with rerun-sdk sits beside the interpreter, which may
+                # not be on PATH (e.g. running .venv/bin/survey-replay directly).
+                exe = Path(sys.executable).parent / "rerun"
+                rr.spawn(port=port, connect=False, hide_welcome_screen=True, recording=self.rec,
+                         executable_path=str(exe) if exe.exists() and not shutil.which("rerun")
+                         else None)
+                _check_viewer(url)
+                sinks.append(rr.GrpcSink(url))
+            except Exception as exc:   # no display, no viewer binary: keep the file, say so
+                from .errors import OutputError
+
+                first = (f"it is not listening on port {port}; no display?" if isinstance(exc, OutputError)
+                         else str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__)
+                self.warnings.append(f"--spawn: no Rerun viewer could be started ({first}); "
+                                     "open the saved recording with `rerun FILE` instead")
         if connect:
             sinks.append(rr.GrpcSink(connect))
         self.rec.set_sinks(*sinks, default_blueprint=blueprint())

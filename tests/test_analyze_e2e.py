@@ -131,6 +131,14 @@ def test_sample_mission_replan_removes_the_declared_region(sample_run) -> None:
     assert SAMPLE_RECT[0] - c / 2 <= x0 < x1 <= SAMPLE_RECT[2] + c / 2
     assert SAMPLE_RECT[1] - c / 2 <= y0 < y1 <= SAMPLE_RECT[3] + c / 2
     check_replan(rep)
+    # The pattern estimated from the dead-reckoned track is the simulated one (README: d 0.3 m,
+    # h 0.8 m, 10 m tracklines along +x), so the extension continues it.
+    pat = rep["replanned"]["pattern"]
+    assert pat["kind"] == "boustrophedon"
+    assert pat["spacing_d_m"] == pytest.approx(0.3, rel=0.03)
+    assert pat["spacing_h_m"] == pytest.approx(0.8, rel=0.03)
+    assert pat["line_length_m"] == pytest.approx(10.0, rel=0.03)
+    assert abs(pat["axis"][0]) == pytest.approx(1.0, abs=1e-3)
 
 
 def test_sample_mission_csvs(sample_run) -> None:
