@@ -29,7 +29,7 @@ def render_summary(path: str | Path, *, flown_xy: np.ndarray, flown_cov: np.ndar
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
-    from matplotlib.colors import Normalize
+    from matplotlib.colors import LogNorm, Normalize
     from matplotlib.patches import Rectangle
 
     fxy = np.asarray(flown_xy, float)[:, :2]
@@ -38,10 +38,16 @@ def render_summary(path: str | Path, *, flown_xy: np.ndarray, flown_cov: np.ndar
     lo, hi = allxy.min(axis=0), allxy.max(axis=0)
     pad = 0.05 * max(hi - lo) + 0.2
     span = hi - lo + 2 * pad
-    vmax = float(np.nanmax(np.concatenate([flown_std, replanned_std])))
-    norm = Normalize(vmin=0.0, vmax=vmax if vmax > 0 else 1.0)
+    both = np.concatenate([flown_std, replanned_std])
+    both = both[np.isfinite(both) & (both > 0)]
+    # Log colour scale: the two surveys' bounds can differ by 10x and node 0's is ~0;
+    # a shared scale keeps the panels comparable.
+    if len(both) and both.max() > 2 * np.percentile(both, 2):
+        norm = LogNorm(vmin=float(np.percentile(both, 2)), vmax=float(both.max()))
+    else:
+        norm = Normalize(vmin=0.0, vmax=float(both.max()) if len(both) else 1.0)
     wide = span[0] >= span[1]
-    fig_w, fig_h = (12.0, max(4.0, 12.0 * span[1] / span[0] / 2 * 1.0 + 1.6)) if wide else \
+    fig_w, fig_h = (12.0, max(4.0, 12.0 * span[1] / span[0] / 2 * 1.0 + 1.3)) if wide else \
         (max(7.0, 2 * 6.0 * span[0] / span[1]), 7.5)
     fig, axes = plt.subplots(1, 2, figsize=(min(fig_w, 16), min(fig_h, 10)),
                              sharex=True, sharey=True, constrained_layout=True)
@@ -65,7 +71,8 @@ def render_summary(path: str | Path, *, flown_xy: np.ndarray, flown_cov: np.ndar
         strips = ellipse_strips(xy, cov, ellipse_scale)
         ax.add_collection(LineCollection(strips, colors="k", lw=0.35, alpha=0.55, zorder=2,
                                          label=f"1-sigma ellipse x{ellipse_scale:g}"))
-        sc = ax.scatter(xy[:, 0], xy[:, 1], c=std, cmap="plasma", norm=norm, s=9, zorder=3,
+        sc = ax.scatter(xy[:, 0], xy[:, 1], c=np.clip(std, norm.vmin, None), cmap="plasma", norm=norm,
+                        s=9, zorder=3,
                         edgecolors="none")
         if camera is not None and (~camera).any():
             ax.scatter(xy[~camera, 0], xy[~camera, 1], s=14, facecolors="none", edgecolors="k",
