@@ -155,3 +155,19 @@ def test_removing_camera_information_never_lowers_a_bound(data: st.DataObject) -
         diff = c1[i, :2, :2] - c0[i, :2, :2]
         scale = np.abs(c0[i, :2, :2]).max()
         assert np.linalg.eigvalsh(0.5 * (diff + diff.T)).min() >= -1e-7 * scale
+
+
+def test_removed_tail_is_flown_through_before_the_extension() -> None:
+    s = lawnmower(0.3, 0.6, 6.0, 3)
+    g = planned_graph(s, MODEL)
+    n = len(s)
+    mask = np.zeros(n, bool)
+    mask[-5:] = True
+    r = replan(g, mask, MODEL)
+    assert r.removed_nodes == r.added_nodes == 5
+    k = n - 5                       # kept nodes 0..k-1; first extension edge is (k-1, k)
+    first_ext = r.graph.positions[k]
+    leg = np.linalg.norm(first_ext - s[-1, :2])
+    expected = g.odometry_cov[k - 1:].sum(axis=0) + odometry_rate(g) * leg * np.eye(2)
+    np.testing.assert_allclose(r.graph.odometry_cov[k - 1], expected, rtol=1e-12)
+    np.testing.assert_array_equal(r.graph.odometry_edges[k - 1], [k - 1, k])
