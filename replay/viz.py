@@ -12,10 +12,10 @@ Layout (world coordinates: local ENU metres, x east, y north):
 - the same under `world/replanned/...` (removed nodes as grey crosses under
   `world/replanned/removed`), `world/featureless` (region boxes);
 - `plots/std/{flown,flown_predicted,replanned}` and `plots/feature_density` (Scalars
-  on the `node` timeline);
+  on the `node` timeline; the flown series also on `time`);
 - `report`: markdown summary (TextDocument).
 
-A blueprint lays out map, image, plots and report. The .rrd is written under a
+A blueprint lays out the flown and re-planned maps, the image, the plots and the report. The .rrd is written under a
 temporary name and renamed when the recording is complete (atomic).
 """
 from __future__ import annotations
@@ -115,17 +115,24 @@ def _check_viewer(url: str) -> None:
 
 
 def blueprint():
-    """Map on the left; image, plots and report stacked on the right."""
+    """Flown and re-planned maps stacked on the left (same featureless regions on both);
+    camera image, per-node std, feature density and the report on the right."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin="world", name="map (ENU, m)"),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="world", name="flown (ENU, m)",
+                                  contents=["+ /world/flown/**", "+ /world/featureless"]),
+                rrb.Spatial2DView(origin="world", name="re-planned (ENU, m)",
+                                  contents=["+ /world/replanned/**", "+ /world/featureless"]),
+            ),
             rrb.Vertical(
                 rrb.Spatial2DView(origin="camera", name="camera image"),
-                rrb.TimeSeriesView(origin="plots", name="per-node std and feature density"),
+                rrb.TimeSeriesView(origin="plots/std", name="CRLB std per node (m)"),
+                rrb.TimeSeriesView(origin="plots/feature_density", name="feature density"),
                 rrb.TextDocumentView(origin="report", name="report"),
-                row_shares=[3, 2, 2],
+                row_shares=[3, 2, 1, 2],
             ),
             column_shares=[3, 2],
         ),
