@@ -147,6 +147,7 @@ def summary_rows(report: dict) -> list[tuple[str, str, str]]:
     """(quantity, flown, re-planned) rows of the side-by-side summary."""
     f, r = report["flown"], report["replanned"]
     rows = [
+        ("CRLB computed with", "measured links", "predicted links"),
         ("nodes", _fmt(f["nodes"]), _fmt(r["nodes"])),
         ("  removed / added", "", f"-{r['removed_nodes']} / +{r['added_nodes']}"),
         ("camera links measured", _fmt(f["links_measured"]), "-"),
@@ -159,7 +160,7 @@ def summary_rows(report: dict) -> list[tuple[str, str, str]]:
     ]
     fp = report.get("flown_predicted")
     if fp:
-        rows.insert(5, ("  flown, predicted links", _fmt(fp["max_std_m"]), ""))
+        rows.insert(6, ("  max std if all predicted links", _fmt(fp["max_std_m"]), ""))
     return rows
 
 

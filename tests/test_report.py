@@ -88,7 +88,7 @@ def test_summary_rows_side_by_side() -> None:
     rows = rep.summary_rows(r)
     names = [a.strip() for a, _, _ in rows]
     for n in ("nodes", "max std (m)", "mean std (m)", "area (m^2)", "path length (m)",
-              "flown, predicted links"):
+              "max std if all predicted links", "CRLB computed with"):
         assert n in names
     md = rep.summary_markdown(r)
     assert md.startswith("| | flown | re-planned |")
