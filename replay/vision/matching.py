@@ -333,12 +333,17 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
             return m
         return fit_pair(fa, fb, params)
 
-    def chunk(rows: np.ndarray) -> list[PairMatch | None]:
-        return [one(p) for p in rows]
+    def chunk(rows: np.ndarray) -> list[tuple[int, PairMatch | None]]:
+        # Keep a PairMatch only for links: memory stays O(links), not O(candidates).
+        out = []
+        for p in rows:
+            m = one(p)
+            out.append((0 if m is None else m.inliers, m if is_link(m, params) else None))
+        return out
 
     size = 32
     chunks = [cand[k:k + size] for k in range(0, len(cand), size)]
-    results: list[PairMatch | None] = []
+    results: list[tuple[int, PairMatch | None]] = []
     if workers > 1 and len(chunks) > 1:
         with ThreadPoolExecutor(workers) as pool:
             for res in pool.map(chunk, chunks):      # map keeps order: deterministic
@@ -351,8 +356,8 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
             if progress is not None:
                 progress(len(results), len(cand))
 
-    keep = [k for k, m in enumerate(results) if is_link(m, params)]
-    ms = [results[k] for k in keep]
+    keep = [k for k, (_, m) in enumerate(results) if m is not None]
+    ms = [results[k][1] for k in keep]
     links = cand[keep] if keep else np.zeros((0, 2), np.int64)
     overlap = np.array([m.overlap for m in ms], dtype=float)
     gamma = np.array([m.gamma for m in ms], dtype=float)
@@ -368,5 +373,5 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         scale=np.array([m.scale for m in ms], dtype=float),
         sigma=np.asarray(sigma, dtype=float),
         candidates=np.asarray(cand, np.int64).reshape(-1, 2),
-        candidate_inliers=np.array([0 if m is None else m.inliers for m in results], dtype=np.int64),
+        candidate_inliers=np.array([k for k, _ in results], dtype=np.int64),
         margin_m=margin, radius_m=radius)
