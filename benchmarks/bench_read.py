@@ -97,6 +97,7 @@ def run_variant(variant: str, path: str, trace: bool) -> dict:
         import tracemalloc
         tracemalloc.start()
     t = time.perf_counter()
+    ru0 = resource.getrusage(resource.RUSAGE_SELF)
     n = 0
     if variant == "bare":
         from mcap.reader import make_reader
@@ -118,7 +119,9 @@ def run_variant(variant: str, path: str, trace: bool) -> dict:
         s = read_survey(path, **kw)
         n = len(s.dvl.t) + len(s.heading.t) + len(s.image_t)
         n_shape = shapes[0] if shapes else None
-    out = {"variant": variant, "seconds": time.perf_counter() - t, "messages": n,
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = ru.ru_utime + ru.ru_stime - ru0.ru_utime - ru0.ru_stime
+    out = {"variant": variant, "seconds": time.perf_counter() - t, "cpu_s": cpu, "messages": n,
            "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     if variant not in ("bare", "nosink"):
         out["image_shape"] = list(n_shape) if n_shape else None
@@ -170,15 +173,17 @@ def main() -> None:
                     best[v] = r
         traced = {v: _sub(v, str(path), trace=True)["traced_peak_mb"] for v in VARIANTS}
         bare = best["bare"]["seconds"]
-        print(f"{'variant':9s} {'seconds':>8s} {'MB/s':>7s} {'ratio':>6s} {'peak RSS MB':>11s} "
-              f"{'traced MB':>9s}  images to sink")
+        print(f"{'variant':9s} {'seconds':>8s} {'MB/s':>7s} {'ratio':>6s} {'CPU s':>6s} "
+              f"{'peak RSS MB':>11s} {'traced MB':>9s}  images to sink")
         for v in VARIANTS:
             r = best[v]
             print(f"{v:9s} {r['seconds']:8.2f} {size_mb / r['seconds']:7.1f} "
-                  f"{bare / r['seconds']:6.2f} {r['maxrss_mb']:11.0f} {traced[v]:9.1f}  "
+                  f"{bare / r['seconds']:6.2f} {r['cpu_s']:6.2f} {r['maxrss_mb']:11.0f} "
+                  f"{traced[v]:9.1f}  "
                   f"{r.get('image_shape', '-')}")
         print("\nratio = bare loop time / variant time (>= 0.5 required for the lazy or "
-              "downscaled read)")
+              "downscaled read);\nCPU s = user + system time of the variant (all threads): "
+              "the load-independent cost")
 
 
 if __name__ == "__main__":
