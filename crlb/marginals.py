@@ -1,13 +1,54 @@
-"""Per-node covariance blocks of S = J^-1 (the CRLB), without a dense inverse.
+"""Per-node covariance blocks of S = J^-1 (the CRLB), exactly, without a dense inverse.
 
-PLACEHOLDER IMPLEMENTATION (to be replaced by sparse selected inversion): solves
-J X = E block-column by block-column with a sparse LU. Exact but O(n^2).
+Method (DESIGN.md §3 "Numerics"):
+
+1. Split. When J has no entry coupling a position (x, y) to a heading (theta) --
+   the paper's world-frame camera azimuth -- the 2n x 2n position block and the
+   n x n heading block are inverted separately (S_xy is exactly the inverse of
+   J_xy). A body-frame bearing couples them; then the full 3n x 3n matrix is used.
+2. Check. Nodes are grouped by connected components of the information graph.
+   A component whose information about a common translation of all its nodes
+   (along x, y or theta) is zero to rounding has no absolute reference (no
+   anchor, no compass): its nodes are reported with `UnboundedNodesError`.
+3. Equilibrate: A = D^-1/2 J D^-1/2 with D = diag(J). The gamma^5 camera law
+   makes short links ~1e5 times more informative than odometry; scaling brings
+   every diagonal to 1 before factorising.
+4. Order. Reverse Cuthill-McKee on the node graph (scipy.sparse.csgraph) gives a
+   band; nodes are cut into consecutive blocks such that each block only couples
+   to its neighbours: A is block tridiagonal, with dense blocks about one
+   bandwidth wide. A node's dofs always stay in one block.
+5. Factorise and select. Block Cholesky (LAPACK potrf) forward, then the
+   Takahashi recurrence backward:
+       S_kk = Dinv_k + Dinv_k B_k^T S_{k+1,k+1} B_k Dinv_k,
+   with Dinv_k the inverse of the k-th Schur complement (potri) and B_k the sparse
+   coupling A_{k+1,k}. This yields the diagonal blocks of A^-1 exactly (no
+   approximation; rounding only) in O(N b^2) time and O(N b) memory for bandwidth
+   b. Only the Cholesky factors of the diagonal blocks are stored.
+6. Fall back. If the band is so wide that the dense blocks would not fit
+   `max_block_bytes`, a sparse LU (SuperLU, COLAMD ordering) solves for the unit
+   block columns in batches: exact, memory bounded, slower.
+
+A Cholesky breakdown (the equilibrated matrix is not numerically positive
+definite, e.g. a bearing-only cluster with a free direction) raises
+`SingularInformationError` naming the nodes of the failing block.
 """
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg.blas as blas
+import scipy.linalg.lapack as lapack
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
+
+EPS = np.finfo(float).eps
+# Smallest Cholesky pivot (relative to the equilibrated diagonal, which is 1) accepted as
+# positive definite. Legitimate survey graphs stay above ~1e-12 (plan G: ~1e-9); an exactly
+# singular direction leaves a pivot at rounding level (~1e-16 times the block size).
+PIVOT_TOL = 1e-13
+MIN_BLOCK_DOFS = 96                 # below this, per-block Python/LAPACK call overhead dominates
+MAX_BLOCK_BYTES = 3 * 2 ** 30       # storage of the dense blocks before falling back to sparse LU
+THREADED_BLOCK = 10 ** 9           # blocks smaller than this run BLAS single-threaded
 
 
 class UnboundedNodesError(ValueError):
@@ -20,6 +61,25 @@ class UnboundedNodesError(ValueError):
                          f"(unbounded uncertainty): {shown}")
 
 
+class SingularInformationError(ValueError):
+    """The Fisher information is not (numerically) positive definite.
+
+    Raised when the Cholesky factorisation of the equilibrated information breaks
+    down although every node is connected to an absolute reference: some
+    direction (for example the range along a lone bearing link) is not observed.
+    `nodes` are the nodes of the block where it broke down.
+    """
+
+    def __init__(self, nodes: np.ndarray, pivot: float):
+        self.nodes = np.asarray(nodes, dtype=np.int64)
+        self.pivot = float(pivot)
+        shown = ", ".join(map(str, self.nodes[:20])) + (" ..." if len(self.nodes) > 20 else "")
+        super().__init__(
+            f"the Fisher information is not positive definite (Cholesky pivot {self.pivot:.3g} "
+            f"after equilibration): some direction of the pose graph is unobserved near node(s) "
+            f"{shown}; add measurements there or drop those nodes")
+
+
 def dense_node_covariances(J: sp.spmatrix) -> np.ndarray:
     """Reference: (n, 3, 3) diagonal blocks of a dense inverse. Small graphs only."""
     S = np.linalg.inv(J.toarray())
@@ -28,14 +88,322 @@ def dense_node_covariances(J: sp.spmatrix) -> np.ndarray:
     return S[idx[:, :, None], idx[:, None, :]]
 
 
-def node_covariances(J: sp.spmatrix) -> np.ndarray:
-    """(n, 3, 3) diagonal blocks of J^-1 (m^2, m*rad, rad^2)."""
-    J = sp.csc_matrix(J)
+def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES) -> np.ndarray:
+    """(n, 3, 3) diagonal blocks of J^-1: per-node covariance of [x, y, theta].
+
+    Units m^2, m*rad, rad^2 (the state order of `crlb.fisher`). Exact up to
+    rounding; see the module docstring for the method.
+
+    Raises
+    ------
+    UnboundedNodesError : nodes of a component with no absolute reference.
+    SingularInformationError : J not positive definite (after equilibration).
+    ValueError : J not square 3n x 3n, not finite, or not symmetric.
+    """
+    J = _checked_csc(J)
     n = J.shape[0] // 3
-    lu = spla.splu(J)
-    out = np.empty((n, 3, 3))
-    for i in range(n):
-        e = np.zeros((3 * n, 3))
-        e[3 * i:3 * i + 3] = np.eye(3)
-        out[i] = lu.solve(e)[3 * i:3 * i + 3]
+    col_kind = np.repeat(np.arange(3 * n, dtype=np.int32) % 3 == 2, np.diff(J.indptr))
+    coupled = bool(np.any((J.indices % 3 == 2) != col_kind))
+    del col_kind
+    if coupled:
+        parts = [((0, 1, 2), J)]                  # positions and headings coupled (body frame)
+    else:
+        # Exact split (world-frame azimuth): one symmetric permutation puts all xy dofs
+        # (node-major) before all theta dofs; each part is then a slice of columns.
+        dof = np.arange(3 * n).reshape(n, 3)
+        Jk = J[np.r_[dof[:, :2].ravel(), dof[:, 2]]][:, np.r_[dof[:, :2].ravel(), dof[:, 2]]]
+        parts = [((0, 1), _column_slice(Jk, 0, 2 * n)), ((2,), _column_slice(Jk, 2 * n, 3 * n))]
+        del Jk
+    bad = np.unique(np.concatenate([_unbounded_nodes(A, len(c), _node_graph(A, len(c)))
+                                    for c, A in parts]))
+    if len(bad):
+        raise UnboundedNodesError(bad)
+    out = np.zeros((n, 3, 3))
+    while parts:
+        comps, A = parts.pop(0)                   # drop each part once it is solved
+        blocks = _part_covariances(A, len(comps), max_block_bytes)
+        del A
+        idx = np.asarray(comps)
+        out[:, idx[:, None], idx[None, :]] = blocks
     return out
+
+
+def _column_slice(A: sp.csc_matrix, c0: int, c1: int) -> sp.csc_matrix:
+    """Square diagonal block A[c0:c1, c0:c1] of a CSC matrix whose columns c0:c1 hold
+    rows c0:c1 only (true after the xy / theta split). No copy of the entries."""
+    p0, p1 = A.indptr[c0], A.indptr[c1]
+    return sp.csc_matrix((A.data[p0:p1], A.indices[p0:p1] - c0, A.indptr[c0:c1 + 1] - p0),
+                         shape=(c1 - c0, c1 - c0))
+
+
+def _checked_csc(J: sp.spmatrix) -> sp.csc_matrix:
+    """J as canonical CSC (float, no explicit zeros) after checking shape, finiteness
+    and symmetry. Symmetry is checked with two random probes, J x == J^T x, which
+    costs two sparse products and no copy."""
+    if not sp.issparse(J):
+        J = sp.csc_matrix(np.asarray(J, dtype=float))
+    if J.ndim != 2 or J.shape[0] != J.shape[1] or J.shape[0] % 3:
+        raise ValueError(f"J must be square with 3n rows, got shape {J.shape}")
+    J = sp.csc_matrix(J, dtype=float)
+    if not J.has_canonical_format or np.any(J.data == 0):
+        J = J.copy()
+        J.sum_duplicates()
+        J.eliminate_zeros()
+    if not np.all(np.isfinite(J.data)):
+        raise ValueError("J holds non-finite entries")
+    x = np.random.default_rng(0).standard_normal((J.shape[0], 2))
+    absJ = sp.csc_matrix((np.abs(J.data), J.indices, J.indptr), shape=J.shape)
+    tol = 1e-10 * (absJ @ np.abs(x)) + np.finfo(float).tiny
+    if np.any(np.abs(J @ x - J.T @ x) > tol):
+        raise ValueError("J is not symmetric")
+    return J
+
+
+def _node_graph(A: sp.csc_matrix, k: int) -> sp.csr_matrix:
+    """Node adjacency of a part (duplicate entries and self loops left in: csgraph's
+    searches do not mind them, and it saves a sort)."""
+    n = A.shape[0] // k
+    return sp.csr_matrix((np.ones(len(A.indices), dtype=np.int8), A.indices // k, A.indptr[::k]),
+                         shape=(n, n))
+
+
+def _unbounded_nodes(A: sp.csc_matrix, k: int, graph: sp.csr_matrix) -> np.ndarray:
+    """Nodes of components with zero information about a common translation.
+
+    For a component C and a dof kind a (x, y or theta), t^T J t with t = 1 on the
+    a-dofs of C sums all information that does not cancel under a common shift:
+    relative measurements contribute exactly zero (up to rounding), an anchor or a
+    compass contributes its full weight. A node with no information at all on some
+    dof is unbounded too.
+    """
+    m = A.shape[0]
+    n = m // k
+    ncomp, label = csgraph.connected_components(graph, directed=False)
+    T = np.zeros((m, k))
+    T[np.arange(m), np.arange(m) % k] = 1.0        # T[:, a] = indicator of dof kind a
+    absA = sp.csc_matrix((np.abs(A.data), A.indices, A.indptr), shape=A.shape)
+    # Entries never join components, so summing (A T)[p, a] over the a-dofs p of a
+    # component gives t^T A t for that component.
+    key = label[np.arange(m) // k] * k + np.arange(m) % k
+    pick = (A @ T)[np.arange(m), np.arange(m) % k]
+    q = np.bincount(key, weights=pick, minlength=ncomp * k)
+    scale = np.bincount(key, weights=(absA @ T)[np.arange(m), np.arange(m) % k],
+                        minlength=ncomp * k)
+    bad_comp = np.any((q <= 256 * EPS * scale).reshape(ncomp, k), axis=1)
+    bad = bad_comp[label]
+    bad |= np.any(A.diagonal().reshape(n, k) <= 0, axis=1)
+    return np.flatnonzero(bad)
+
+
+def _part_covariances(A: sp.csc_matrix, k: int, max_block_bytes: int) -> np.ndarray:
+    """(n, k, k) diagonal node blocks of the inverse of the part A (m x m, m = n k)."""
+    m = A.shape[0]
+    n = m // k
+    d = A.diagonal()
+    if np.any(d <= 0):
+        raise SingularInformationError(np.unique(np.flatnonzero(d <= 0) // k), float(d.min()))
+    s = 1.0 / np.sqrt(d)
+    cols = np.repeat(np.arange(m, dtype=np.int64), np.diff(A.indptr))
+    A = sp.csc_matrix((A.data * s[A.indices] * s[cols], A.indices, A.indptr), shape=A.shape)
+    del cols                                    # A is now equilibrated: unit diagonal
+
+    order, starts = _level_blocks(_node_graph(A, k), max(1, -(-MIN_BLOCK_DOFS // k)))
+    sizes = np.diff(starts) * k
+    if 8 * float(np.sum(sizes.astype(float) ** 2)) > max_block_bytes:
+        cov = _lu_covariances(A, k)
+    else:
+        pos = np.empty(n, dtype=np.int64)
+        pos[order] = np.arange(n)
+        dof_order = (order[:, None] * k + np.arange(k)).ravel()
+        Ap = A[dof_order][:, dof_order]         # symmetric permutation, still CSC
+        del A
+        D, B = _assemble(Ap, starts * k)
+        del Ap
+        with _blas_threads(int(sizes.max())):
+            cov_perm = _block_tridiagonal(D, B, starts * k, k, order)
+        cov = cov_perm[pos]
+    node_s = s.reshape(n, k)
+    return cov * node_s[:, :, None] * node_s[:, None, :]
+
+
+def _level_blocks(graph: sp.csr_matrix, min_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Node order and block starts making the matrix block tridiagonal.
+
+    Breadth-first levels from a pseudo-peripheral node of every connected component
+    (a first sweep from an arbitrary node finds the farthest one, George & Liu): an
+    edge only joins nodes of the same or of adjacent levels, so consecutive levels
+    form a block-tridiagonal partition whose blocks are one level (about one graph
+    bandwidth) wide. Consecutive small levels are merged up to `min_nodes` so the
+    per-block call overhead stays small; merging keeps the structure. Components
+    follow one another (they do not couple at all).
+    """
+    n = graph.shape[0]
+    ncomp, label = csgraph.connected_components(graph, directed=False)
+    src = np.unique(label, return_index=True)[1]
+    dist = csgraph.dijkstra(graph, unweighted=True, indices=src, min_only=True)
+    o = np.lexsort((dist, label))
+    src = o[np.r_[np.flatnonzero(np.diff(label[o])), n - 1]]      # farthest node per component
+    level = csgraph.dijkstra(graph, unweighted=True, indices=src, min_only=True).astype(np.int64)
+    order = np.lexsort((level, label))
+    key = label[order] * (n + 1) + level[order]
+    grp_start = np.r_[0, np.flatnonzero(np.diff(key)) + 1]      # start of each level
+    blk = np.unique(grp_start // min_nodes, return_inverse=True)[1]
+    bstart = grp_start[np.r_[0, np.flatnonzero(np.diff(blk)) + 1]]
+    starts = np.r_[bstart, n].astype(np.int64)
+    if len(starts) > 2 and starts[-1] - starts[-2] < min_nodes // 2:
+        starts = np.delete(starts, -2)              # merge a tiny last block
+    return order, starts
+
+
+class _blas_threads:
+    """Run BLAS/LAPACK single-threaded for small blocks (threadpoolctl, if installed).
+
+    OpenBLAS's threaded potri/trtri on blocks of a few hundred rows is 3-200 times
+    slower than one thread on a shared machine (measured here); large blocks keep the
+    library default.
+    """
+
+    def __init__(self, block: int):
+        self.limit = 1 if block < THREADED_BLOCK else None
+        self.ctx = None
+
+    def __enter__(self) -> None:
+        if self.limit is not None:
+            try:
+                from threadpoolctl import threadpool_limits
+            except ImportError:
+                return None
+            self.ctx = threadpool_limits(limits=self.limit, user_api="blas")
+            self.ctx.__enter__()
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        if self.ctx is not None:
+            self.ctx.__exit__(*exc)
+
+
+def _symmetrize_lower(x: np.ndarray, upper_is_zero: bool = False, step: int = 64) -> np.ndarray:
+    """Copy the lower triangle onto the upper one in place (LAPACK fills one triangle).
+
+    Blocked so every transposed copy stays in cache."""
+    b = x.shape[0]
+    for j0 in range(0, b, step):
+        j1 = min(b, j0 + step)
+        x[j0:j1, j1:] = x[j1:, j0:j1].T
+        blk = x[j0:j1, j0:j1]
+        if upper_is_zero:
+            blk += np.tril(blk, -1).T
+        else:
+            blk[...] = np.tril(blk) + np.tril(blk, -1).T
+    return x
+
+
+def _block_tridiagonal(D: list, B: list, st: np.ndarray, k: int, order: np.ndarray) -> np.ndarray:
+    """Node diagonal blocks (permuted node order) of the inverse of the block-tridiagonal
+    matrix with diagonal blocks D (dense, consumed) and couplings B, block dof starts st.
+
+    Forward:  L_i L_i^T = D_i - B_{i-1} Dinv_{i-1} B_{i-1}^T,  Dinv_i = (L_i L_i^T)^-1.
+    Backward (Takahashi):  S_i = Dinv_i + W_i^T S_{i+1} W_i,  W_i = B_i Dinv_i,
+    where W^T S W = (R^T W)^T (R^T W) with S_{i+1} = R R^T (trmm + syrk: 2.3 b^3 flops
+    instead of 4 b^3 for two products). Dinv_i is stored in place of D_i and is then
+    overwritten by S_i: one dense b_i x b_i array per block is all the storage.
+    """
+    nb = len(D)
+    sizes = np.diff(st)
+
+    def fail(i: int, pivot: float) -> None:
+        raise SingularInformationError(np.sort(order[st[i] // k: st[i + 1] // k]), pivot)
+
+    for i in range(nb):
+        Di = D[i]
+        if i > 0:
+            X = B[i - 1] @ D[i - 1].T                  # B Dinv (Dinv symmetric: .T is C-ordered)
+            Di -= B[i - 1] @ np.ascontiguousarray(X.T)
+            del X
+        L, info = lapack.dpotrf(Di, lower=1, clean=1, overwrite_a=1)
+        if info != 0:
+            fail(i, -1.0 if info > 0 else np.nan)
+        piv = float(np.min(np.diagonal(L))) ** 2
+        if piv < PIVOT_TOL:
+            fail(i, piv)
+        inv, info = lapack.dpotri(L, lower=1, overwrite_c=1)
+        if info != 0:
+            fail(i, np.nan)
+        _store(Di, inv)
+        _symmetrize_lower(Di, upper_is_zero=True)      # Di now holds Dinv_i
+    n_nodes = int(st[-1]) // k
+    cov = np.empty((n_nodes, k, k))
+    for i in range(nb - 1, -1, -1):
+        Si = D[i]
+        if i < nb - 1:
+            W = B[i] @ Si.T                            # (b_{i+1}, b_i), C order
+            S1 = D[i + 1]
+            R, info = lapack.dpotrf(S1, lower=1, clean=1, overwrite_a=0)
+            if info == 0:
+                Zt = blas.dtrmm(1.0, R, W.T, side=1, lower=1, overwrite_b=1)   # W^T R
+                del R
+                low = blas.dsyrk(1.0, Zt, beta=1.0, c=Si, trans=0, lower=1, overwrite_c=1)
+                _store(Si, low)
+                _symmetrize_lower(Si)
+            else:                                      # S_{i+1} numerically semidefinite
+                Si += W.T @ (S1 @ W)
+            D[i + 1] = None                            # S_{i+1} no longer needed
+        nn = sizes[i] // k
+        j0 = st[i] // k
+        t = np.arange(nn)
+        cov[j0:j0 + nn] = Si.reshape(k, nn, k, nn, order="F")[:, t, :, t]
+    return cov
+
+
+def _store(dst: np.ndarray, src: np.ndarray) -> None:
+    """Make sure a LAPACK result lands in `dst` (f2py may have returned a copy)."""
+    if not np.shares_memory(dst, src):
+        dst[...] = src
+
+
+def _assemble(Ap: sp.csc_matrix, st: np.ndarray) -> tuple[list, list]:
+    """Dense diagonal blocks D_i (Fortran order) and sparse couplings B_i = A[i+1, i]
+    of the permuted, equilibrated matrix. Columns of block i are contiguous in CSC,
+    so each block is read from one slice."""
+    nb = len(st) - 1
+    D, B = [], []
+    for i in range(nb):
+        c0, c1 = int(st[i]), int(st[i + 1])
+        p0, p1 = Ap.indptr[c0], Ap.indptr[c1]
+        rows = Ap.indices[p0:p1]
+        vals = Ap.data[p0:p1]
+        cols = np.repeat(np.arange(c1 - c0), np.diff(Ap.indptr[c0:c1 + 1]))
+        Di = np.zeros((c1 - c0, c1 - c0), order="F")
+        inb = (rows >= c0) & (rows < c1)
+        Di[rows[inb] - c0, cols[inb]] = vals[inb]
+        D.append(Di)
+        if i < nb - 1:
+            c2 = int(st[i + 2])
+            nxt = (rows >= c1) & (rows < c2)
+            if np.any(rows >= c2):
+                raise AssertionError("block partition is not tridiagonal")   # a bug
+            B.append(sp.csr_matrix((vals[nxt], (rows[nxt] - c1, cols[nxt])), shape=(c2 - c1, c1 - c0)))
+    return D, B
+
+
+def _lu_covariances(A: sp.csc_matrix, k: int, batch: int = 512) -> np.ndarray:
+    """Fallback for wide bands: SuperLU solves for unit block columns in batches."""
+    m = A.shape[0]
+    try:
+        lu = spla.splu(sp.csc_matrix(A), permc_spec="COLAMD")
+    except RuntimeError as exc:            # "Factor is exactly singular"
+        raise SingularInformationError(np.arange(m // k), 0.0) from exc
+    n = m // k
+    cov = np.empty((n, k, k))
+    nodes_per_batch = max(1, batch // k)
+    for j0 in range(0, n, nodes_per_batch):
+        j1 = min(n, j0 + nodes_per_batch)
+        cols = np.arange(j0 * k, j1 * k)
+        E = np.zeros((m, len(cols)))
+        E[cols, np.arange(len(cols))] = 1.0
+        X = lu.solve(E)[cols]                          # (len, len): rows/cols of these nodes
+        t = np.arange(j1 - j0)
+        cov[j0:j1] = X.reshape(j1 - j0, k, j1 - j0, k)[t, :, t, :]
+    if not np.all(np.isfinite(cov)) or np.any(np.diagonal(cov, axis1=1, axis2=2) <= 0):
+        raise SingularInformationError(np.arange(n), 0.0)
+    return cov
