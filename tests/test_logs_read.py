@@ -359,3 +359,21 @@ def test_one_bad_message_is_skipped(tmp_path):
     s = read_survey(p)
     assert len(s.heading.t) == 19 and len(s.dvl.t) == 10
     assert any("1 messages could not be decoded" in w for w in s.warnings)
+
+
+def test_quaternion_yaw_with_roll_and_pitch():
+    """Yaw of the ZYX (yaw-pitch-roll, REP 103) decomposition, checked against scipy."""
+    from types import SimpleNamespace
+
+    from scipy.spatial.transform import Rotation
+
+    from replay.logs import convert as C
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        yaw, pitch, roll = rng.uniform(-np.pi, np.pi), rng.uniform(-1.2, 1.2), rng.uniform(-1, 1)
+        x, y, z, w = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()
+        s = rng.uniform(0.5, 2.0)  # unnormalised quaternions give the same yaw
+        q = SimpleNamespace(x=x * s, y=y * s, z=z * s, w=w * s)
+        assert math.isclose(math.remainder(C.quat_yaw(q) - yaw, 2 * math.pi), 0, abs_tol=1e-9)
+    assert math.isnan(C.quat_yaw(SimpleNamespace(x=0.0, y=0.0, z=0.0, w=0.0)))
