@@ -4,8 +4,9 @@ No file formats, images or viewers here: `replay` builds on this package, never 
 """
 from .fisher import fisher_information
 from .graph import PoseGraph, planned_graph, predicted_links
-from .marginals import UnboundedNodesError, node_covariances
-from .metrics import METRIC_DEFINITION, Evaluation, evaluate, xy_std
+from .marginals import SingularInformationError, UnboundedNodesError, dense_node_covariances, node_covariances
+from .metrics import (COVERAGE_AREA_DEFINITION, METRIC_DEFINITION, Evaluation, evaluate,
+                      footprint_union_area, xy_std)
 from .sensors import DEG, SensorModel, gamma_from_overlap, overlap_ratio
 from .survey import AREA_DEFINITION, boustrophedon, boustrophedon_waypoints, extend_boustrophedon, plan_area
 from .design import PlanResult, SweepResult, best_plan, evaluate_plan, pareto_front, sweep
@@ -14,6 +15,8 @@ __all__ = [
     "DEG", "Evaluation", "METRIC_DEFINITION", "PoseGraph", "SensorModel", "UnboundedNodesError",
     "evaluate", "fisher_information", "gamma_from_overlap", "node_covariances", "overlap_ratio",
     "planned_graph", "predicted_links", "xy_std",
+    # marginals and metrics (crlb.marginals, crlb.metrics)
+    "COVERAGE_AREA_DEFINITION", "SingularInformationError", "dense_node_covariances", "footprint_union_area",
     # survey design (crlb.survey, crlb.design)
     "AREA_DEFINITION", "PlanResult", "SweepResult", "best_plan", "boustrophedon", "boustrophedon_waypoints",
     "evaluate_plan", "extend_boustrophedon", "pareto_front", "plan_area", "sweep",
