@@ -65,6 +65,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("survey-replay: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # `survey-replay info LOG | head`: the reader went away; not an error of ours.
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except Exception as exc:  # a bug, not an input problem
         import traceback
 

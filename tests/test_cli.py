@@ -39,3 +39,10 @@ def test_usage_errors_exit_2_in_one_line(args):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert "error" in r.stderr
+
+
+def test_closed_stdout_pipe_is_not_a_traceback():
+    # `survey-replay --help | head -1`: the reader closes the pipe early.
+    r = subprocess.run(f"{sys.executable} -m replay.cli info --help | head -c 10", shell=True,
+                       capture_output=True, text=True, timeout=60)
+    assert "Traceback" not in r.stderr
