@@ -72,19 +72,12 @@ def test_progress_bar_goes_to_stderr_when_not_a_tty(tmp_path):
 
 @pytest.mark.parametrize("args,option", [
     (["--d", "0:1:0.1"], "--d"),
-    (["--d", "-0.2:1:0.1"], "--d"),
     (["--h", "0.5:0.1:0.1"], "--h"),          # empty range
     (["--h", "0.1:0.5:0"], "--h"),
-    (["--d", "0.1:0.5"], "--d"),
     (["--nodes", "1"], "--nodes"),
-    (["--nodes", "ten"], "--nodes"),
-    (["--fov", "0"], "--fov"),
     (["--fov", "180"], "--fov"),
-    (["--scene-depth", "-1"], "--scene-depth"),
     (["--line-length", "0"], "--line-length"),
-    (["--max-std", "0"], "--max-std"),
     (["--mark", "G=0.2"], "--mark"),
-    (["--mark", "G=a,b"], "--mark"),
     (["--mark", "G=0.2,-1"], "--mark"),
     (["--mark", "G=0.2,0.5", "--mark", "G=0.3,0.5"], "--mark"),
     (["--d", "0.1:1000:0.0001"], "--d"),

@@ -314,7 +314,7 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib import colors, ticker
+    from matplotlib import colors, patheffects, ticker
 
     z = model.scene_depth
     s = z if normalised else 1.0
@@ -343,8 +343,12 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
             a_levels = ticker.MaxNLocator(8).tick_values(float(area.min()), float(area.max()))
             a_levels = a_levels[(a_levels > area.min()) & (a_levels < area.max())]
             if a_levels.size:
+                halo = [patheffects.withStroke(linewidth=2.2, foreground="black")]
                 cs = ax.contour(D, H, area, levels=a_levels, colors="white", linewidths=1.0)
-                ax.clabel(cs, fmt=lambda v: f"{v:g}" + ("" if normalised else " m²"), fontsize=8)
+                cs.set(path_effects=halo)
+                labels = ax.clabel(cs, fmt=lambda v: f"{v:g}" + ("" if normalised else " m²"), fontsize=8)
+                for t in labels:
+                    t.set_path_effects(halo)
         if budget_m is not None and lo < budget_m / s < hi:
             ax.contour(D, H, std, levels=[budget_m / s], colors="red", linewidths=2.0)
             legend.append(Line2D([], [], color="red", lw=2.0,
@@ -368,12 +372,12 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
                     ha="left" if x <= mid else "right")
 
     for name, p in marks.items():
-        ax.plot(p.d / s, p.h / s, "o", ms=7, mfc="white", mec="black")
+        ax.plot(p.d / s, p.h / s, "o", ms=7, mfc="white", mec="black", clip_on=False, zorder=5)
         ax.annotate(f"{name}\n{p.max_std_m / s:.3g}, {p.area_m2 / s ** 2:.4g}", (p.d / s, p.h / s),
                     **offset(p.d / s, 4), fontsize=8, color="black",
                     bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
     if best is not None:
-        ax.plot(best.d / s, best.h / s, "*", ms=16, mfc="red", mec="white")
+        ax.plot(best.d / s, best.h / s, "*", ms=16, mfc="red", mec="white", clip_on=False, zorder=5)
         ax.annotate(f"best: {best.area_m2 / s ** 2:.4g}" + ("" if normalised else " m²"),
                     (best.d / s, best.h / s), **offset(best.d / s, -14), fontsize=9,
                     color="red", fontweight="bold",
