@@ -10,8 +10,8 @@ Figures printed:
 - images/s of the stage as the main job runs it (2 worker threads, guided matching).
 - ratio against the bare loop (cv2.imdecode, CLAHE, ORB, BFMatcher.knnMatch(k=2) on all
   descriptors + ratio test + estimateAffinePartial2D RANSAC, one pair after another).
-- the same stage with guidance and the octave window off (exactly the bare loop's
-  matches) on one thread: the pure overhead of the Python wrapping.
+- the same stage with guidance, the octave window and the keypoint cap off (exactly the
+  bare loop's matches) on one thread: the pure overhead of the Python wrapping.
 - peak traced memory (tracemalloc) for M images' features and links, extrapolated
   linearly to 10,000 images (features are O(1) per image; candidates O(1) per image for
   a fixed plan), and the process's peak RSS.
@@ -102,12 +102,13 @@ def bare_loop(jpegs: list[bytes], pairs: np.ndarray, ext: FeatureExtractor) -> t
 
 
 def stage(jpegs: list[bytes], dr: np.ndarray, model: SensorModel, workers: int, guided: bool = True,
-          octave_window: int | None = 1):
+          octave_window: int | None = 1, max_pair_keypoints: int | None = 500):
     t0 = time.perf_counter()
     ext = FeatureExtractor()
     feats = ext.extract_many(jpegs, workers=workers)
     t1 = time.perf_counter()
-    res = measure_links(feats, dr, model, guided=guided, params=MatchParams(octave_window=octave_window),
+    res = measure_links(feats, dr, model, guided=guided, params=MatchParams(octave_window=octave_window,
+                                                                    max_pair_keypoints=max_pair_keypoints),
                         workers=workers)
     t2 = time.perf_counter()
     return t2 - t0, t1 - t0, t2 - t1, res, feats
@@ -139,8 +140,8 @@ def main() -> int:
     for _ in range(args.repeat):
         for key, kw in (("stage 2 threads", dict(workers=2)),
                         ("stage 1 thread", dict(workers=1)),
-                        ("stage same-work 1 thread", dict(workers=1, guided=False, octave_window=None)),
-                        ("stage same-work 2 threads", dict(workers=2, guided=False, octave_window=None))):
+                        ("stage same-work 1 thread", dict(workers=1, guided=False, octave_window=None, max_pair_keypoints=None)),
+                        ("stage same-work 2 threads", dict(workers=2, guided=False, octave_window=None, max_pair_keypoints=None))):
             r = stage(jpegs, dr, model, **kw)
             if key not in best or r[0] < best[key][0]:
                 best[key] = r
@@ -160,7 +161,7 @@ def main() -> int:
         print(f"{key:32s} {tot:8.2f} {n / tot:9.1f} {te:9.2f} {tm:8.2f} {r.n_links:6d} {tot / bare_t:8.2f}")
     print(f"{'bare OpenCV loop (1 thread)':32s} {bare_t:8.2f} {n / bare_t:9.1f} {'':9s} {'':8s} "
           f"{best['bare'][1]:6d} {1.0:8.2f}")
-    print(f"(OpenCV internal threads: {cv2_threads}; 'same-work' = guided=False, octave_window=None: "
+    print(f"(OpenCV internal threads: {cv2_threads}; 'same-work' = guided=False, octave_window=None, max_pair_keypoints=None: "
           f"the bare loop's exact matches)")
 
     # ------------------------------------------------------------------ memory

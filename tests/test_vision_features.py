@@ -176,6 +176,6 @@ def test_decode_image_keeps_depth() -> None:
 
 def test_memory_is_descriptors_not_images(ext: FeatureExtractor, textured: np.ndarray) -> None:
     f = ext.extract(textured)
-    assert f.nbytes <= 1000 * (32 + 8 + 1)
+    assert f.nbytes <= 1000 * (32 + 8 + 1 + 4)      # descriptor, xy, level, response
     assert not any(isinstance(v, np.ndarray) and v.size >= textured.size for v in vars(f).values())
     assert math.isfinite(f.density)

@@ -16,7 +16,7 @@ import pytest
 from crlb.sensors import SensorModel
 from replay.vision import (FeatureExtractor, ImageFeatures, MatchParams, fit_pair, is_link, match_pair,
                            measure_links)
-from replay.vision.matching import _ratio_matches
+from replay.vision.matching import _ratio_matches, strongest
 from vision_helpers import NoiseWorld
 
 MODEL = SensorModel()                     # 1.5 m, 40 deg: C_thresh = 1.0919 m
@@ -189,6 +189,8 @@ def test_measure_links_on_a_mission(noise_world, ext: FeatureExtractor) -> None:
     res = res1
     assert res.n_candidates == len(res.candidates) > res.n_links > 0
     assert not np.any(res.links == 3)
+    rows = {tuple(p): k for k, p in enumerate(res.candidates.tolist())}
+    assert [res.candidate_inliers[rows[tuple(p)]] for p in res.links.tolist()] == res.inliers.tolist()
     i, j = res.links[:, 0], res.links[:, 1]
     g_true = np.linalg.norm(states[j, :2] - states[i, :2], axis=1) / C
     assert np.all(g_true < 1.0)
@@ -231,3 +233,13 @@ def test_measure_links_without_headings_and_bad_input(noise_world, ext: FeatureE
     assert measure_links([], np.zeros((0, 2)), MODEL).n_links == 0
     with pytest.raises(ValueError):
         measure_links(feats, states[:3], MODEL)
+
+
+def test_strongest_keeps_level_order(noise_world, ext: FeatureExtractor) -> None:
+    f = ext.extract(noise_world.view(0.0, 1.0, 0.0, C))
+    sub = np.arange(0, f.n, 2)
+    top = strongest(f, sub, 100)
+    assert len(top) == 100 and np.all(np.diff(top) > 0) and set(top) <= set(sub)
+    assert f.responses[top].min() >= np.sort(f.responses[sub])[-100]
+    assert np.all(np.diff(f.octaves[top]) >= 0)
+    assert np.array_equal(strongest(f, sub, None), sub) and np.array_equal(strongest(f, sub[:50], 100), sub[:50])

@@ -61,12 +61,12 @@ textured image; the relative threshold adapts to the mission's own texture level
 from .featureless import Region, featureless_nodes, featureless_regions
 from .features import FeatureExtractor, ImageFeatures, StreamingExtractor, decode_image, densities, to_gray8
 from .matching import MatchParams, MeasuredLinks, PairMatch, fit_pair, is_link, match_pair, measure_links, \
-    overlap_subsets
+    overlap_subsets, strongest
 from .pairs import candidate_pairs, default_margin, drift_margin
 
 __all__ = [
     "FeatureExtractor", "ImageFeatures", "MatchParams", "MeasuredLinks", "PairMatch", "Region",
     "StreamingExtractor", "candidate_pairs", "decode_image", "default_margin", "densities", "drift_margin",
     "featureless_nodes", "featureless_regions", "fit_pair", "is_link", "match_pair", "measure_links",
-    "overlap_subsets", "to_gray8",
+    "overlap_subsets", "strongest", "to_gray8",
 ]

@@ -28,6 +28,7 @@ class ImageFeatures:
     ok : False when the image was missing, unreadable, too small or corrupt.
     octaves : (k,) int8 ORB pyramid level of each keypoint, ascending (keypoints are
         stored sorted by level), or None if unknown.
+    responses : (k,) float32 ORB (Harris) corner response of each keypoint, or None.
     """
 
     keypoints: np.ndarray
@@ -37,6 +38,7 @@ class ImageFeatures:
     density: float
     ok: bool
     octaves: np.ndarray | None = None
+    responses: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -46,14 +48,15 @@ class ImageFeatures:
     @property
     def nbytes(self) -> int:
         return int(self.keypoints.nbytes + self.descriptors.nbytes
-                   + (0 if self.octaves is None else self.octaves.nbytes))
+                   + sum(0 if a is None else a.nbytes for a in (self.octaves, self.responses)))
 
     @staticmethod
     def empty(original_size: tuple[int, int] = (0, 0), size: tuple[int, int] = (0, 0),
               ok: bool = False) -> "ImageFeatures":
         """Zero features (a failed, blank or featureless image)."""
         return ImageFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8),
-                             size, original_size, 0.0, ok, np.zeros(0, np.int8))
+                             size, original_size, 0.0, ok, np.zeros(0, np.int8),
+                             np.zeros(0, np.float32))
 
 
 def to_gray8(image: np.ndarray) -> np.ndarray:
@@ -191,10 +194,11 @@ class FeatureExtractor:
         # numpy, not cv2.KeyPoint objects: ~100 bytes of Python object each would dominate memory.
         pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
         octv = np.array([k.octave for k in kps], dtype=np.int8)
+        resp = np.array([k.response for k in kps], dtype=np.float32)
         order = np.argsort(octv, kind="stable")     # grouped by level: see matching.octave_window
-        pts, octv = pts[order], octv[order]
+        pts, octv, resp = pts[order], octv[order], resp[order]
         desc = np.ascontiguousarray(desc[order], dtype=np.uint8)
-        return ImageFeatures(pts, desc, size, orig, self.density(pts, size), True, octv)
+        return ImageFeatures(pts, desc, size, orig, self.density(pts, size), True, octv, resp)
 
     def grid_shape(self, size: tuple[int, int]) -> tuple[int, int]:
         """(columns, rows) of the density grid for a working image of `size` (w, h)."""

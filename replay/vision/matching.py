@@ -50,6 +50,15 @@ class MatchParams:
         window cuts the brute-force cost about 2.5x and keeps (often adds) inliers, because
         the ratio test is not spoiled by look-alikes at unrelated scales. Use None or 2 if
         altitude changes by more than ~20% between overlapping images.
+    max_pair_keypoints, cap_max_gamma : measure_links policy for guided pairs whose
+        dead-reckoned gamma is below cap_max_gamma (high overlap): match at most this many
+        keypoints per image, the strongest by ORB response among those that can lie in the
+        common area (None: all). Lower-overlap pairs, and unguided matching, use every
+        keypoint, since there a cap would starve the small common area.
+        A corner strong in one view is strong in the other, so the choice is consistent
+        across the pair (random thinning to K of n would keep only (K/n)^2 of the true
+        correspondences); it bounds the quadratic brute-force cost of high-overlap pairs
+        (1000 -> 500 keypoints: 4x cheaper) while they keep well over 100 inliers.
     """
 
     ratio: float = 0.8
@@ -62,6 +71,8 @@ class MatchParams:
     min_inliers: int = 20
     min_overlap: float = 0.05
     octave_window: int | None = 1
+    max_pair_keypoints: int | None = 500
+    cap_max_gamma: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -230,6 +241,15 @@ def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, s
     return sel_a, sel_b
 
 
+def strongest(f: ImageFeatures, subset: np.ndarray, k: int | None) -> np.ndarray:
+    """The at most k keypoints of `subset` with the largest ORB response, in index order
+    (so the pyramid-level grouping is kept)."""
+    subset = np.asarray(subset, np.int64)
+    if k is None or len(subset) <= k or f.responses is None:
+        return subset
+    return np.sort(subset[np.argsort(-f.responses[subset], kind="stable")[:k]])
+
+
 @dataclass
 class MeasuredLinks:
     """Camera links measured between the images of a mission.
@@ -292,8 +312,9 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     min_inliers : overrides params.min_inliers.
     headings : (n,) ENU yaw, rad (taken from positions[:, 2] if absent). With headings and
         guided=True only keypoints that can lie in the predicted common area are matched
-        (`overlap_subsets`), and fits are checked against the prior: the offset must be within
-        2 * margin + 0.1 footprint of the dead-reckoned one.
+        (`overlap_subsets`; for predicted gamma < params.cap_max_gamma at most
+        params.max_pair_keypoints of them, the strongest), and fits are checked against the
+        prior: the offset must be within 2 * margin + 0.1 footprint of the dead-reckoned one.
     footprint_m : footprint width for the prior, m (default model.c_thresh).
     workers : threads over pairs (OpenCV releases the GIL). Results do not depend on it.
     progress : called as progress(done, total) after each chunk of pairs.
@@ -323,11 +344,13 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         fa, fb = features[i], features[j]
         if states is not None and np.all(np.isfinite(states[[i, j]])):
             sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, margin)
+            ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
+            d = states[j, :2] - states[i, :2]
+            pred = np.array([ct * d[0] + st * d[1], -st * d[0] + ct * d[1]])    # body frame of i, m
+            if np.hypot(*pred) < params.cap_max_gamma * foot:
+                sa, sb = strongest(fa, sa, params.max_pair_keypoints), strongest(fb, sb, params.max_pair_keypoints)
             m = fit_pair(fa, fb, params, sa, sb)
             if m is not None:
-                ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
-                d = states[j, :2] - states[i, :2]
-                pred = np.array([ct * d[0] + st * d[1], -st * d[0] + ct * d[1]])
                 if np.hypot(*(m.offset * foot - pred)) > gate:
                     return None
             return m
