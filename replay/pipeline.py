@@ -21,7 +21,9 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from crlb import SensorModel, evaluate
+from crlb import SensorModel
+from crlb import evaluate as _evaluate
+from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.metrics import METRIC_DEFINITION
 
 from . import report as rep
@@ -110,40 +112,22 @@ class StageTimer:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
 
-def footprint_area(positions: np.ndarray, c_thresh: float, cells_per_footprint: int = 24) -> float:
-    """Area (m^2) of the union of circular camera footprints (diameter c_thresh)
-    centred on `positions` (k, 2), by rasterisation (cell = c_thresh / cells_per_footprint;
-    relative error about 1 / cells_per_footprint on the outline only)."""
-    from scipy.spatial import cKDTree
-
-    p = np.asarray(positions, dtype=float).reshape(-1, 2)
-    if not len(p) or not c_thresh > 0:
-        return 0.0
-    r = 0.5 * c_thresh
-    cell = c_thresh / cells_per_footprint
-    lo, hi = p.min(axis=0) - r, p.max(axis=0) + r
-    tree = cKDTree(p)
-    nx = int(np.ceil((hi[0] - lo[0]) / cell))
-    ys = lo[1] + (np.arange(int(np.ceil((hi[1] - lo[1]) / cell))) + 0.5) * cell
-    covered = 0
-    for x0 in range(0, nx, 256):       # row blocks: bounded memory for large surveys
-        xs = lo[0] + (np.arange(x0, min(nx, x0 + 256)) + 0.5) * cell
-        g = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
-        d, _ = tree.query(g, k=1, distance_upper_bound=r)
-        covered += int(np.count_nonzero(np.isfinite(d)))
-    return covered * cell * cell
-
-
 def _area_fn() -> tuple[Callable[[np.ndarray, float], float], str]:
-    """The coverage-area function for flown / re-planned trajectories and its definition."""
-    try:   # crlb's general definition, when it provides one
-        from crlb.metrics import AREA_DEFINITION_GENERAL, coverage_area  # type: ignore
-        return coverage_area, AREA_DEFINITION_GENERAL
-    except ImportError:
-        return footprint_area, ("area of the union of the circular camera footprints (diameter "
-                                "C_thresh) of the nodes that take images (flown: every node; "
-                                "re-planned: the kept and added camera nodes), rasterised at "
-                                "C_thresh/24")
+    """The coverage-area function for flown / re-planned trajectories and its definition:
+    crlb's exact union of the camera footprints, applied to the nodes that take images."""
+    from crlb.metrics import AREA_DEFINITION, footprint_union_area
+
+    return footprint_union_area, (AREA_DEFINITION + "; flown: every node; re-planned: the kept "
+                                  "and added camera nodes")
+
+
+def evaluate(graph, model: SensorModel, what: str = "the flown pose graph"):
+    """crlb.evaluate, with a graph the CRLB cannot bound reported as missing data (exit 4)."""
+    try:
+        return _evaluate(graph, model)
+    except (UnboundedNodesError, SingularInformationError) as exc:
+        raise MissingDataError(f"cannot bound {what}: {exc}; the log's navigation does not tie "
+                               "every node to the start (check DVL and heading coverage)") from None
 
 
 def _probe_writable(directory: Path) -> None:
@@ -348,7 +332,7 @@ def _run_stages(opts, info, outputs: Outputs, rec: Recorder, timer: StageTimer, 
                              for k, r in enumerate(regions)])
         rec.trajectory("world/flown", pos, density=density, featureless=mask)
         with timer("crlb re-planned"):
-            ev_rp = evaluate(rp.graph, model)
+            ev_rp = evaluate(rp.graph, model, "the re-planned survey")
         rpos = rp.graph.positions
         rdens = np.full(rp.graph.n_nodes, np.nan)
         src = rp.source >= 0

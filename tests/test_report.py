@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from replay import report as rep
-from replay.pipeline import footprint_area
+from crlb.metrics import footprint_union_area
 
 
 def _minimal(**over) -> dict:
@@ -99,6 +99,22 @@ def test_path_length() -> None:
 
 
 # ---------------------------------------------------------------- coverage area
+# The pipeline's area is crlb's exact footprint union; check it here on the shapes the
+# report uses, against closed forms and an independent rasterisation.
+
+def raster_union_area(positions: np.ndarray, c: float, cells: int = 200) -> float:
+    """Reference: union of discs of diameter c by counting grid cells (cell = c / cells)."""
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(positions, float)[:, :2]
+    r, cell = c / 2, c / cells
+    lo, hi = p.min(axis=0) - r, p.max(axis=0) + r
+    xs = lo[0] + (np.arange(int(np.ceil((hi[0] - lo[0]) / cell))) + 0.5) * cell
+    ys = lo[1] + (np.arange(int(np.ceil((hi[1] - lo[1]) / cell))) + 0.5) * cell
+    g = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    d, _ = cKDTree(p).query(g, k=1, distance_upper_bound=r)
+    return float(np.count_nonzero(np.isfinite(d)) * cell * cell)
+
 
 def _lens(r: float, s: float) -> float:
     """Intersection area of two discs of radius r whose centres are s apart."""
@@ -113,12 +129,20 @@ def test_footprint_area_two_discs(s: float) -> None:
     r = c / 2
     p = np.array([[0.0, 0.0], [s, 0.0]])
     exact = 2 * math.pi * r * r - _lens(r, s)
-    assert footprint_area(p, c, cells_per_footprint=200) == pytest.approx(exact, rel=5e-3)
-    assert footprint_area(p, c) == pytest.approx(exact, rel=3e-2)
+    assert footprint_union_area(p, c) == pytest.approx(exact, rel=1e-9)
+    assert raster_union_area(p, c) == pytest.approx(exact, rel=5e-3)
 
 
 def test_footprint_area_dense_line_is_a_capsule() -> None:
     c, L = 1.0, 10.0
     p = np.column_stack([np.linspace(0, L, 2001), np.zeros(2001)])
     capsule = L * c + math.pi * (c / 2) ** 2
-    assert footprint_area(p, c, cells_per_footprint=100) == pytest.approx(capsule, rel=5e-3)
+    assert footprint_union_area(p, c) == pytest.approx(capsule, rel=1e-4)
+
+
+def test_footprint_area_of_a_lawnmower_matches_rasterisation() -> None:
+    rng = np.random.default_rng(4)
+    pts = [(x, k * 0.8) for k in range(4) for x in np.arange(0, 5, 0.3)]
+    p = np.array(pts) + rng.normal(0, 0.02, (len(pts), 2))
+    c = 1.0919
+    assert footprint_union_area(p, c) == pytest.approx(raster_union_area(p, c, cells=150), rel=5e-3)
