@@ -24,7 +24,8 @@ Public API
 ----------
 FeatureExtractor(working_width=640, n_features=1000, fast_threshold=20, clahe_clip=2.0, ...)
     .extract(image | bytes | None) -> ImageFeatures (keypoints (k,2) float32 working px,
-    descriptors (k,32) uint8, size, original_size, density in [0,1], ok). Never raises on a
+    descriptors (k,32) uint8, octaves (k,) int8, responses (k,) float32, size, original_size,
+    density in [0,1], ok); about 45 KiB per image, no pixels kept. Never raises on a
     bad image: blank, tiny (< 64 px), None, undecodable or corrupt arrays give zero features.
     .extract_many(images, workers=2) -> list[ImageFeatures].
     Density = mean over an ~8x6 grid (inside ORB's detection border) of
@@ -41,8 +42,13 @@ match_pair(fa, fb, params=MatchParams()) -> PairMatch | None (None unless it is 
     offset (body frame of i, footprint diameters), gamma = |offset|,
     overlap = crlb.overlap_ratio(gamma), bearing_body.
 measure_links(features, positions_or_states, model, margin_m=None, min_inliers=None,
-    params=MatchParams(), headings=None, guided=True, workers=2, progress=None)
-    -> MeasuredLinks(links (k,2), inliers, matches, overlap, gamma, rel_heading, bearing_body,
+    params=MatchParams(), headings=None, guided=True, workers=2, progress=None):
+    candidates within C_thresh + margin; with headings (states (n, 3)) matching is guided by
+    the dead-reckoned relative pose (only keypoints that can be in the common area; the 500
+    strongest for high-overlap pairs) and fits far from the prior are rejected. Matching is
+    restricted to ORB levels +-1 (MatchParams.octave_window) and Hamming kNN runs through
+    cv2.batchDistance (the kernel of BFMatcher.knnMatch, without DMatch objects).
+    Returns MeasuredLinks(links (k,2), inliers, matches, overlap, gamma, rel_heading, bearing_body,
     offset_m, scale, sigma (rad) = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
     candidates, candidate_inliers, n_candidates, margin_m, radius_m); .apply(graph).
 featureless_nodes(density, threshold=None, relative=0.5, quantile=0.9, floor=0.05, valid=None)
@@ -57,6 +63,12 @@ motion-blurred, grey or colour, 8 or 12/16 bit. CLAHE (clip 2) before ORB evens 
 lighting so density measures texture, not illumination; deep images are stretched between
 their 0.5/99.5 percentiles; the density saturates per cell so moderate blur does not flag a
 textured image; the relative threshold adapts to the mission's own texture level.
+
+Measured versus predicted links: the paper's footprint is a circle of diameter = image width,
+but a 4:3 image is only 0.75 C_thresh tall, so two images side by side (across track) share
+nothing once they are more than ~0.75 C_thresh apart, although the circles still overlap
+(14 % at gamma 0.75). Such predicted links are never measured: with simulate's default
+h = 0.8 m at C_thresh 1.09 m there are no cross-track measured links.
 """
 from .featureless import Region, featureless_nodes, featureless_regions
 from .features import FeatureExtractor, ImageFeatures, StreamingExtractor, decode_image, densities, to_gray8
