@@ -29,7 +29,7 @@ from crlb.metrics import METRIC_DEFINITION
 from . import report as rep
 from .errors import MissingDataError, OutputError, UsageError
 from .outputs import ensure_output_dir, protect_inputs
-from .replan import Replan, replan, with_predicted_links
+from .replan import Replan, cross_track, replan, with_predicted_links
 from .viz import Recorder, visibility_scale
 
 DEFAULT_SCENE_DEPTH_M = 1.5
@@ -386,11 +386,25 @@ def _build_report(opts, log, info, model: SensorModel, z, z_source, outputs: Out
     fl_len = rep.path_length(flown.positions)
     topics = {"dvl": roles.dvl, "heading": roles.heading, "images": roles.images,
               "altitude": roles.altitude}
+    # Cross-track links (nodes > 2 C_thresh apart along the path) carry the survey's
+    # cross-line constraints; compare measured with predicted (a field diagnostic).
+    x_meas = int(cross_track(flown.positions, flown.camera_links, 2 * model.c_thresh).sum())
+    x_pred = int(cross_track(flown.positions, flown_pred.camera_links, 2 * model.c_thresh).sum())
+    if x_pred >= 10 and x_meas < 0.05 * x_pred:
+        shape = getattr(log, "image_shape", None)
+        aspect = (f" (images are {shape[1]}x{shape[0]} px: across-track they span only "
+                  f"{shape[0] / shape[1]:.2f} C_thresh = {model.c_thresh * shape[0] / shape[1]:.3f} m)"
+                  if shape else "")
+        warnings.append(f"only {x_meas} of {x_pred} predicted cross-track links were measured: "
+                        "adjacent tracklines overlap less than the circular-footprint model assumes"
+                        f"{aspect}; the flown bound is much larger than the predicted one")
     block_flown = rep.graph_block(
         nodes=n, links_predicted=len(flown_pred.camera_links), links_measured=len(flown.camera_links),
         std_m=ev_flown.std_m, det_std_m=ev_flown.det_std_m, area_m2=flown_area, path_length_m=fl_len,
         camera_links="measured", measured_inliers_median=(float(np.median(ml.inliers))
-                                                          if len(ml.inliers) else None))
+                                                          if len(ml.inliers) else None),
+        links_measured_cross_track=x_meas, links_predicted_cross_track=x_pred,
+        cross_track_definition="links between nodes more than 2 C_thresh apart along the path")
     block_pred = rep.graph_block(
         nodes=n, links_predicted=len(flown_pred.camera_links), links_measured=None,
         std_m=ev_pred.std_m, det_std_m=ev_pred.det_std_m, area_m2=flown_area, path_length_m=fl_len,

@@ -436,3 +436,12 @@ def with_predicted_links(graph: PoseGraph, model: SensorModel) -> PoseGraph:
     links = predicted_links(graph.positions, model.c_thresh)
     r = np.linalg.norm(graph.positions[links[:, 1]] - graph.positions[links[:, 0]], axis=1)
     return graph.with_camera_links(links, model.camera_sigma(r))
+
+
+def cross_track(positions: np.ndarray, links: np.ndarray, min_path_m: float) -> np.ndarray:
+    """(k,) bool: links joining nodes more than `min_path_m` metres apart ALONG the path
+    (i.e. not along-track neighbours: links across tracklines or loop closures)."""
+    p = np.asarray(positions, dtype=float)[:, :2]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    links = np.asarray(links, dtype=np.int64).reshape(-1, 2)
+    return np.abs(s[links[:, 1]] - s[links[:, 0]]) > min_path_m

@@ -171,3 +171,12 @@ def test_removed_tail_is_flown_through_before_the_extension() -> None:
     expected = g.odometry_cov[k - 1:].sum(axis=0) + odometry_rate(g) * leg * np.eye(2)
     np.testing.assert_allclose(r.graph.odometry_cov[k - 1], expected, rtol=1e-12)
     np.testing.assert_array_equal(r.graph.odometry_edges[k - 1], [k - 1, k])
+
+
+def test_cross_track_links_by_path_distance() -> None:
+    from replay.replan import cross_track
+
+    s = lawnmower(0.3, 0.6, 3.0, 2)         # 11 nodes per line, 3 m lines
+    links = np.array([[0, 1], [0, 3], [0, 21], [10, 11], [5, 16]])
+    # path distances: 0.3, 0.9, 6.0+0.6 (line + turn), 0.6 (the turn), 3.3
+    np.testing.assert_array_equal(cross_track(s, links, 2.0), [False, False, True, False, True])
