@@ -50,7 +50,7 @@ def render_summary(path: str | Path, *, flown_xy: np.ndarray, flown_cov: np.ndar
     fig_w, fig_h = (12.0, max(4.0, 12.0 * span[1] / span[0] / 2 * 1.0 + 1.3)) if wide else \
         (max(7.0, 2 * 6.0 * span[0] / span[1]), 7.5)
     fig, axes = plt.subplots(1, 2, figsize=(min(fig_w, 16), min(fig_h, 10)),
-                             sharex=True, sharey=True, constrained_layout=True)
+                             sharex=True, sharey=True, layout="constrained")
     panels = [
         (axes[0], fxy, np.asarray(flown_cov), np.asarray(flown_std), flown_label, None),
         (axes[1], rxy, np.asarray(replanned_cov), np.asarray(replanned_std), replanned_label,
@@ -94,11 +94,17 @@ def render_summary(path: str | Path, *, flown_xy: np.ndarray, flown_cov: np.ndar
         ax.set_aspect("equal")
         ax.set_xlabel("x east (m)")
         ax.grid(True, lw=0.3, alpha=0.5)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, fontsize=7.5,
-                  frameon=False, markerscale=1.5)
     axes[0].set_ylabel("y north (m)")
     axes[0].set_xlim(lo[0] - pad, hi[0] + pad)
     axes[0].set_ylim(lo[1] - pad, hi[1] + pad)
+    handles, labels = [], []
+    for ax in axes:                 # one legend for both panels, below them
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 7), fontsize=8,
+               frameon=False, markerscale=1.5)
     cb = fig.colorbar(sc, ax=list(axes), shrink=0.85, pad=0.01)
     cb.set_label("CRLB std per node (m, 1-sigma semi-major axis)")
     if title:
