@@ -231,6 +231,9 @@ def test_measure_links_without_headings_and_bad_input(noise_world, ext: FeatureE
     assert p_set <= g_set and len(g_set - p_set) <= 2
     assert measure_links([ImageFeatures.empty()] * 4, np.zeros((4, 2)), MODEL).n_links == 0
     assert measure_links([], np.zeros((0, 2)), MODEL).n_links == 0
+    holes = list(feats)
+    holes[2] = None                                             # a node without an image
+    assert not np.any(measure_links(holes, states, MODEL).links == 2)
     with pytest.raises(ValueError):
         measure_links(feats, states[:3], MODEL)
 

@@ -321,6 +321,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     """
     if min_inliers is not None:
         params = MatchParams(**{**params.__dict__, "min_inliers": int(min_inliers)})
+    features = [ImageFeatures.empty() if f is None else f for f in features]   # None: no image
     pos = np.asarray(positions, dtype=float)
     n = len(features)
     if pos.ndim != 2 or pos.shape[0] != n or pos.shape[1] < 2:
