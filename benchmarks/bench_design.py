@@ -80,20 +80,27 @@ def main() -> int:
     if projected > 600 and not args.full:
         print("full sweep skipped (projection over 10 minutes; --full to run it anyway)")
         return 0
+    def cpu() -> float:
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    c0 = cpu()
     t0 = time.perf_counter()
     if args.jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
+        from crlb.design import process_map
 
-        with ProcessPoolExecutor(args.jobs) as pool:
-            res = sweep(d, h, args.nodes, model, line_length=30.0,
-                        map_fn=lambda f, it: pool.map(f, it, chunksize=8))
+        with process_map(args.jobs, chunksize=8) as pmap:
+            res = sweep(d, h, args.nodes, model, line_length=30.0, map_fn=pmap)
     else:
         res = sweep(d, h, args.nodes, model, line_length=30.0)
     wall = time.perf_counter() - t0
+    cpu_s = cpu() - c0      # children are counted once the pool has shut down
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"full sweep: {len(cells)} plans in {wall:.1f} s ({1e3 * wall / len(cells):.1f} ms/plan, "
           f"jobs={args.jobs}); peak RSS of this process {peak_mb:.0f} MB; "
           f"max std {np.nanmin(res.max_std_m):.4f}..{np.nanmax(res.max_std_m):.4f} m")
+    print(f"  CPU time {cpu_s:.1f} s: on {args.jobs} idle core(s) the sweep would take about "
+          f"{cpu_s / args.jobs:.1f} s (load average now {os.getloadavg()[0]:.2f})")
     return 0
 
 

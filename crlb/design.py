@@ -13,8 +13,10 @@ All lengths in metres, standard deviations in metres, areas in m^2.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
+import os
 from dataclasses import asdict, dataclass
 from typing import Callable, Iterable, Iterator, Optional
 
@@ -195,3 +197,34 @@ def pareto_front(result: SweepResult) -> list[PlanResult]:
             front.append(k)
             best = std[k]
     return [result.plan(*np.unravel_index(k, result.area_m2.shape)) for k in reversed(front)]
+
+
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def process_map(jobs: int, chunksize: int = 4) -> Iterator[MapFn]:
+    """A `map_fn` for `sweep` that runs cells in `jobs` worker processes.
+
+    Workers are spawned (not forked) with single-threaded BLAS: with one process
+    per core, multi-threaded BLAS in each would oversubscribe the cores. The
+    variables are set only while the pool lives (workers start on demand); this
+    process's BLAS, already loaded, is unaffected. A plain concurrent.futures
+    pool: on a cluster, pass Dask's or Ray's map to `sweep` instead.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs!r}")
+    saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+    os.environ.update({k: "1" for k in _BLAS_THREAD_VARS})
+    try:
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            yield lambda func, cells: pool.map(func, cells, chunksize=chunksize)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

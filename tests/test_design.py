@@ -135,3 +135,17 @@ def test_infeasible_width_cells_are_reported():
     res = sweep([0.1, 0.5], [0.5], 20, SensorModel(), width=5.0)
     assert res.status[0, 0] == "infeasible" and np.isnan(res.max_std_m[0, 0])
     assert res.status[0, 1] == "ok"
+
+
+def test_process_map_matches_serial_and_restores_env():
+    import os
+
+    from crlb.design import process_map
+
+    before = os.environ.get("OPENBLAS_NUM_THREADS")
+    model = SensorModel(scene_depth=1.0)
+    with process_map(2) as pmap:
+        par = sweep([0.3, 0.5], [0.4], 30, model, line_length=3.0, map_fn=pmap)
+    ser = sweep([0.3, 0.5], [0.4], 30, model, line_length=3.0)
+    np.testing.assert_array_equal(par.max_std_m, ser.max_std_m)
+    assert os.environ.get("OPENBLAS_NUM_THREADS") == before

@@ -215,12 +215,11 @@ def run(args: argparse.Namespace) -> int:
 
     def run_sweep(progress):
         if args.jobs > 1:
-            from concurrent.futures import ProcessPoolExecutor
+            from crlb.design import process_map
 
-            with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-                chunk = max(1, total // (8 * args.jobs))
+            with process_map(args.jobs, chunksize=max(1, min(8, total // (8 * args.jobs)))) as pmap:
                 return sweep(d_m, h_m, args.nodes, model, line_length=line_length_m, width=width_m,
-                             progress=progress, map_fn=lambda f, it: pool.map(f, it, chunksize=chunk))
+                             progress=progress, map_fn=pmap)
         return sweep(d_m, h_m, args.nodes, model, line_length=line_length_m, width=width_m,
                      progress=progress)
 
