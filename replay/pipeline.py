@@ -28,8 +28,12 @@ from crlb.metrics import METRIC_DEFINITION
 
 from . import report as rep
 from .errors import MissingDataError, OutputError, UsageError
+from .logs.reader import inspect_log, read_survey
+from .navigation import dead_reckon
 from .outputs import ensure_output_dir, protect_inputs
 from .replan import Replan, cross_track, replan, with_predicted_links
+from .vision import (FeatureExtractor, StreamingExtractor, featureless_nodes, featureless_regions,
+                     measure_links)
 from .viz import Recorder, visibility_scale
 
 DEFAULT_SCENE_DEPTH_M = 1.5
@@ -200,13 +204,8 @@ class _Progress:
         return update
 
 
-def run(opts: Options, console: Any = None) -> RunResult:
+def run(opts: Options) -> RunResult:
     """Run the whole analysis; write the outputs; return what was computed."""
-    from .logs.reader import inspect_log, read_survey
-    from .navigation import dead_reckon
-    from .vision import FeatureExtractor, featureless_nodes, featureless_regions, measure_links
-    from .vision.features import StreamingExtractor
-
     timer = StageTimer()
     warnings: list[str] = []
     log_path = Path(opts.log)
@@ -220,14 +219,11 @@ def run(opts: Options, console: Any = None) -> RunResult:
     protect_inputs([log_path])
     for p in {outputs.report.parent, *( [outputs.rrd.parent] if outputs.rrd else [])}:
         _probe_writable(p)
-    n_images_hint = None
     rec = Recorder(rrd_path=outputs.rrd, spawn=opts.spawn, connect=opts.connect,
                    recording_name=log_path.name)
     ok = False
     try:
-        result = _run_stages(opts, info, outputs, rec, timer, warnings, n_images_hint,
-                             read_survey, dead_reckon, FeatureExtractor, StreamingExtractor,
-                             measure_links, featureless_nodes, featureless_regions, console)
+        result = _run_stages(opts, info, outputs, rec, timer, warnings)
         ok = True
     finally:
         with timer("write rrd"):
@@ -240,9 +236,9 @@ def run(opts: Options, console: Any = None) -> RunResult:
     return result
 
 
-def _run_stages(opts, info, outputs: Outputs, rec: Recorder, timer: StageTimer, warnings: list[str],
-                n_images_hint, read_survey, dead_reckon, FeatureExtractor, StreamingExtractor,
-                measure_links, featureless_nodes, featureless_regions, console) -> RunResult:
+def _run_stages(opts: Options, info: Any, outputs: Outputs, rec: Recorder, timer: StageTimer,
+                warnings: list[str]) -> RunResult:
+    """Every stage after the log was opened; `warnings` collects the run's warnings."""
     log_path = Path(opts.log)
     extractor = FeatureExtractor()
     with _Progress(opts.quiet) as prog:
