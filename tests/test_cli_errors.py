@@ -85,3 +85,15 @@ def test_unknown_option() -> None:
                                   ("--frame", "xyz"), ("--suggest-max-std", "abc")])
 def test_bad_values(args: tuple[str, str]) -> None:
     assert_clean_error(run(SAMPLE, *args), 2, args[0])
+
+
+def test_truncated_log_is_analysed_up_to_the_damage(tmp_path: Path) -> None:
+    import json
+
+    log = tmp_path / "cut.mcap"
+    log.write_bytes(SAMPLE.read_bytes()[:2_400_000])      # about 60 % of the sample
+    p = run(log, "--out", tmp_path, "--no-rrd", "--no-png", "--quiet")
+    assert p.returncode == 0, p.stderr
+    rep = json.loads((tmp_path / "cut.report.json").read_text())
+    assert any("truncated" in w for w in rep["warnings"])
+    assert 50 < rep["flown"]["nodes"] < 200
