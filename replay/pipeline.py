@@ -260,6 +260,8 @@ def _run_stages(opts: Options, info: Any, outputs: Outputs, rec: Recorder, timer
                 features_all = stream.results(len(log.image_t))
             total_msgs = getattr(info, "message_count", 0) or 1
             upd(total_msgs, total_msgs)
+            img_t_ns = (log.t0_ns + np.round(np.asarray(log.image_t) * 1e9)).astype(np.int64)
+            rec.keypoints(np.arange(len(features_all)), img_t_ns[:len(features_all)], features_all)
         warnings += list(log.warnings)
         # ---------------------------------------------------------------- dead reckoning
         with timer("dead reckoning"):

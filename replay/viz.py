@@ -4,7 +4,8 @@ Layout (world coordinates: local ENU metres, x east, y north):
 
 - timelines `node` (sequence: image / node index) and `time` (log time, absolute);
 - `camera/image`: each node's image, downscaled and JPEG-encoded (rr.EncodedImage),
-  logged as the log is read; `world/flown/vehicle` the current node position;
+  logged as the log is read, and `camera/image/keypoints` its ORB keypoints;
+  `world/flown/vehicle` the current node position;
 - `world/flown/path`, `world/flown/nodes` (coloured by feature density; featureless
   nodes drawn red), `world/flown/links/measured`, `world/flown/links/predicted`,
   `world/flown/ellipses` (1-sigma CRLB ellipses as LineStrips2D, scaled by a stated
@@ -218,6 +219,36 @@ class Recorder:
         self._at(index, t_ns)
         self.rec.log("camera/image", self.rr.EncodedImage(contents=data, media_type="image/jpeg"))
         self.images_logged += 1
+
+    def keypoints(self, indices: np.ndarray, t_ns: np.ndarray, features: list) -> None:
+        """`camera/image/keypoints`: each image's ORB keypoints drawn over the recorded
+        (downscaled) image, on the same timelines, in one columnar send.
+
+        `features[k]` belongs to image `indices[k]`; keypoints are in the vision stage's
+        working pixels and are scaled to the recorded image width.
+        """
+        if not self.enabled or not len(features):
+            return
+        rr = self.rr
+        pts, lengths = [], []
+        for f in features:
+            ow = f.original_size[0]
+            if not getattr(f, "ok", False) or not ow or not f.size[0] or not len(f.keypoints):
+                lengths.append(0)
+                continue
+            scale = min(ow, IMAGE_MAX_WIDTH) / f.size[0]
+            pts.append(np.asarray(f.keypoints, dtype=np.float32) * np.float32(scale))
+            lengths.append(len(f.keypoints))
+        if not pts:
+            return
+        self.rec.log("camera/image/keypoints", rr.Points2D.from_fields(radii=1.0,
+                                                                        colors=[(60, 255, 120)]),
+                     static=True)
+        self.rec.send_columns(
+            "camera/image/keypoints",
+            indexes=[rr.TimeColumn("node", sequence=np.asarray(indices, dtype=np.int64)),
+                     rr.TimeColumn("time", timestamp=np.asarray(t_ns).astype("datetime64[ns]"))],
+            columns=rr.Points2D.columns(positions=np.concatenate(pts)).partition(lengths))
 
     def scalars(self, entity: str, nodes: np.ndarray, values: np.ndarray,
                 t_ns: np.ndarray | None = None, *, name: str | None = None,

@@ -77,6 +77,11 @@ def test_recording_verifies_and_has_the_layout(tmp_path: Path) -> None:
     rec.trajectory("world/replanned", xy + [0, 1])
     rec.regions([[0.5, -0.2, 1.5, 0.2]], ["r0"])
     rec.scalars("plots/std/flown", np.arange(n), np.full(n, 0.02), t_ns)
+    from replay.vision import ImageFeatures
+
+    kp = [ImageFeatures(np.array([[10.0, 5.0], [20.0, 30.0]], np.float32), np.zeros((2, 32), np.uint8),
+                        (64, 48), (64, 48), 0.5, True), ImageFeatures.empty()]
+    rec.keypoints(np.array([0, 1]), t_ns[:2], kp)
     rec.text("# report")
     assert not path.exists()                 # written under a temporary name until closed
     assert rec.close() == path
@@ -84,7 +89,7 @@ def test_recording_verifies_and_has_the_layout(tmp_path: Path) -> None:
                        timeout=120)
     assert p.returncode == 0 and "1 file verified" in p.stdout + p.stderr
     out = _rrd_print(path)
-    for entity in ("/camera/image", "/world/flown/path", "/world/flown/nodes", "/world/flown/vehicle",
+    for entity in ("/camera/image", "/camera/image/keypoints", "/world/flown/path", "/world/flown/nodes", "/world/flown/vehicle",
                    "/world/flown/links/measured", "/world/flown/ellipses", "/world/replanned/path",
                    "/world/featureless", "/plots/std/flown", "/report"):
         assert f"- {entity} -" in out, entity
