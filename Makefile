@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/survey-replay design --scene-depth 1.5 --fov 40 --nodes 1060 --line-length 30 \
-	    --d 0.1:1.0:0.05 --h 0.1:1.5:0.05 --max-std 0.05 \
+	    --d 0.1:1.3:0.05 --h 0.1:1.5:0.05 --max-std 0.05 --jobs 2 \
 	    --mark G=0.2,0.5 --mark H=0.45,0.3 --mark I=0.5,0.6 \
 	    --png out/design.png --json out/design.json
 

@@ -164,12 +164,19 @@ def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int, mode
                        grid("camera_links", int), grid("status", object))
 
 
-def best_plan(result: SweepResult, max_std: float) -> PlanResult | None:
+def best_plan(result: SweepResult, max_std: float, margin: int = 0) -> PlanResult | None:
     """The plan with the largest area whose max std is <= max_std metres (None if none).
 
-    Ties in area go to the lower max std.
+    Ties in area go to the lower max std. With margin = m > 0, every plan within
+    m grid steps (in d and in h) must be within the budget too: near C_thresh the
+    surface is rough and an isolated cell is a fragile choice, since the vehicle
+    never flies the plan exactly. Grid edges do not count against a cell.
     """
     ok = np.isfinite(result.max_std_m) & (result.max_std_m <= max_std) & np.isfinite(result.area_m2)
+    if margin > 0:
+        from scipy.ndimage import minimum_filter
+
+        ok = minimum_filter(ok.astype(np.uint8), size=2 * int(margin) + 1, mode="nearest").astype(bool)
     if not ok.any():
         return None
     area = np.where(ok, result.area_m2, -np.inf)

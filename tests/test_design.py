@@ -149,3 +149,15 @@ def test_process_map_matches_serial_and_restores_env():
     ser = sweep([0.3, 0.5], [0.4], 30, model, line_length=3.0)
     np.testing.assert_array_equal(par.max_std_m, ser.max_std_m)
     assert os.environ.get("OPENBLAS_NUM_THREADS") == before
+
+
+def test_best_plan_margin_skips_isolated_cells():
+    std = np.full((5, 5), 0.2)
+    std[0:3, 0:3] = 0.01          # a 3 x 3 block within the budget
+    std[4, 4] = 0.01              # an isolated cell with the largest area
+    area = np.add.outer(np.arange(5.0), np.arange(5.0))
+    res = _synthetic(std, area)
+    assert best_plan(res, 0.05).area_m2 == 8.0
+    robust = best_plan(res, 0.05, margin=1)
+    # The block's centre: the largest area whose eight neighbours are in the budget too.
+    assert (robust.d, robust.h) == (0.2, 0.2)

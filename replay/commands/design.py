@@ -121,6 +121,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "(default 0.1:1.5:0.05)")
     g.add_argument("--max-std", type=positive, metavar="M",
                    help="uncertainty budget: the best plan is the largest area with max std within it")
+    g.add_argument("--margin", type=_margin, default=0, metavar="N",
+                   help="the best plan's neighbours within N grid steps must meet --max-std too "
+                        "(default 0; 1 avoids isolated cells near C_thresh)")
     g.add_argument("--mark", type=mark, action="append", default=[], metavar="NAME=D,H",
                    help="evaluate and mark a plan (repeatable), e.g. --mark G=0.2,0.5")
     g.add_argument("--normalised", action="store_true",
@@ -151,6 +154,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--jobs", type=_jobs, default=1, metavar="N",
                    help="worker processes for the sweep (default 1)")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _margin(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {n}")
+    return n
 
 
 def _jobs(text: str) -> int:
@@ -229,7 +242,7 @@ def run(args: argparse.Namespace) -> int:
                  for name, d, h in args.mark}
     except ValueError as exc:     # e.g. a trackline length that cannot be flown
         raise UsageError(str(exc)) from None
-    best = best_plan(result, budget_m) if budget_m is not None else None
+    best = best_plan(result, budget_m, margin=args.margin) if budget_m is not None else None
     front = pareto_front(result)
 
     doc = {
@@ -249,6 +262,7 @@ def run(args: argparse.Namespace) -> int:
         "max_det_std_m": _nan_to_none(result.max_det_std_m),
         "area_m2": _nan_to_none(result.area_m2),
         "max_std_budget_m": budget_m,
+        "best_margin_cells": args.margin,
         "best": best.to_dict() if best else None,
         "pareto_front": [p.to_dict() for p in front],
         "marks": {name: _mark_dict(p) for name, p in marks.items()},
@@ -300,7 +314,8 @@ def _summary(out, model, result, marks, best, budget_m, args) -> None:
         if best is None:
             print(f"no plan in the grid has max std <= {budget_m:g} m", file=out)
         else:
-            print(f"best within max std {budget_m:g} m: d = {best.d:.4g} m, h = {best.h:.4g} m, "
+            robust = f" (and its neighbours within {args.margin} steps)" if args.margin else ""
+            print(f"best within max std {budget_m:g} m{robust}: d = {best.d:.4g} m, h = {best.h:.4g} m, "
                   f"area {best.area_m2:.2f} m^2, max std {best.max_std_m:.4f} m", file=out)
     for name, p in marks.items():
         print(f"mark {name}: d = {p.d:.4g} m, h = {p.h:.4g} m, area {p.area_m2:.2f} m^2, "
