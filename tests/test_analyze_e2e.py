@@ -16,9 +16,22 @@ from replay.report import GRAPH_KEYS, NODES_COLUMNS, TOP_KEYS, WAYPOINT_COLUMNS
 ROOT = Path(__file__).resolve().parents[1]
 RERUN = Path(sys.executable).parent / "rerun"
 SAMPLE = ROOT / "sample_data" / "mission.mcap"
-# sample_data/README.md: the featureless rectangle and the nodes inside it.
-SAMPLE_RECT = (3.5, 1.2, 6.5, 3.0)
-SAMPLE_INSIDE = set(range(84, 94)) | set(range(120, 130))
+
+
+def _sample_settings() -> dict:
+    """The `simulate` options that made the sample (from sample_data/README.md), so these
+    tests follow a regenerated sample."""
+    import re
+
+    text = (ROOT / "sample_data" / "README.md").read_text()
+    cmd = text[text.index("```\nsurvey-replay simulate") + 3:].split("```")[0]
+    get = lambda opt: re.search(rf"--{opt}\s+(\S+)", cmd).group(1)   # noqa: E731
+    return {"rect": tuple(float(v) for v in get("featureless").split(",")), "d": float(get("d")),
+            "h": float(get("h")), "line_length": float(get("line-length"))}
+
+
+SAMPLE_SET = _sample_settings()
+SAMPLE_RECT = SAMPLE_SET["rect"]
 SIM_RECT = (1.5, 0.4, 3.5, 1.2)
 #: The re-planned survey (predicted links) may have a max std at most this factor
 #: of the flown trajectory's with all predicted links (the like-for-like comparison).
@@ -124,20 +137,27 @@ def test_sample_mission_replan_removes_the_declared_region(sample_run) -> None:
     out, _ = sample_run
     rep = _report(out / "mission.report.json")
     removed = set(rep["replanned"]["removed_node_ids"])
-    tp = len(removed & SAMPLE_INSIDE)
-    assert tp / len(SAMPLE_INSIDE) >= 0.9 and tp / max(len(removed), 1) >= 0.9
+    # Nodes whose image centre lies inside the declared rectangle (the dead-reckoned track
+    # is within a few cm of the truth on this short mission).
+    rows = list(csv.DictReader((out / "mission.nodes.csv").open()))
+    xy = np.array([[float(r["x"]), float(r["y"])] for r in rows])
+    x0, y0, x1, y1 = SAMPLE_RECT
+    inside = set(np.flatnonzero((xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)))
+    tp = len(removed & inside)
+    assert len(inside) >= 10
+    assert tp / len(inside) >= 0.9 and tp / max(len(removed), 1) >= 0.9
     (x0, y0, x1, y1), = [r["bbox_m"] for r in rep["featureless"]["regions"]]
     c = rep["camera"]["c_thresh_m"]
     assert SAMPLE_RECT[0] - c / 2 <= x0 < x1 <= SAMPLE_RECT[2] + c / 2
     assert SAMPLE_RECT[1] - c / 2 <= y0 < y1 <= SAMPLE_RECT[3] + c / 2
     check_replan(rep)
-    # The pattern estimated from the dead-reckoned track is the simulated one (README: d 0.3 m,
-    # h 0.8 m, 10 m tracklines along +x), so the extension continues it.
+    # The pattern estimated from the dead-reckoned track is the simulated one (README: d, h,
+    # tracklines along +x), so the extension continues it.
     pat = rep["replanned"]["pattern"]
     assert pat["kind"] == "boustrophedon"
-    assert pat["spacing_d_m"] == pytest.approx(0.3, rel=0.03)
-    assert pat["spacing_h_m"] == pytest.approx(0.8, rel=0.03)
-    assert pat["line_length_m"] == pytest.approx(10.0, rel=0.03)
+    assert pat["spacing_d_m"] == pytest.approx(SAMPLE_SET["d"], rel=0.03)
+    assert pat["spacing_h_m"] == pytest.approx(SAMPLE_SET["h"], rel=0.03)
+    assert pat["line_length_m"] == pytest.approx(SAMPLE_SET["line_length"], rel=0.03)
     assert abs(pat["axis"][0]) == pytest.approx(1.0, abs=1e-3)
 
 
@@ -154,9 +174,9 @@ def test_sample_mission_csvs(sample_run) -> None:
     assert feat.sum() == rep["featureless"]["nodes"]
     links = np.array([int(r["measured_links"]) for r in rows])
     assert links.sum() == 2 * rep["flown"]["links_measured"]              # each link has two ends
-    # Images were shot every 0.3 m along the path: consecutive dead-reckoned nodes too.
+    # Images were shot every d metres along the path: consecutive dead-reckoned nodes too.
     xy = np.array([[float(r["x"]), float(r["y"])] for r in rows])
-    assert np.median(np.linalg.norm(np.diff(xy, axis=0), axis=1)) == pytest.approx(0.3, rel=0.05)
+    assert np.median(np.linalg.norm(np.diff(xy, axis=0), axis=1)) == pytest.approx(SAMPLE_SET["d"], rel=0.05)
     wp = list(csv.DictReader((out / "mission.waypoints.csv").open()))
     assert tuple(wp[0]) == WAYPOINT_COLUMNS
     assert {w["camera"] for w in wp} == {"on", "off"} and wp[-1]["segment"] == "extension"
