@@ -13,17 +13,22 @@ Method (DESIGN.md §3 "Numerics"):
 3. Equilibrate: A = D^-1/2 J D^-1/2 with D = diag(J). The gamma^5 camera law
    makes short links ~1e5 times more informative than odometry; scaling brings
    every diagonal to 1 before factorising.
-4. Order. Reverse Cuthill-McKee on the node graph (scipy.sparse.csgraph) gives a
-   band; nodes are cut into consecutive blocks such that each block only couples
-   to its neighbours: A is block tridiagonal, with dense blocks about one
-   bandwidth wide. A node's dofs always stay in one block.
-5. Factorise and select. Block Cholesky (LAPACK potrf) forward, then the
-   Takahashi recurrence backward:
-       S_kk = Dinv_k + Dinv_k B_k^T S_{k+1,k+1} B_k Dinv_k,
-   with Dinv_k the inverse of the k-th Schur complement (potri) and B_k the sparse
-   coupling A_{k+1,k}. This yields the diagonal blocks of A^-1 exactly (no
-   approximation; rounding only) in O(N b^2) time and O(N b) memory for bandwidth
-   b. Only the Cholesky factors of the diagonal blocks are stored.
+4. Order. Breadth-first levels of the node graph from a pseudo-peripheral node
+   (scipy.sparse.csgraph): an edge only joins nodes of the same or adjacent
+   levels, so consecutive levels make A block tridiagonal, with dense blocks
+   about one graph bandwidth wide (the cross-section of the survey). A node's
+   dofs always stay in one block. Works for any graph (loops, crossings,
+   several components).
+5. Factorise and select. Block Cholesky forward (potrf; the Schur update of the
+   next block through trsm + syrk with the factor, which keeps it backward
+   stable), storing only Dinv_k, the inverse of the k-th Schur complement
+   (potri). Then the Takahashi recurrence backward:
+       S_kk = Dinv_k + W_k^T S_{k+1,k+1} W_k,   W_k = B_k Dinv_k,
+   with B_k the sparse coupling A_{k+1,k}. This yields the diagonal blocks of
+   A^-1 exactly (no approximation; rounding only) in O(N b^2) time and O(N b)
+   memory for bandwidth b. BLAS runs single-threaded inside (threadpoolctl):
+   on a shared 2-core machine threaded OpenBLAS on these block sizes was
+   several times slower.
 6. Fall back. If the band is so wide that the dense blocks would not fit
    `max_block_bytes`, a sparse LU (SuperLU, COLAMD ordering) solves for the unit
    block columns in batches: exact, memory bounded, slower.
@@ -43,12 +48,12 @@ import scipy.sparse.linalg as spla
 
 EPS = np.finfo(float).eps
 # Smallest Cholesky pivot (relative to the equilibrated diagonal, which is 1) accepted as
-# positive definite. Legitimate survey graphs stay above ~1e-12 (plan G: ~1e-9); an exactly
-# singular direction leaves a pivot at rounding level (~1e-16 times the block size).
+# positive definite. Measured: plan G 2e-5, plan I 8e-4, a cond-2e13 graph 8e-11; an
+# unobserved direction breaks down outright or leaves a pivot at rounding level (~1e-16).
 PIVOT_TOL = 1e-13
 MIN_BLOCK_DOFS = 96                 # below this, per-block Python/LAPACK call overhead dominates
 MAX_BLOCK_BYTES = 3 * 2 ** 30       # storage of the dense blocks before falling back to sparse LU
-THREADED_BLOCK = 10 ** 9           # blocks smaller than this run BLAS single-threaded
+THREADED_BLOCK = 10 ** 9            # blocks smaller than this run BLAS single-threaded (all)
 
 
 class UnboundedNodesError(ValueError):
@@ -74,10 +79,12 @@ class SingularInformationError(ValueError):
         self.nodes = np.asarray(nodes, dtype=np.int64)
         self.pivot = float(pivot)
         shown = ", ".join(map(str, self.nodes[:20])) + (" ..." if len(self.nodes) > 20 else "")
+        why = ("Cholesky breakdown" if not self.pivot > 0
+               else f"Cholesky pivot {self.pivot:.3g} after equilibration")
         super().__init__(
-            f"the Fisher information is not positive definite (Cholesky pivot {self.pivot:.3g} "
-            f"after equilibration): some direction of the pose graph is unobserved near node(s) "
-            f"{shown}; add measurements there or drop those nodes")
+            f"the Fisher information is not positive definite ({why}): some direction of the "
+            f"pose graph is unobserved near node(s) {shown}; add measurements there or drop "
+            f"those nodes")
 
 
 def dense_node_covariances(J: sp.spmatrix) -> np.ndarray:
@@ -256,11 +263,12 @@ def _level_blocks(graph: sp.csr_matrix, min_nodes: int) -> tuple[np.ndarray, np.
 
 
 class _blas_threads:
-    """Run BLAS/LAPACK single-threaded for small blocks (threadpoolctl, if installed).
+    """Run BLAS/LAPACK single-threaded for blocks below THREADED_BLOCK (threadpoolctl,
+    if installed; otherwise the library default).
 
-    OpenBLAS's threaded potri/trtri on blocks of a few hundred rows is 3-200 times
-    slower than one thread on a shared machine (measured here); large blocks keep the
-    library default.
+    OpenBLAS's threaded potri/trtri on blocks of a few hundred rows was 3-200 times
+    slower than one thread on this shared 2-core machine (measured), so by default
+    every block runs single-threaded; lower THREADED_BLOCK on a dedicated machine.
     """
 
     def __init__(self, block: int):
