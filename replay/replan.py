@@ -387,29 +387,25 @@ def replan(flown: PoseGraph, featureless: np.ndarray, model: SensorModel, *,
                       np.array(k_cov).reshape(-1, 2, 2), np.concatenate(compass), links,
                       model.camera_sigma(r))
 
-    # Waypoints: flown trackline ends, camera off/on where removed runs begin/end, extension turns.
-    wp: list[tuple[int, np.ndarray, bool, str]] = [(0, pos[0], True, "flown")] if n else []
+    # Waypoints: flown trackline ends, camera off / on where removed runs begin / end, the
+    # end of the flown track, then the extension's turns. The camera flag holds from a
+    # waypoint to the next one.
+    keys = {0, n - 1} if n else set()
     for a0, b0 in pattern.lines:
-        wp += [(a0, pos[a0], not mask[a0], "flown"), (b0, pos[b0], not mask[b0], "flown")]
+        keys |= {int(a0), int(b0)}
     if len(removed):
-        starts = removed[np.concatenate([[True], np.diff(removed) > 1])]
-        stops = removed[np.concatenate([np.diff(removed) > 1, [True]])]
-        for s0, s1 in zip(starts, stops):
-            wp.append((int(s0), pos[s0], False, "flown"))
-            if s1 + 1 < n:
-                wp.append((int(s1) + 1, pos[s1 + 1], True, "flown"))
-    if n:
-        wp.append((n - 1, pos[n - 1], not mask[n - 1] or budget > 0, "flown"))
-    wp.sort(key=lambda t: (t[0], not t[2]))
-    dedup: list[tuple[int, np.ndarray, bool, str]] = []
-    for item in wp:
-        if dedup and dedup[-1][0] == item[0]:
-            dedup[-1] = (item[0], item[1], item[2] if item[0] not in removed else False, item[3])
-            continue
-        dedup.append(item)
-    way_xy = [w[1] for w in dedup]
-    way_cam = [w[2] for w in dedup]
-    way_seg = [w[3] for w in dedup]
+        run_start = np.concatenate([[True], np.diff(removed) > 1])
+        run_stop = np.concatenate([np.diff(removed) > 1, [True]])
+        keys |= set(int(k) for k in removed[run_start])
+        keys |= set(int(k) + 1 for k in removed[run_stop] if k + 1 < n)
+    order = sorted(keys)
+    way_xy = [pos[k] for k in order]
+    way_cam = [bool(not mask[k]) for k in order]
+    way_seg = ["flown"] * len(order)
+    if budget > 0 and len(ext_xy) and n and mask[n - 1]:
+        way_xy.append(ext_xy[0])       # camera back on at the first extension node
+        way_cam.append(True)
+        way_seg.append("extension")
     if budget > 0 and len(ext_xy):
         s_end = d * budget
         cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(verts, axis=0), axis=1))])

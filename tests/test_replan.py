@@ -171,6 +171,13 @@ def test_removed_tail_is_flown_through_before_the_extension() -> None:
     expected = g.odometry_cov[k - 1:].sum(axis=0) + odometry_rate(g) * leg * np.eye(2)
     np.testing.assert_allclose(r.graph.odometry_cov[k - 1], expected, rtol=1e-12)
     np.testing.assert_array_equal(r.graph.odometry_edges[k - 1], [k - 1, k])
+    # waypoints: camera off from the first removed node, on again at the first extension node
+    seg = np.array(r.waypoint_segment)
+    flown_cam = r.waypoint_camera[seg == "flown"]
+    assert not flown_cam[-1] and not flown_cam[-2]
+    first_ext = np.flatnonzero(seg == "extension")[0]
+    assert r.waypoint_camera[first_ext]
+    np.testing.assert_allclose(r.waypoints[first_ext], r.graph.positions[k])
 
 
 def test_cross_track_links_by_path_distance() -> None:
