@@ -214,8 +214,16 @@ def test_mission_without_featureless_region_is_not_replanned(tmp_path: Path) -> 
     log = tmp_path / "plain.mcap"
     cli("simulate", log, "--nodes", 60, "--line-length", 4, "--image-size", "320x240", "--seed", 5,
         "--quiet")
-    res = run(Options(log=log, out_dir=tmp_path / "out", quiet=True, png=False, no_rrd=True))
+    res = run(Options(log=log, out_dir=tmp_path / "out", quiet=True, png=False, no_rrd=True,
+                      suggest_max_std=0.05))
     rep = res.report
+    # --suggest-max-std: a sweep at this mission's node count and scene depth (grid in units of z)
+    sug = rep["suggestion"]
+    z = rep["camera"]["scene_depth_m"]
+    assert sug["nodes"] == rep["flown"]["nodes"]
+    assert sug["d_grid_m"][0] == pytest.approx(0.1 * z, rel=1e-4)
+    assert sug["best"] is not None and sug["best"]["max_std_m"] <= 0.05
+    assert sug["best"]["d"] in sug["d_grid_m"] and sug["best"]["h"] in sug["h_grid_m"]
     check_contract(rep)
     assert rep["featureless"]["regions"] == []
     assert rep["replanned"]["removed_nodes"] == rep["replanned"]["added_nodes"] == 0
