@@ -30,7 +30,7 @@ from . import report as rep
 from .errors import MissingDataError, OutputError, UsageError
 from .logs.reader import inspect_log, read_survey
 from .navigation import dead_reckon
-from .outputs import ensure_output_dir, protect_inputs
+from .outputs import _check_target, ensure_output_dir, protect_inputs
 from .replan import Replan, cross_track, replan, with_predicted_links
 from .vision import (FeatureExtractor, StreamingExtractor, featureless_nodes, featureless_regions,
                      measure_links)
@@ -217,7 +217,11 @@ def run(opts: Options) -> RunResult:
     with timer("inspect"):
         info = inspect_log(str(log_path))          # InputError (exit 3) if unreadable
     protect_inputs([log_path])
-    for p in {outputs.report.parent, *( [outputs.rrd.parent] if outputs.rrd else [])}:
+    targets = [outputs.report, outputs.nodes_csv, outputs.waypoints_csv, outputs.png, outputs.rrd]
+    for t in targets:             # refuse outputs over / inside the input before touching anything
+        if t is not None:
+            _check_target(t)
+    for p in {t.parent for t in targets if t is not None}:
         _probe_writable(p)
     rec = Recorder(rrd_path=outputs.rrd, spawn=opts.spawn, connect=opts.connect,
                    recording_name=log_path.name)

@@ -97,3 +97,11 @@ def test_truncated_log_is_analysed_up_to_the_damage(tmp_path: Path) -> None:
     rep = json.loads((tmp_path / "cut.report.json").read_text())
     assert any("truncated" in w for w in rep["warnings"])
     assert 50 < rep["flown"]["nodes"] < 200
+
+
+def test_out_inside_a_ros2_bag_is_refused(tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    write_log(bag, "ros2", basic_log(n_img=6))
+    before = sorted(p.name for p in bag.iterdir())
+    assert_clean_error(run(bag, "--out", bag), 5, "input")
+    assert sorted(p.name for p in bag.iterdir()) == before
