@@ -155,7 +155,8 @@ def boustrophedon(d: float, h: float, nodes: int, line_length: float | None = No
         width = None if width is None else width * z
     L = resolve_line_length(d, h, nodes, line_length, width)
     path = (nodes - 1) * d
-    n_lines = int(np.floor(path / (L + h))) + 1
+    # One line more than the path reaches, so a path ending inside a turn leg still turns.
+    n_lines = int(np.floor(path / (L + h))) + 2
     wp = boustrophedon_waypoints(h, L, n_lines, start, heading, side)
     return sample_path(wp, d, nodes)
 

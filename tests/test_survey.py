@@ -15,6 +15,12 @@ def test_hand_case_nodes_and_headings():
     np.testing.assert_allclose(s[:, 2], [0, 0, np.pi / 2, np.pi, np.pi, np.pi / 2, 0], atol=1e-12)
 
 
+def test_path_ending_inside_a_turn_leg_turns():
+    # L = 2, h = 1, d = 0.5, 6 nodes: the last node is half way up the first turn leg.
+    s = boustrophedon(0.5, 1.0, 6, line_length=2.0)
+    np.testing.assert_allclose(s[-1], [2.0, 0.5, np.pi / 2], atol=1e-12)
+
+
 def test_spacing_along_path_includes_turn_legs():
     d, h, L, n = 0.3, 0.5, 4.0, 200
     s = boustrophedon(d, h, n, line_length=L)
