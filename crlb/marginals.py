@@ -39,6 +39,8 @@ definite, e.g. a bearing-only cluster with a free direction) raises
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.linalg.blas as blas
 import scipy.linalg.lapack as lapack
@@ -216,7 +218,12 @@ def _part_covariances(A: sp.csc_matrix, k: int, max_block_bytes: int) -> np.ndar
 
     order, starts = _level_blocks(_node_graph(A, k), max(1, -(-MIN_BLOCK_DOFS // k)))
     sizes = np.diff(starts) * k
-    if 8 * float(np.sum(sizes.astype(float) ** 2)) > max_block_bytes:
+    need = 8 * float(np.sum(sizes.astype(float) ** 2))
+    if need > max_block_bytes:
+        warnings.warn(f"node_covariances: the graph's band is wide (largest block {int(sizes.max())} "
+                      f"dofs, {need / 2 ** 30:.1f} GiB of dense blocks > {max_block_bytes / 2 ** 30:.1f} "
+                      f"GiB): using sparse LU column solves, exact but much slower", RuntimeWarning,
+                      stacklevel=3)
         cov = _lu_covariances(A, k)
     else:
         pos = np.empty(n, dtype=np.int64)

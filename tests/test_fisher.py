@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from scipy.optimize import least_squares
 
 from crlb import PoseGraph, SensorModel, fisher_information, planned_graph
@@ -224,13 +225,16 @@ def test_monte_carlo_ml_covariance_matches_crlb(frame):
     crlb = np.linalg.inv(J)
 
     z0 = measurements(truth, g, frame)
-    sig = np.sqrt(np.diag(noise_cov(g)))
-    R = noise_cov(g)
-    chol = np.linalg.cholesky(R)
+    # Noise colouring / whitening, block by block (sparse: tiny BLAS calls are slow here).
+    odo_chol = np.linalg.cholesky(g.odometry_cov)                       # (m, 2, 2)
+    ang_sd = np.concatenate([g.compass_sigma[np.isfinite(g.compass_sigma)],
+                             np.repeat(g.camera_sigma, 2)])
+    chol = sp.block_diag(list(odo_chol) + [sp.diags(ang_sd)], format="csr")
+    Winv = sp.block_diag(list(np.linalg.inv(odo_chol)) + [sp.diags(1.0 / ang_sd)], format="csr")
+    np.testing.assert_allclose((chol @ chol.T).toarray(), noise_cov(g), atol=1e-18)
     n_odo = 2 * len(g.odometry_edges)
     is_angle = np.arange(len(z0)) >= n_odo
     anchor_sd = 1.0 / np.sqrt(model.anchor_information)
-    Winv = np.linalg.inv(chol)          # whitening of the correlated odometry blocks
     prior_jac = np.eye(3, truth.size) / anchor_sd
 
     rng = np.random.default_rng(12345)
@@ -253,7 +257,6 @@ def test_monte_carlo_ml_covariance_matches_crlb(frame):
         e[2::3] = _wrap(e[2::3])
         err[t] = e
     emp = np.cov(err, rowvar=False)
-    assert sig.min() > 0
     n = len(truth)
     for i in range(n):
         xy = slice(3 * i, 3 * i + 2)

@@ -90,7 +90,9 @@ def test_sparse_lu_fallback_equals_dense_inverse(frame):
     model = SensorModel(camera_frame=frame)
     J = fisher_information(planned_graph(boustrophedon_states(0.5, 0.6, 120, 6.0), model), model)
     # max_block_bytes=0: the dense blocks "do not fit", the SuperLU path runs
-    assert rel_err(node_covariances(J, max_block_bytes=0), dense_blocks(J)) < 1e-8
+    with pytest.warns(RuntimeWarning, match="sparse LU"):
+        C = node_covariances(J, max_block_bytes=0)
+    assert rel_err(C, dense_blocks(J)) < 1e-8
 
 
 @pytest.mark.parametrize("frame", ["world", "body"])
