@@ -371,10 +371,21 @@ def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_len
         mesh = ax.pcolormesh(D, H, std, shading="nearest", cmap="viridis", norm=colors.LogNorm())
         fig.colorbar(mesh, ax=ax, label="max node std" + unit)
     ct = model.c_thresh / s
-    ax.axhline(ct, color="orange", ls="--", lw=1.5)
-    ax.annotate(f"h = C_thresh = {ct:.3g}" + ("" if normalised else " m"), (D.min(), ct),
-                xytext=(4, 4), textcoords="offset points", color="darkorange", fontsize=9, fontweight="bold",
-                bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
+    ct_text = f"C_thresh = {ct:.3g}" + ("" if normalised else " m")
+    if D.size >= 2 and H.size >= 2:     # the grid sets the view; C_thresh is drawn only inside it
+        ax.set_xlim(D.min(), D.max())
+        ax.set_ylim(H.min(), H.max())
+    if H.min() <= ct <= H.max():
+        ax.axhline(ct, color="orange", ls="--", lw=1.5)
+        ax.annotate("h = " + ct_text, (D.min(), ct), xytext=(4, 4), textcoords="offset points",
+                    color="darkorange", fontsize=9, fontweight="bold",
+                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
+    else:
+        where = "above" if ct > H.max() else "below"
+        ax.annotate(f"h = {ct_text} is {where} the grid", (0.01, 0.99 if where == "above" else 0.01),
+                    xycoords="axes fraction", va="top" if where == "above" else "bottom",
+                    color="darkorange", fontsize=9, fontweight="bold",
+                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
     if D.min() < ct < D.max():
         ax.axvline(ct, color="orange", ls=":", lw=1.2)
         ax.annotate("d = C_thresh", (ct, H.max()), xytext=(4, -14), textcoords="offset points",
