@@ -243,6 +243,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:     # e.g. a trackline length that cannot be flown
         raise UsageError(str(exc)) from None
     best = best_plan(result, budget_m, margin=args.margin) if budget_m is not None else None
+    if not np.any(np.nan_to_num(result.area_m2) > 0):
+        print("survey-replay: warning: no plan of the grid has a path longer than one trackline, so "
+              "every coverage area is 0 (L h (k - 1) with k < 1); use more --nodes or a shorter "
+              "--line-length", file=sys.stderr)
     front = pareto_front(result)
 
     doc = {
