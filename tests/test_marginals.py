@@ -126,11 +126,11 @@ def test_ill_conditioned_plan_g_against_extended_precision_reference():
     Reference: S_xy = (J_xy)^-1 columns for 16 nodes by dense LU, refined with
     residuals E - J X accumulated in 80-bit extended precision (np.longdouble,
     eps 1.1e-19). Measured here: cond(J_xy) ~ 5e9; after refinement the
-    corrections stall near 3e-12 relative, the accuracy of this reference.
+    corrections stall near 2e-12 relative, the accuracy of this reference.
     Rounding J's entries by one float64 ulp (relative 2.2e-16, random) already
-    moves node_covariances by ~1e-9 relative: that is the accuracy the
-    conditioning allows in float64. We require 2e-8 (measured ~4e-9; numpy's own
-    dense inverse is off by ~1e-9).
+    moves node_covariances by ~6e-10 relative: that is the accuracy the
+    conditioning allows in float64. We require 2e-8 (measured ~5e-9; numpy's own
+    dense LU solve is off by ~1e-9 before refinement).
     """
     model = SensorModel()
     g = planned_graph(boustrophedon_states(0.2, 0.5, 1060, 30.0), model)
