@@ -23,7 +23,7 @@ from typing import Callable, Iterable, Iterator, Optional
 import numpy as np
 
 from .graph import planned_graph
-from .marginals import UnboundedNodesError
+from .marginals import SingularInformationError, UnboundedNodesError
 from .metrics import evaluate
 from .sensors import SensorModel
 from .survey import boustrophedon, plan_area, resolve_line_length
@@ -39,8 +39,9 @@ class PlanResult:
     d, h, line_length: metres; max_std_m, mean_std_m, max_det_std_m: metres
     (NaN when the plan cannot be evaluated, see `status`); area_m2: m^2;
     camera_links: number of predicted camera links; status: "ok",
-    "unbounded" (some node not tied to node 0) or "infeasible" (no positive
-    trackline length for the requested width).
+    "unbounded" (some node not tied to node 0), "singular" (information not
+    positive definite) or "infeasible" (no positive trackline length for the
+    requested width).
     """
 
     d: float
@@ -79,6 +80,8 @@ def evaluate_plan(d: float, h: float, nodes: int, model: SensorModel,
         ev = evaluate(graph, model)
     except UnboundedNodesError:
         return PlanResult(d, h, nodes, L, nan, nan, nan, area, len(graph.camera_links), "unbounded")
+    except SingularInformationError:
+        return PlanResult(d, h, nodes, L, nan, nan, nan, area, len(graph.camera_links), "singular")
     return PlanResult(float(d), float(h), int(nodes), float(L), ev.max_std_m, ev.mean_std_m,
                       ev.max_det_std_m, area, len(graph.camera_links))
 

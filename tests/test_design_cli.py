@@ -43,6 +43,8 @@ def test_png_and_json(tmp_path):
     c = doc["marks"]["C"]
     assert set(c) >= {"d", "h", "nodes", "max_std_m", "max_det_std_m", "area_m2"}
     assert c["nodes"] == 40 and c["max_std_m"] == pytest.approx(std[1, 1], rel=1e-9)
+    # h < C_thresh: the footprints tile the swept strip and spill half a footprint beyond it.
+    assert c["footprint_area_m2"] > c["area_m2"]
     assert doc["marks"]["X"]["area_m2"] == pytest.approx(3 * 0.3 * ((39 * 0.45 + 0.3) / 3.3 - 1))
     # Pareto front: more area costs more uncertainty.
     front = doc["pareto_front"]

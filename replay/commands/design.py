@@ -208,7 +208,7 @@ def _progress_sweep(run_sweep, total: int, quiet: bool):
 def run(args: argparse.Namespace) -> int:
     from crlb.design import best_plan, pareto_front, sweep
     from crlb.survey import AREA_DEFINITION
-    from crlb.metrics import METRIC_DEFINITION
+    from crlb.metrics import COVERAGE_AREA_DEFINITION, METRIC_DEFINITION
 
     model = _model(args)
     z = args.scene_depth
@@ -256,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
                   "sigma_h_deg": args.sigma_h, "sigma_c0_deg": args.sigma_c0,
                   "gamma_exponent": model.gamma_exponent, "sigma_floor_deg": args.sigma_floor,
                   "anchor_information": model.anchor_information, "camera_frame": model.camera_frame,
-                  "metric": METRIC_DEFINITION, "area_definition": AREA_DEFINITION},
+                  "metric": METRIC_DEFINITION, "area_definition": AREA_DEFINITION,
+                  "footprint_area_definition": COVERAGE_AREA_DEFINITION},
         "survey": {"pattern": "boustrophedon", "nodes": args.nodes, "line_length_m": line_length_m,
                    "width_m": width_m, "normalised_options": bool(args.normalised),
                    "units": "metres; divide by camera.scene_depth_m (areas by its square) for the "
@@ -269,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
         "best_margin_cells": args.margin,
         "best": best.to_dict() if best else None,
         "pareto_front": [p.to_dict() for p in front],
-        "marks": {name: _mark_dict(p) for name, p in marks.items()},
+        "marks": {name: _mark_dict(p, model) for name, p in marks.items()},
     }
     if args.json:
         from ..outputs import write_atomic
@@ -299,11 +300,19 @@ def _nan_to_none(a: np.ndarray) -> list:
     return [[None if not math.isfinite(v) else float(v) for v in row] for row in np.asarray(a, float)]
 
 
-def _mark_dict(p) -> dict:
+def _mark_dict(p, model) -> dict:
+    from crlb.metrics import footprint_union_area
+    from crlb.survey import boustrophedon
+
     d = p.to_dict()
-    return {"d": d["d"], "h": d["h"], "nodes": d["nodes"], "max_std_m": d["max_std_m"],
-            "max_det_std_m": d["max_det_std_m"], "area_m2": d["area_m2"],
-            "line_length_m": d["line_length"], "camera_links": d["camera_links"], "status": d["status"]}
+    out = {"d": d["d"], "h": d["h"], "nodes": d["nodes"], "max_std_m": d["max_std_m"],
+           "max_det_std_m": d["max_det_std_m"], "area_m2": d["area_m2"],
+           "line_length_m": d["line_length"], "camera_links": d["camera_links"], "status": d["status"]}
+    # The general area definition (union of footprints) too, to compare with flown surveys.
+    if math.isfinite(p.line_length):
+        states = boustrophedon(p.d, p.h, p.nodes, line_length=p.line_length)
+        out["footprint_area_m2"] = footprint_union_area(states[:, :2], model.c_thresh)
+    return out
 
 
 def _summary(out, model, result, marks, best, budget_m, args) -> None:
