@@ -122,7 +122,7 @@ def main() -> int:
     ap.add_argument("--line-length", type=float, default=10.0)
     ap.add_argument("--memory-nodes", type=int, default=2000,
                     help="images whose features are kept for the memory figure (cycled renders)")
-    ap.add_argument("--repeat", type=int, default=1, help="timed repetitions (best is reported)")
+    ap.add_argument("--repeat", type=int, default=2, help="timed repetitions (best is reported)")
     args = ap.parse_args()
 
     model = SensorModel()
