@@ -53,7 +53,7 @@ EPS = np.finfo(float).eps
 # positive definite. Measured: plan G 2e-5, plan I 8e-4, a cond-2e13 graph 8e-11; an
 # unobserved direction breaks down outright or leaves a pivot at rounding level (~1e-16).
 PIVOT_TOL = 1e-13
-MIN_BLOCK_DOFS = 96                 # below this, per-block Python/LAPACK call overhead dominates
+MIN_BLOCK_DOFS = 48                 # below this, per-block Python/LAPACK call overhead dominates
 MAX_BLOCK_BYTES = 3 * 2 ** 30       # storage of the dense blocks before falling back to sparse LU
 THREADED_BLOCK = 10 ** 9            # blocks smaller than this run BLAS single-threaded (all)
 
@@ -120,7 +120,7 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES) 
         # Exact split (world-frame azimuth): one symmetric permutation puts all xy dofs
         # (node-major) before all theta dofs; each part is then a slice of columns.
         dof = np.arange(3 * n).reshape(n, 3)
-        Jk = J[np.r_[dof[:, :2].ravel(), dof[:, 2]]][:, np.r_[dof[:, :2].ravel(), dof[:, 2]]]
+        Jk = _sym_permute(J, np.r_[dof[:, :2].ravel(), dof[:, 2]])
         parts = [((0, 1), _column_slice(Jk, 0, 2 * n)), ((2,), _column_slice(Jk, 2 * n, 3 * n))]
         del Jk
     bad = np.unique(np.concatenate([_unbounded_nodes(A, len(c), _node_graph(A, len(c)))
@@ -229,7 +229,7 @@ def _part_covariances(A: sp.csc_matrix, k: int, max_block_bytes: int) -> np.ndar
         pos = np.empty(n, dtype=np.int64)
         pos[order] = np.arange(n)
         dof_order = (order[:, None] * k + np.arange(k)).ravel()
-        Ap = A[dof_order][:, dof_order]         # symmetric permutation, still CSC
+        Ap = _sym_permute(A, dof_order)         # symmetric permutation, still CSC
         del A
         D, B = _assemble(Ap, starts * k)
         del Ap
@@ -269,6 +269,9 @@ def _level_blocks(graph: sp.csr_matrix, min_nodes: int) -> tuple[np.ndarray, np.
     return order, starts
 
 
+_CONTROLLER: list = []      # threadpoolctl.ThreadpoolController, created once (it scans libraries)
+
+
 class _blas_threads:
     """Run BLAS/LAPACK single-threaded for blocks below THREADED_BLOCK (threadpoolctl,
     if installed; otherwise the library default).
@@ -284,11 +287,13 @@ class _blas_threads:
 
     def __enter__(self) -> None:
         if self.limit is not None:
-            try:
-                from threadpoolctl import threadpool_limits
-            except ImportError:
-                return None
-            self.ctx = threadpool_limits(limits=self.limit, user_api="blas")
+            if not _CONTROLLER:
+                try:
+                    from threadpoolctl import ThreadpoolController
+                except ImportError:
+                    return None
+                _CONTROLLER.append(ThreadpoolController())
+            self.ctx = _CONTROLLER[0].limit(limits=self.limit, user_api="blas")
             self.ctx.__enter__()
         return None
 
@@ -297,11 +302,33 @@ class _blas_threads:
             self.ctx.__exit__(*exc)
 
 
+def _sym_permute(A: sp.csc_matrix, p: np.ndarray) -> sp.csc_matrix:
+    """P A P^T for new index j = old index p[j], CSC, rows left unsorted (nothing here
+    needs them sorted; scipy's fancy indexing would sort them, which dominated small
+    graphs)."""
+    m = A.shape[0]
+    pinv = np.empty(m, dtype=np.int64)
+    pinv[p] = np.arange(m)
+    counts = np.diff(A.indptr)[p]
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    src = np.arange(indptr[-1]) + np.repeat(A.indptr[:-1][p] - indptr[:-1], counts)
+    out = sp.csc_matrix((A.data[src], pinv[A.indices[src]].astype(A.indices.dtype), indptr),
+                        shape=A.shape)
+    out.has_sorted_indices = False
+    return out
+
+
 def _symmetrize_lower(x: np.ndarray, upper_is_zero: bool = False, step: int = 64) -> np.ndarray:
     """Copy the lower triangle onto the upper one in place (LAPACK fills one triangle).
 
-    Blocked so every transposed copy stays in cache."""
+    Blocked for large x so every transposed copy stays in cache."""
     b = x.shape[0]
+    if b <= 2 * step:
+        if upper_is_zero:
+            x += np.tril(x, -1).T
+        else:
+            x[...] = np.tril(x) + np.tril(x, -1).T
+        return x
     for j0 in range(0, b, step):
         j1 = min(b, j0 + step)
         x[j0:j1, j1:] = x[j1:, j0:j1].T
