@@ -236,6 +236,8 @@ def test_measure_links_without_headings_and_bad_input(noise_world, ext: FeatureE
     assert not np.any(measure_links(holes, states, MODEL).links == 2)
     with pytest.raises(ValueError):
         measure_links(feats, states[:3], MODEL)
+    with pytest.raises(ValueError):
+        measure_links(feats, states, MODEL, margin_m=-0.1)
 
 
 def test_strongest_keeps_level_order(noise_world, ext: FeatureExtractor) -> None:

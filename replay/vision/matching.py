@@ -332,6 +332,8 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     if headings is not None and guided:
         states = np.column_stack([pos[:, :2], np.asarray(headings, dtype=float).reshape(n)])
     margin = default_margin(model) if margin_m is None else float(margin_m)
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ValueError(f"drift margin must be finite and >= 0 m, got {margin_m!r}")
     foot = model.c_thresh if footprint_m is None else float(footprint_m)
     radius = model.c_thresh + margin
     cand = candidate_pairs(pos[:, :2], radius)
