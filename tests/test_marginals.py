@@ -103,6 +103,18 @@ def test_equals_dense_inverse_on_random_graphs(frame, seed, small_blocks):
     assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
 
 
+def test_cross_hatched_survey(small_blocks):
+    # A lawn-mower survey followed by a perpendicular one over the same ground: every
+    # region is revisited, the graph is a 2-D mesh (no thin strip), levels are wide.
+    model = SensorModel()
+    a = boustrophedon_states(0.4, 0.6, 120, 6.0)
+    b = boustrophedon_states(0.4, 0.6, 120, 6.0)[:, [1, 0, 2]]       # mirrored: lines along y
+    b[:, 2] = np.pi / 2 - b[:, 2]
+    states = np.vstack([a, b + [0.1, 0.1, 0.0]])
+    J = fisher_information(planned_graph(states, model), model)
+    assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
+
+
 def test_partial_camera_coverage_many_components(small_blocks):
     # Every third node takes no image: in the world frame the heading part then has
     # isolated nodes (compass only) and the xy part is held together by odometry.
