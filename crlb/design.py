@@ -77,7 +77,7 @@ def evaluate_plan(d: float, h: float, nodes: int, model: SensorModel,
     graph = planned_graph(states, model)
     area = plan_area(d, h, nodes, L)
     try:
-        ev = evaluate(graph, model)
+        ev = evaluate(graph, model, headings=False)   # only xy metrics here
     except UnboundedNodesError:
         return PlanResult(d, h, nodes, L, nan, nan, nan, area, len(graph.camera_links), "unbounded")
     except SingularInformationError:

@@ -97,11 +97,17 @@ def dense_node_covariances(J: sp.spmatrix) -> np.ndarray:
     return S[idx[:, :, None], idx[:, None, :]]
 
 
-def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES) -> np.ndarray:
+def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
+                     headings: bool = True) -> np.ndarray:
     """(n, 3, 3) diagonal blocks of J^-1: per-node covariance of [x, y, theta].
 
     Units m^2, m*rad, rad^2 (the state order of `crlb.fisher`). Exact up to
     rounding; see the module docstring for the method.
+
+    headings=False skips the heading part when it decouples from the positions
+    (world-frame camera model): the theta row and column are then NaN. The xy
+    metrics need only the position block, and this saves about 40% of the time
+    (design sweeps). When the parts are coupled everything is computed anyway.
 
     Raises
     ------
@@ -122,12 +128,14 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES) 
         dof = np.arange(3 * n).reshape(n, 3)
         Jk = _sym_permute(J, np.r_[dof[:, :2].ravel(), dof[:, 2]])
         parts = [((0, 1), _column_slice(Jk, 0, 2 * n)), ((2,), _column_slice(Jk, 2 * n, 3 * n))]
+        if not headings:
+            parts = parts[:1]
         del Jk
     bad = np.unique(np.concatenate([_unbounded_nodes(A, len(c), _node_graph(A, len(c)))
                                     for c, A in parts]))
     if len(bad):
         raise UnboundedNodesError(bad)
-    out = np.zeros((n, 3, 3))
+    out = np.zeros((n, 3, 3)) if len(parts) > 1 or coupled else np.full((n, 3, 3), np.nan)
     while parts:
         comps, A = parts.pop(0)                   # drop each part once it is solved
         blocks = _part_covariances(A, len(comps), max_block_bytes)

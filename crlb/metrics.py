@@ -149,13 +149,15 @@ class Evaluation:
 
 
 def evaluate(graph: PoseGraph, model: SensorModel,
-             camera_mask: np.ndarray | None = None) -> Evaluation:
+             camera_mask: np.ndarray | None = None, headings: bool = True) -> Evaluation:
     """CRLB of `graph`: node covariances, xy standard deviations and coverage area.
 
     `camera_mask` (n,) bool marks the nodes that took an image (default: all); the
     coverage area is that of their footprints (diameter model.c_thresh).
+    headings=False may skip the heading variances (NaN in `cov`) where they
+    decouple from the positions; the xy metrics are unchanged.
     """
-    cov = node_covariances(fisher_information(graph, model))
+    cov = node_covariances(fisher_information(graph, model), headings=headings)
     std, det_std = xy_std(cov)
     pos = graph.positions if camera_mask is None else graph.positions[np.asarray(camera_mask, bool)]
     return Evaluation(cov, std, det_std, camera_positions=pos, footprint_m=model.c_thresh)

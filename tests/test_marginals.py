@@ -309,3 +309,23 @@ def test_bad_matrices_rejected():
     A[4, 4] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         node_covariances(A.tocsc())
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_positions_only_matches_dense_and_marks_headings(frame):
+    """headings=False: the xy blocks still equal the dense inverse; theta is NaN only
+    where it decouples (world frame), and computed where it cannot be split (body)."""
+    from crlb import SensorModel, fisher_information, planned_graph
+    from crlb.marginals import dense_node_covariances
+    from crlb.survey import boustrophedon
+
+    model = SensorModel(camera_frame=frame)
+    g = planned_graph(boustrophedon(0.5, 0.6, 120, line_length=6.0), model)
+    J = fisher_information(g, model)
+    ref = dense_node_covariances(J)
+    got = node_covariances(J, headings=False)
+    np.testing.assert_allclose(got[:, :2, :2], ref[:, :2, :2], rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+    if frame == "world":
+        assert np.all(np.isnan(got[:, 2, :])) and np.all(np.isnan(got[:, :, 2]))
+    else:
+        np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
