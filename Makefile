@@ -13,6 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
+	$(BIN)/survey-replay sample_data/mission.mcap --out out
 	$(BIN)/survey-replay design --scene-depth 1.5 --fov 40 --nodes 1060 --line-length 30 \
 	    --d 0.1:1.3:0.05 --h 0.1:1.5:0.05 --max-std 0.05 --jobs 2 \
 	    --mark G=0.2,0.5 --mark H=0.45,0.3 --mark I=0.5,0.6 \
