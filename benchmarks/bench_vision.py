@@ -140,12 +140,13 @@ def main() -> int:
     for _ in range(args.repeat):
         for key, kw in (("stage 2 threads", dict(workers=2)),
                         ("stage 1 thread", dict(workers=1)),
-                        ("stage same-work 1 thread", dict(workers=1, guided=False, octave_window=None, max_pair_keypoints=None)),
-                        ("stage same-work 2 threads", dict(workers=2, guided=False, octave_window=None, max_pair_keypoints=None))):
+                        ("stage same-work 2 threads", dict(workers=2, guided=False, octave_window=None, max_pair_keypoints=None)),
+                        ("stage same-work 1 thread", dict(workers=1, guided=False, octave_window=None, max_pair_keypoints=None))):
             r = stage(jpegs, dr, model, **kw)
             if key not in best or r[0] < best[key][0]:
                 best[key] = r
         res_plain = best["stage same-work 1 thread"][3]
+        # Right after the same-work run, so both see about the same machine load.
         bt, blinks = bare_loop(jpegs, res_plain.candidates, FeatureExtractor())
         best["bare"] = min(best.get("bare", (np.inf, 0)), (bt, blinks))
 
