@@ -99,7 +99,8 @@ def test_wide_sweep_links_are_right_and_no_overlap_never_links(noise_world, seab
     """gamma from 0 to 1.15: whatever links is accurate; pairs at gamma >= 0.97 (overlap
     <= 0.02, or none at all) never link."""
     n_links = 0
-    for k, case in enumerate(_cases(seed=2, n=40, gmax=1.15)):
+    cases = _cases(seed=2, n=40, gmax=1.15)
+    for k, case in enumerate(cases):
         render = seabed_render if k % 2 else (lambda x, y, t, rng: noise_world.view(x, y, t, C, rng=rng))
         a, b = _render_pair(render, case, 1000 + k)
         m = match_pair(ext.extract(a), ext.extract(b))
@@ -110,7 +111,9 @@ def test_wide_sweep_links_are_right_and_no_overlap_never_links(noise_world, seab
             n_links += 1
             assert abs(m.overlap - mc_overlap(gamma)) < 0.05, case
             assert abs(wrap_deg(m.rel_heading - dth)) < 1.0, case
-    assert n_links >= 25
+        elif gamma <= 0.5:
+            raise AssertionError(f"overlapping case {case} did not link")
+    assert n_links >= sum(1 for g, _, _ in cases if g <= 0.5) >= 10
 
 
 def test_near_zero_overlap_along_track_fails(noise_world, ext: FeatureExtractor) -> None:
@@ -248,3 +251,25 @@ def test_strongest_keeps_level_order(noise_world, ext: FeatureExtractor) -> None
     assert f.responses[top].min() >= np.sort(f.responses[sub])[-100]
     assert np.all(np.diff(f.octaves[top]) >= 0)
     assert np.array_equal(strongest(f, sub, None), sub) and np.array_equal(strongest(f, sub[:50], 100), sub[:50])
+
+
+def test_single_cluster_of_inliers_is_not_a_link(noise_world, ext: FeatureExtractor) -> None:
+    """One small textured rock in flat sand: inliers, but all within a few pixels, so the
+    rotation is not determined (standard error ~ sigma_px / (spread * sqrt(N))): no link.
+    A bigger rock gives many more inliers over a wider spread: a good rotation, a link."""
+    tex = noise_world.view(0.0, 1.0, 0.0, C)
+
+    def rock(size: int) -> tuple[ImageFeatures, ImageFeatures]:
+        a = np.full((480, 640), 128, np.uint8)
+        a[200:200 + size, 250:250 + size] = tex[200:200 + size, 250:250 + size]
+        b = np.full((480, 640), 128, np.uint8)
+        b[220:220 + size, 150:150 + size] = tex[200:200 + size, 250:250 + size]   # 100 px left, 20 down
+        return ext.extract(a), ext.extract(b)
+
+    loose = MatchParams(min_inliers=6, min_matches=6)
+    small = fit_pair(*rock(26), loose)
+    assert small is not None and small.inliers >= 6
+    assert small.rotation_sigma > loose.max_rotation_sigma, (small.inliers, np.degrees(small.rotation_sigma))
+    assert not is_link(small, loose)
+    big = fit_pair(*rock(60), loose)
+    assert is_link(big, loose) and abs(wrap_deg(big.rel_heading)) < 0.25

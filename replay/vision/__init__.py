@@ -36,11 +36,12 @@ candidate_pairs(positions (n,2) m, radius_m) -> (k,2) int64, i < j, closer than 
     (cKDTree; sequential, non-sequential, cross-trackline). radius = C_thresh + margin.
 drift_margin(model, dt_s, k=3) -> m; default_margin(model) = 0.25 * C_thresh.
 match_pair(fa, fb, params=MatchParams()) -> PairMatch | None (None unless it is a link:
-    >= min_inliers (20) RANSAC inliers and measured overlap >= min_overlap (0.05)).
+    >= min_inliers (20) RANSAC inliers, measured overlap >= min_overlap (0.05), and a rotation
+    standard error <= max_rotation_sigma (0.25 deg; inliers bunched on one rock fail)).
     fit_pair(...) is the same without the acceptance thresholds. PairMatch: matches, inliers,
     transform (b px -> a px), scale, rel_heading = theta_j - theta_i (rad, CCW positive),
     offset (body frame of i, footprint diameters), gamma = |offset|,
-    overlap = crlb.overlap_ratio(gamma), bearing_body.
+    overlap = crlb.overlap_ratio(gamma), rotation_sigma (rad), bearing_body.
 measure_links(features, positions_or_states, model, margin_m=None, min_inliers=None,
     params=MatchParams(), headings=None, guided=True, workers=2, progress=None):
     candidates within C_thresh + margin; with headings (states (n, 3)) matching is guided by
@@ -49,7 +50,7 @@ measure_links(features, positions_or_states, model, margin_m=None, min_inliers=N
     restricted to ORB levels +-1 (MatchParams.octave_window) and Hamming kNN runs through
     cv2.batchDistance (the kernel of BFMatcher.knnMatch, without DMatch objects).
     Returns MeasuredLinks(links (k,2), inliers, matches, overlap, gamma, rel_heading, bearing_body,
-    offset_m, scale, sigma (rad) = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
+    offset_m, scale, rotation_sigma, sigma (rad) = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
     candidates, candidate_inliers, n_candidates, margin_m, radius_m); .apply(graph).
 featureless_nodes(density, threshold=None, relative=0.5, quantile=0.9, floor=0.05, valid=None)
     -> (mask, threshold_used): absolute if threshold is given, else

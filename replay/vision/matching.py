@@ -50,6 +50,10 @@ class MatchParams:
         window cuts the brute-force cost about 2.5x and keeps (often adds) inliers, because
         the ratio test is not spoiled by look-alikes at unrelated scales. Use None or 2 if
         altitude changes by more than ~20% between overlapping images.
+    max_rotation_sigma : a fit whose rotation standard error (PairMatch.rotation_sigma) is
+        above this is not a link: its inliers are too few or too bunched (one rock) to fix
+        the relative heading. 0.25 deg keeps 1 deg errors 4 sigma out.
+    keypoint_sigma_px : floor of the keypoint position noise in that estimate, px.
     max_pair_keypoints, cap_max_gamma : measure_links policy for guided pairs whose
         dead-reckoned gamma is below cap_max_gamma (high overlap): match at most this many
         keypoints per image, the strongest by ORB response among those that can lie in the
@@ -71,6 +75,8 @@ class MatchParams:
     min_inliers: int = 20
     min_overlap: float = 0.05
     octave_window: int | None = 1
+    max_rotation_sigma: float = math.radians(0.25)
+    keypoint_sigma_px: float = 0.7
     max_pair_keypoints: int | None = 500
     cap_max_gamma: float = 0.5
 
@@ -87,6 +93,8 @@ class PairMatch:
         footprint diameters (multiply by C_thresh for metres).
     gamma : |offset| (centre distance over footprint diameter).
     overlap : crlb.overlap_ratio(gamma), circular footprints.
+    rotation_sigma : standard error of the fitted rotation from the inliers' residuals and
+        spread, rad (an a-posteriori check; the link noise follows the paper's law).
     """
 
     matches: int
@@ -97,6 +105,7 @@ class PairMatch:
     offset: np.ndarray
     gamma: float
     overlap: float
+    rotation_sigma: float = 0.0
 
     @property
     def bearing_body(self) -> float:
@@ -174,6 +183,7 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
         scale = math.sqrt(abs(np.linalg.det(jac)))
         centre_b_in_a = m[0]
         transform = H
+        mapped = cv2.perspectiveTransform(pb.reshape(-1, 1, 2), H).reshape(-1, 2)
     else:
         A, mask = cv2.estimateAffinePartial2D(pb, pa, method=cv2.RANSAC,
                                               ransacReprojThreshold=params.ransac_px,
@@ -185,21 +195,30 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
         scale = math.hypot(A[0, 0], A[1, 0])
         centre_b_in_a = A[:, :2] @ cb + A[:, 2]
         transform = A
+        mapped = pb @ A[:, :2].T + A[:, 2]
     if not (1.0 / params.max_scale_change <= scale <= params.max_scale_change):
         return None
+    inl = mask.ravel().astype(bool)
+    # Standard error of the fitted rotation, sigma_px / sqrt(sum |p - mean|^2) over the inliers
+    # (least squares of a similarity): large when the inliers sit in one small cluster (a single
+    # rock in sand), where the translation is fine but the rotation is not determined.
+    pin = pa[inl]
+    resid = np.sqrt(np.mean(np.sum((mapped[inl] - pin) ** 2, axis=1))) if inl.any() else np.inf
+    spread = math.sqrt(float(np.sum((pin - pin.mean(axis=0)) ** 2))) if len(pin) > 1 else 0.0
+    rot_sigma = max(float(resid), params.keypoint_sigma_px) / spread if spread > 0 else math.inf
     diameter = 0.5 * (fa.size[0] + scale * fb.size[0])
     du, dv = centre_b_in_a - ca
     offset = np.array([du, -dv]) / diameter
     gamma = float(np.hypot(*offset))
-    return PairMatch(matches=int(len(q)), inliers=int(np.count_nonzero(mask)), transform=transform,
+    return PairMatch(matches=int(len(q)), inliers=int(np.count_nonzero(inl)), transform=transform,
                      scale=float(scale), rel_heading=_wrap(-phi), offset=offset, gamma=gamma,
-                     overlap=float(overlap_ratio(gamma)))
+                     overlap=float(overlap_ratio(gamma)), rotation_sigma=float(rot_sigma))
 
 
 def is_link(m: PairMatch | None, params: MatchParams = MatchParams()) -> bool:
     """True when a registration is good enough to be a measured camera link."""
     return m is not None and m.inliers >= params.min_inliers and m.overlap >= params.min_overlap \
-        and m.gamma < 1.0
+        and m.gamma < 1.0 and m.rotation_sigma <= params.max_rotation_sigma
 
 
 def match_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchParams(),
@@ -262,6 +281,7 @@ class MeasuredLinks:
     offset_m : (k, 2) body-frame offset of j's footprint centre from i's, metres
         (offset in diameters times the footprint width used).
     scale : (k,) fitted scale b -> a.
+    rotation_sigma : (k,) standard error of the fitted rotation, rad (PairMatch).
     sigma : (k,) camera noise, rad: model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
         floored by the model.
     candidates : (c, 2) pairs tried; candidate_inliers : (c,) inliers of their best fit
@@ -279,6 +299,7 @@ class MeasuredLinks:
     offset_m: np.ndarray
     scale: np.ndarray
     sigma: np.ndarray
+    rotation_sigma: np.ndarray
     candidates: np.ndarray
     candidate_inliers: np.ndarray
     margin_m: float
@@ -398,6 +419,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         offset_m=np.array([m.offset * foot for m in ms], dtype=float).reshape(-1, 2),
         scale=np.array([m.scale for m in ms], dtype=float),
         sigma=np.asarray(sigma, dtype=float),
+        rotation_sigma=np.array([m.rotation_sigma for m in ms], dtype=float),
         candidates=np.asarray(cand, np.int64).reshape(-1, 2),
         candidate_inliers=np.array([k for k, _ in results], dtype=np.int64),
         margin_m=margin, radius_m=radius)
