@@ -16,6 +16,7 @@ from typing import Callable, Iterable, Sequence
 import cv2
 import numpy as np
 
+
 @dataclass(frozen=True)
 class ImageFeatures:
     """ORB features of one image.
