@@ -32,8 +32,8 @@ from .logs.reader import inspect_log, read_survey
 from .navigation import dead_reckon
 from .outputs import _check_target, ensure_output_dir, protect_inputs
 from .replan import Replan, cross_track, replan, with_predicted_links
-from .vision import (FeatureExtractor, StreamingExtractor, featureless_nodes, featureless_regions,
-                     measure_links)
+from .vision import (FeatureExtractor, StreamingExtractor, cumulative_drift_variance, featureless_nodes,
+                     featureless_regions, measure_links)
 from .viz import Recorder, visibility_scale
 
 DEFAULT_SCENE_DEPTH_M = 1.5
@@ -296,7 +296,12 @@ def _run_stages(opts: Options, info: Any, outputs: Outputs, rec: Recorder, timer
         # ---------------------------------------------------------------- vision links
         with timer("vision links"):
             upd = prog.task("matching images", None, "pairs")
-            ml = measure_links(feats, graph0.states, model, workers=opts.workers, progress=upd)
+            # Per-pair search margin from the odometry flown between the two images: the
+            # neighbouring trackline of a long survey is minutes of drift away.
+            drift = (cumulative_drift_variance(graph0.odometry_cov)
+                     if len(graph0.odometry_cov) == graph0.n_nodes - 1 else None)
+            ml = measure_links(feats, graph0.states, model, workers=opts.workers, progress=upd,
+                               drift_var=drift)
             links, sigma = np.asarray(ml.links).reshape(-1, 2), np.asarray(ml.sigma)
             r = np.linalg.norm(pos[links[:, 1]] - pos[links[:, 0]], axis=1) if len(links) else np.zeros(0)
             if np.any(r <= 1e-9):      # a bearing between coincident dead-reckoned nodes is undefined

@@ -273,3 +273,31 @@ def test_single_cluster_of_inliers_is_not_a_link(noise_world, ext: FeatureExtrac
     assert not is_link(small, loose)
     big = fit_pair(*rock(60), loose)
     assert is_link(big, loose) and abs(wrap_deg(big.rel_heading)) < 0.25
+
+
+def test_drift_variance_widens_the_search_only_where_odometry_allows(noise_world, ext: FeatureExtractor) -> None:
+    """Two overlapping images (truly 0.35 C_thresh apart) whose dead-reckoned positions
+    drifted 1.1 m further apart: beyond the fixed margin, so no candidate without drift
+    information; with the accumulated odometry variance of a long leg between them
+    (3 sigma = 1.0 m) the pair is searched and linked, with the true gamma; with the
+    variance of a short leg (3 sigma = 0.3 m) it is not."""
+    truth = np.array([[0.5, 0.5, 0.2], [0.5 + 0.35 * C * math.cos(0.2), 0.5 + 0.35 * C * math.sin(0.2), 0.2]])
+    rng = np.random.default_rng(3)
+    feats = [ext.extract(noise_world.view(x, y, th, C, rng=rng)) for x, y, th in truth]
+    dr = truth.copy()
+    dr[1, :2] += 1.1 * np.array([math.cos(0.2), math.sin(0.2)])     # dead-reckoning drift along the line
+    gap = np.linalg.norm(dr[1, :2] - dr[0, :2])
+    assert C + 0.3 < gap < C + 1.0
+    assert measure_links(feats, dr, MODEL).n_candidates == 0
+    long_leg = measure_links(feats, dr, MODEL, drift_var=np.array([0.0, (1.0 / 3) ** 2]))
+    assert long_leg.n_links == 1
+    assert abs(long_leg.gamma[0] - 0.35) < 0.01
+    short_leg = measure_links(feats, dr, MODEL, drift_var=np.array([0.0, (0.3 / 3) ** 2]))
+    assert short_leg.n_candidates == 0
+
+
+def test_cumulative_drift_variance_is_the_sum_of_leg_variances() -> None:
+    from replay.vision import cumulative_drift_variance
+
+    cov = np.array([np.diag([1e-4, 3e-4]), np.diag([2e-4, 2e-4]), [[5e-4, 1e-4], [1e-4, 1e-4]]])
+    np.testing.assert_allclose(cumulative_drift_variance(cov), [0.0, 2e-4, 4e-4, 7e-4])

@@ -75,11 +75,11 @@ from .featureless import Region, featureless_nodes, featureless_regions
 from .features import FeatureExtractor, ImageFeatures, StreamingExtractor, decode_image, densities, to_gray8
 from .matching import MatchParams, MeasuredLinks, PairMatch, fit_pair, is_link, match_pair, measure_links, \
     overlap_subsets, strongest
-from .pairs import candidate_pairs, default_margin, drift_margin
+from .pairs import candidate_pairs, cumulative_drift_variance, default_margin, drift_margin
 
 __all__ = [
     "FeatureExtractor", "ImageFeatures", "MatchParams", "MeasuredLinks", "PairMatch", "Region",
-    "StreamingExtractor", "candidate_pairs", "decode_image", "default_margin", "densities", "drift_margin",
+    "StreamingExtractor", "candidate_pairs", "cumulative_drift_variance", "decode_image", "default_margin", "densities", "drift_margin",
     "featureless_nodes", "featureless_regions", "fit_pair", "is_link", "match_pair", "measure_links",
     "overlap_subsets", "strongest", "to_gray8",
 ]

@@ -322,7 +322,9 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
                   margin_m: float | None = None, min_inliers: int | None = None,
                   params: MatchParams = MatchParams(), headings: np.ndarray | None = None,
                   guided: bool = True, footprint_m: float | None = None, workers: int = 2,
-                  progress: Callable[[int, int], None] | None = None) -> MeasuredLinks:
+                  progress: Callable[[int, int], None] | None = None,
+                  drift_var: np.ndarray | None = None, drift_k: float = 3.0,
+                  max_margin_m: float | None = None) -> MeasuredLinks:
     """Measured camera links of a mission.
 
     features : per node (same order as positions).
@@ -339,6 +341,11 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     footprint_m : footprint width for the prior, m (default model.c_thresh).
     workers : threads over pairs (OpenCV releases the GIL). Results do not depend on it.
     progress : called as progress(done, total) after each chunk of pairs.
+    drift_var : (n,) cumulative dead-reckoning variance along the path, m^2 per axis
+        (e.g. `cumulative_drift_variance(graph)`). When given, each pair gets its own
+        margin max(margin_m, drift_k * sqrt(|drift_var[j] - drift_var[i]|)), capped at
+        max_margin_m (default one C_thresh): neighbouring tracklines of a long survey are
+        minutes of odometry apart and drift further than consecutive images.
     """
     if min_inliers is not None:
         params = MatchParams(**{**params.__dict__, "min_inliers": int(min_inliers)})
@@ -356,18 +363,35 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     if not (np.isfinite(margin) and margin >= 0):
         raise ValueError(f"drift margin must be finite and >= 0 m, got {margin_m!r}")
     foot = model.c_thresh if footprint_m is None else float(footprint_m)
-    radius = model.c_thresh + margin
+    cap = model.c_thresh if max_margin_m is None else float(max_margin_m)
+    dv = None
+    if drift_var is not None:
+        dv = np.asarray(drift_var, dtype=float).reshape(-1)
+        if dv.shape != (n,) or not np.all(np.isfinite(dv)):
+            raise ValueError(f"drift_var must be ({n},) finite, got shape {dv.shape}")
+        span = float(np.sqrt(max(dv.max() - dv.min(), 0.0)))
+        radius = model.c_thresh + max(margin, min(cap, drift_k * span))
+    else:
+        radius = model.c_thresh + margin
     cand = candidate_pairs(pos[:, :2], radius)
     usable = np.array([f.ok and f.n >= params.min_matches for f in features], dtype=bool)
     if len(cand):
         cand = cand[usable[cand[:, 0]] & usable[cand[:, 1]]]
-    gate = 2.0 * margin + 0.1 * foot
+    pair_margin = np.full(len(cand), margin)
+    if dv is not None and len(cand):
+        pair_margin = np.clip(drift_k * np.sqrt(np.abs(dv[cand[:, 1]] - dv[cand[:, 0]])), margin, max(cap, margin))
+        dist = np.linalg.norm(pos[cand[:, 1], :2] - pos[cand[:, 0], :2], axis=1)
+        keep = dist < model.c_thresh + pair_margin
+        cand, pair_margin = cand[keep], pair_margin[keep]
+    margin_of = {(int(a), int(b)): float(m) for (a, b), m in zip(cand, pair_margin)} if dv is not None else None
 
     def one(pair: np.ndarray) -> PairMatch | None:
         i, j = int(pair[0]), int(pair[1])
         fa, fb = features[i], features[j]
+        m_ij = margin if margin_of is None else margin_of[(i, j)]
+        gate = 2.0 * m_ij + 0.1 * foot
         if states is not None and np.all(np.isfinite(states[[i, j]])):
-            sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, margin)
+            sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij)
             ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
             d = states[j, :2] - states[i, :2]
             pred = np.array([ct * d[0] + st * d[1], -st * d[0] + ct * d[1]])    # body frame of i, m

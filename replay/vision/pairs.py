@@ -51,6 +51,19 @@ def drift_margin(model: SensorModel, dt_s: float, k: float = 3.0,
     return float(max(k * sigma, min_fraction * model.c_thresh))
 
 
+def cumulative_drift_variance(odometry_cov: np.ndarray) -> np.ndarray:
+    """(n,) dead-reckoning variance accumulated along the path, m^2 per axis.
+
+    odometry_cov: (n-1, 2, 2) covariances of the consecutive legs (a flown PoseGraph's
+    `odometry_cov`). The relative dead-reckoning error of nodes i < j has variance
+    about |c[j] - c[i]| per axis (legs are independent), which sets how far apart
+    the two footprints may really be from where dead reckoning puts them.
+    """
+    cov = np.asarray(odometry_cov, dtype=float).reshape(-1, 2, 2)
+    per_axis = 0.5 * (cov[:, 0, 0] + cov[:, 1, 1])
+    return np.concatenate([[0.0], np.cumsum(per_axis)])
+
+
 def default_margin(model: SensorModel) -> float:
     """The margin used when the caller gives none: DEFAULT_MARGIN_FRACTION * C_thresh
     (0.27 m at 1.5 m stand-off and 40 deg FOV, about 3 sigma of the model's odometry drift
