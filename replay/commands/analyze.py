@@ -3,37 +3,10 @@ re-planned CRLB, featureless re-plan, Rerun recording, report, CSVs and PNG."""
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 from ..errors import UsageError
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
-
-def _fov(text: str) -> float:
-    v = _positive(text)
-    if v >= 180:
-        raise argparse.ArgumentTypeError(f"field of view must be below 180 degrees, got {text!r}")
-    return v
-
-
-def _threshold(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text!r}")
-    return v
+from .argtypes import fov_deg, non_negative, positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,13 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--heading-units", choices=("deg", "rad"), default="deg",
                    help="units of a plain Float64 heading topic (default deg)")
     m = parser.add_argument_group("model")
-    m.add_argument("--fov", type=_fov, default=40.0, metavar="DEG",
+    m.add_argument("--fov", type=fov_deg, default=40.0, metavar="DEG",
                    help="camera horizontal field of view, degrees (default 40)")
-    m.add_argument("--scene-depth", type=_positive, metavar="M",
+    m.add_argument("--scene-depth", type=positive, metavar="M",
                    help="altitude / stand-off, metres (default: median DVL altitude, else 1.5)")
-    m.add_argument("--featureless-threshold", type=_threshold, metavar="DENSITY",
+    m.add_argument("--featureless-threshold", type=non_negative, metavar="DENSITY",
                    help="absolute feature-density threshold (default: relative to the mission)")
-    m.add_argument("--suggest-max-std", type=_positive, metavar="M",
+    m.add_argument("--suggest-max-std", type=positive, metavar="M",
                    help="also sweep (d, h) at this mission's scene depth and node count and print "
                    "the plan covering most area within M metres max std")
     m.add_argument("--workers", type=int, default=2, metavar="N",

@@ -25,45 +25,11 @@ MAX_CELLS = 20_000      # a typo in STEP should not start a day-long sweep
 
 
 # ----------------------------------------------------------------------------- option parsing
-def _float(text: str, what: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what}: {text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{what}: {text!r} is not a finite number")
-    return v
+from .argtypes import fov_deg, integer_at_least, non_negative, number, positive  # noqa: E402
 
-
-def positive(text: str) -> float:
-    v = _float(text, "value")
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return v
-
-
-def non_negative(text: str) -> float:
-    v = _float(text, "value")
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be zero or positive, got {text}")
-    return v
-
-
-def node_count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer node count") from None
-    if n < 2:
-        raise argparse.ArgumentTypeError(f"a survey needs at least 2 nodes, got {n}")
-    return n
-
-
-def fov_deg(text: str) -> float:
-    v = _float(text, "field of view")
-    if not 0 < v < 180:
-        raise argparse.ArgumentTypeError(f"the field of view must be in (0, 180) degrees, got {text}")
-    return v
+node_count = integer_at_least(2, "node count (a survey needs at least 2 nodes)")
+_margin = integer_at_least(0, "margin")
+_jobs = integer_at_least(1, "job count")
 
 
 def spacing_range(text: str) -> np.ndarray:
@@ -73,7 +39,7 @@ def spacing_range(text: str) -> np.ndarray:
         parts = [parts[0], parts[0], "1"]
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"expected START:STOP:STEP (e.g. 0.1:1.0:0.05), got {text!r}")
-    start, stop, step = (_float(p, "range") for p in parts)
+    start, stop, step = (number(p, "range") for p in parts)
     if start <= 0:
         raise argparse.ArgumentTypeError(f"spacings must be positive, but START is {parts[0]}")
     if step <= 0:
@@ -93,7 +59,7 @@ def mark(text: str) -> tuple[str, float, float]:
     m = _MARK.match(text)
     if not m:
         raise argparse.ArgumentTypeError(f"expected NAME=D,H (e.g. G=0.2,0.5), got {text!r}")
-    d, h = _float(m.group(2), f"mark {m.group(1)} d"), _float(m.group(3), f"mark {m.group(1)} h")
+    d, h = number(m.group(2), f"mark {m.group(1)} d"), number(m.group(3), f"mark {m.group(1)} h")
     if d <= 0 or h <= 0:
         raise argparse.ArgumentTypeError(f"mark {m.group(1)}: spacings must be positive, got {text!r}")
     return m.group(1), d, h
@@ -156,24 +122,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _margin(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {n}")
-    return n
-
-
-def _jobs(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-    return n
 
 
 # ----------------------------------------------------------------------------- running
