@@ -131,14 +131,17 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
         if not headings:
             parts = parts[:1]
         del Jk
-    bad = np.unique(np.concatenate([_unbounded_nodes(A, len(c), _node_graph(A, len(c)))
-                                    for c, A in parts]))
+    # One canonical node graph per part, shared by the unbounded check and the ordering
+    # (csgraph would otherwise re-sort the duplicate entries on every call).
+    graphs = [_node_graph(A, len(c)) for c, A in parts]
+    bad = np.unique(np.concatenate([_unbounded_nodes(A, len(c), g)
+                                    for (c, A), g in zip(parts, graphs)]))
     if len(bad):
         raise UnboundedNodesError(bad)
     out = np.zeros((n, 3, 3)) if len(parts) > 1 or coupled else np.full((n, 3, 3), np.nan)
     while parts:
         comps, A = parts.pop(0)                   # drop each part once it is solved
-        blocks = _part_covariances(A, len(comps), max_block_bytes)
+        blocks = _part_covariances(A, len(comps), max_block_bytes, graphs.pop(0))
         del A
         idx = np.asarray(comps)
         out[:, idx[:, None], idx[None, :]] = blocks
@@ -177,11 +180,13 @@ def _checked_csc(J: sp.spmatrix) -> sp.csc_matrix:
 
 
 def _node_graph(A: sp.csc_matrix, k: int) -> sp.csr_matrix:
-    """Node adjacency of a part (duplicate entries and self loops left in: csgraph's
-    searches do not mind them, and it saves a sort)."""
+    """Node adjacency of a part: canonical float64 CSR (the form csgraph works on, so
+    its routines do not convert or re-sort it on every call); self loops left in."""
     n = A.shape[0] // k
-    return sp.csr_matrix((np.ones(len(A.indices), dtype=np.int8), A.indices // k, A.indptr[::k]),
-                         shape=(n, n))
+    g = sp.csr_matrix((np.ones(len(A.indices)), A.indices // k, np.ascontiguousarray(A.indptr[::k])),
+                      shape=(n, n))
+    g.sum_duplicates()
+    return g
 
 
 def _unbounded_nodes(A: sp.csc_matrix, k: int, graph: sp.csr_matrix) -> np.ndarray:
@@ -212,8 +217,10 @@ def _unbounded_nodes(A: sp.csc_matrix, k: int, graph: sp.csr_matrix) -> np.ndarr
     return np.flatnonzero(bad)
 
 
-def _part_covariances(A: sp.csc_matrix, k: int, max_block_bytes: int) -> np.ndarray:
-    """(n, k, k) diagonal node blocks of the inverse of the part A (m x m, m = n k)."""
+def _part_covariances(A: sp.csc_matrix, k: int, max_block_bytes: int,
+                      graph: sp.csr_matrix | None = None) -> np.ndarray:
+    """(n, k, k) diagonal node blocks of the inverse of the part A (m x m, m = n k).
+    `graph`: its node graph (`_node_graph(A, k)`), if already built."""
     m = A.shape[0]
     n = m // k
     d = A.diagonal()
@@ -224,9 +231,12 @@ def _part_covariances(A: sp.csc_matrix, k: int, max_block_bytes: int) -> np.ndar
     A = sp.csc_matrix((A.data * s[A.indices] * s[cols], A.indices, A.indptr), shape=A.shape)
     del cols                                    # A is now equilibrated: unit diagonal
 
-    order, starts = _level_blocks(_node_graph(A, k), max(1, -(-MIN_BLOCK_DOFS // k)))
+    if graph is None:
+        graph = _node_graph(A, k)                # equilibration keeps the sparsity
+    order, starts = _level_blocks(graph, max(1, -(-MIN_BLOCK_DOFS // k)))
     sizes = np.diff(starts) * k
-    need = 8 * float(np.sum(sizes.astype(float) ** 2))
+    sz = sizes.astype(float)
+    need = 8 * float(np.sum(sz ** 2) + np.sum(sz[1:] * sz[:-1]))   # dense D_i and couplings B_i
     if need > max_block_bytes:
         warnings.warn(f"node_covariances: the graph's band is wide (largest block {int(sizes.max())} "
                       f"dofs, {need / 2 ** 30:.1f} GiB of dense blocks > {max_block_bytes / 2 ** 30:.1f} "
@@ -326,28 +336,6 @@ def _sym_permute(A: sp.csc_matrix, p: np.ndarray) -> sp.csc_matrix:
     return out
 
 
-def _symmetrize_lower(x: np.ndarray, upper_is_zero: bool = False, step: int = 64) -> np.ndarray:
-    """Copy the lower triangle onto the upper one in place (LAPACK fills one triangle).
-
-    Blocked for large x so every transposed copy stays in cache."""
-    b = x.shape[0]
-    if b <= 2 * step:
-        if upper_is_zero:
-            x += np.tril(x, -1).T
-        else:
-            x[...] = np.tril(x) + np.tril(x, -1).T
-        return x
-    for j0 in range(0, b, step):
-        j1 = min(b, j0 + step)
-        x[j0:j1, j1:] = x[j1:, j0:j1].T
-        blk = x[j0:j1, j0:j1]
-        if upper_is_zero:
-            blk += np.tril(blk, -1).T
-        else:
-            blk[...] = np.tril(blk) + np.tril(blk, -1).T
-    return x
-
-
 def _block_tridiagonal(D: list, B: list, st: np.ndarray, k: int, order: np.ndarray) -> np.ndarray:
     """Node diagonal blocks (permuted node order) of the inverse of the block-tridiagonal
     matrix with diagonal blocks D (dense, consumed) and couplings B, block dof starts st.
@@ -377,21 +365,22 @@ def _block_tridiagonal(D: list, B: list, st: np.ndarray, k: int, order: np.ndarr
             # (trsm + syrk on the lower triangle). Going through the explicit inverse
             # instead (B Dinv B^T) is cheaper but loses up to cond(D_i) in accuracy
             # (measured: 1e-8 instead of 1e-10 on small blocks).
-            X = blas.dtrsm(1.0, L, B[i].T.toarray(order="F"), lower=1, overwrite_b=1)
+            X = blas.dtrsm(1.0, L, np.array(B[i].T, order="F"), lower=1, overwrite_b=1)
             _store(D[i + 1], blas.dsyrk(-1.0, X, beta=1.0, c=D[i + 1], trans=1, lower=1,
                                         overwrite_c=1))
             del X
         inv, info = lapack.dpotri(L, lower=1, overwrite_c=1)
         if info != 0:
             fail(i, np.nan)
-        _store(Di, inv)
-        _symmetrize_lower(Di, upper_is_zero=True)      # Di now holds Dinv_i
+        _store(Di, inv)                                # lower triangle of Dinv_i (only it is read)
     n_nodes = int(st[-1]) // k
     cov = np.empty((n_nodes, k, k))
     for i in range(nb - 1, -1, -1):
         Si = D[i]
         if i < nb - 1:
-            W = B[i] @ Si.T                            # (b_{i+1}, b_i), C order
+            # Every dense block is kept valid in its lower triangle only: symmetric BLAS
+            # (dsymm, dsyrk, dpotrf) read just that, so nothing is ever mirrored.
+            W = blas.dsymm(1.0, Si, B[i], side=1, lower=1)     # B_i Dinv_i, (b_{i+1}, b_i)
             S1 = D[i + 1]
             R, info = lapack.dpotrf(S1, lower=1, clean=1, overwrite_a=0)
             if info == 0:
@@ -399,14 +388,16 @@ def _block_tridiagonal(D: list, B: list, st: np.ndarray, k: int, order: np.ndarr
                 del R
                 low = blas.dsyrk(1.0, Zt, beta=1.0, c=Si, trans=0, lower=1, overwrite_c=1)
                 _store(Si, low)
-                _symmetrize_lower(Si)
             else:                                      # S_{i+1} numerically semidefinite
-                Si += W.T @ (S1 @ W)
+                Si += W.T @ blas.dsymm(1.0, S1, W, side=0, lower=1)
             D[i + 1] = None                            # S_{i+1} no longer needed
         nn = sizes[i] // k
         j0 = st[i] // k
         t = np.arange(nn)
         cov[j0:j0 + nn] = Si.reshape(k, nn, k, nn, order="F")[:, t, :, t]
+    # Node blocks were read from both triangles: mirror the lower (dof a >= b) entries.
+    lower = np.tril_indices(k, -1)
+    cov[:, lower[1], lower[0]] = cov[:, lower[0], lower[1]]
     return cov
 
 
@@ -417,7 +408,7 @@ def _store(dst: np.ndarray, src: np.ndarray) -> None:
 
 
 def _assemble(Ap: sp.csc_matrix, st: np.ndarray) -> tuple[list, list]:
-    """Dense diagonal blocks D_i (Fortran order) and sparse couplings B_i = A[i+1, i]
+    """Dense diagonal blocks D_i (Fortran order) and dense couplings B_i = A[i+1, i]
     of the permuted, equilibrated matrix. Columns of block i are contiguous in CSC,
     so each block is read from one slice."""
     nb = len(st) - 1
@@ -437,7 +428,11 @@ def _assemble(Ap: sp.csc_matrix, st: np.ndarray) -> tuple[list, list]:
             nxt = (rows >= c1) & (rows < c2)
             if np.any(rows >= c2):
                 raise AssertionError("block partition is not tridiagonal")   # a bug
-            B.append(sp.csr_matrix((vals[nxt], (rows[nxt] - c1, cols[nxt])), shape=(c2 - c1, c1 - c0)))
+            # Dense coupling (C order): the products with it are BLAS-3, and a dense
+            # scatter needs no sort (the entries are canonical: no duplicates).
+            Bi = np.zeros((c2 - c1, c1 - c0))
+            Bi[rows[nxt] - c1, cols[nxt]] = vals[nxt]
+            B.append(Bi)
     return D, B
 
 
