@@ -18,11 +18,21 @@ def _scatter_pairwise(i: np.ndarray, j: np.ndarray, G: np.ndarray, W: np.ndarray
     """Assemble sum_k G_k^T W_k G_k for factors on node pairs (i_k, j_k).
 
     G : (k, m, 6) Jacobians with respect to [X_i, X_j]; W : (k, m, m) weights.
+    Only entries that are structurally nonzero for this factor kind (a column of G
+    that is nonzero somewhere) are scattered, with 32-bit indices where they fit:
+    odometry touches 16 of the 36, a world-frame camera link 20. That halves the
+    memory of assembling J for day-long surveys.
     """
-    H = np.swapaxes(G, 1, 2) @ (W @ G)       # (k, 6, 6) = G^T W G; batched matmul: ~15x faster than einsum
-    idx = np.concatenate([3 * i[:, None] + np.arange(3), 3 * j[:, None] + np.arange(3)], axis=1)  # (k, 6)
-    rows = np.repeat(idx[:, :, None], 6, axis=2)
-    cols = np.repeat(idx[:, None, :], 6, axis=1)
+    used = np.flatnonzero(np.any(G != 0, axis=(0, 1)))            # state columns this kind touches
+    Gu = np.ascontiguousarray(G[:, :, used])
+    H = np.swapaxes(Gu, 1, 2) @ (W @ Gu)      # (k, u, u) = G^T W G; batched matmul: ~15x faster than einsum
+    itype = np.int32 if 3 * n < 2 ** 31 else np.int64
+    offs = np.array([0, 1, 2, 0, 1, 2], dtype=itype)[used]
+    node = np.where(used < 3, 0, 1)
+    idx = 3 * np.stack([i, j], axis=1).astype(itype)[:, node] + offs             # (k, u)
+    u = len(used)
+    rows = np.broadcast_to(idx[:, :, None], (len(idx), u, u))
+    cols = np.broadcast_to(idx[:, None, :], (len(idx), u, u))
     return sp.coo_matrix((H.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * n, 3 * n))
 
 
@@ -76,7 +86,16 @@ def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
     diag = np.zeros(3 * n)
     diag[2::3] = 1.0 / graph.compass_sigma ** 2      # inf sigma -> 0 information
     diag[0:3] += model.anchor_information
-    J = sp.diags(diag, format="coo")
-    for p in parts:
-        J = J + p
-    return sp.csc_matrix(J)
+    parts.append(sp.diags(diag, format="coo"))
+    # One conversion of all triplets (it sums duplicates): adding the parts one by one
+    # would hold several converted copies at once.
+    itype = np.int32 if 3 * n < 2 ** 31 else np.int64
+    J = sp.coo_matrix((np.concatenate([p.data for p in parts]),
+                       (np.concatenate([p.row.astype(itype, copy=False) for p in parts]),
+                        np.concatenate([p.col.astype(itype, copy=False) for p in parts]))),
+                      shape=(3 * n, 3 * n))
+    del parts
+    J = J.tocsc()
+    J.sum_duplicates()          # canonical: sorted indices, no duplicates
+    J.eliminate_zeros()         # structural zeros of a factor kind (e.g. odometry x-y)
+    return J
