@@ -79,9 +79,12 @@ def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
     c = graph.camera_links
     if len(c):
         G = camera_jacobians(graph.states, c, model.camera_frame)
-        w = 1.0 / graph.camera_sigma ** 2
-        W = w[:, None, None] * np.eye(2)
-        parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G, W, n))
+        w = (1.0 / graph.camera_sigma ** 2)[:, None, None]
+        # The two components have independent noise (diagonal W), so each row is its own
+        # factor: the azimuth touches xy (and theta_i in the body frame), the relative
+        # heading only the thetas. 20 entries per link instead of 36 in the world frame.
+        parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G[:, :1], w, n))
+        parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G[:, 1:], w, n))
     # Compass and anchor: diagonal.
     diag = np.zeros(3 * n)
     diag[2::3] = 1.0 / graph.compass_sigma ** 2      # inf sigma -> 0 information
