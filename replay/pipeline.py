@@ -300,8 +300,9 @@ def _run_stages(opts: Options, info: Any, outputs: Outputs, rec: Recorder, timer
             # neighbouring trackline of a long survey is minutes of drift away.
             drift = (cumulative_drift_variance(graph0.odometry_cov)
                      if len(graph0.odometry_cov) == graph0.n_nodes - 1 else None)
+            live = _LiveLinks(rec, pos)
             ml = measure_links(feats, graph0.states, model, workers=opts.workers, progress=upd,
-                               drift_var=drift)
+                               drift_var=drift, on_links=live.add)
             links, sigma = np.asarray(ml.links).reshape(-1, 2), np.asarray(ml.sigma)
             r = np.linalg.norm(pos[links[:, 1]] - pos[links[:, 0]], axis=1) if len(links) else np.zeros(0)
             if np.any(r <= 1e-9):      # a bearing between coincident dead-reckoned nodes is undefined
@@ -511,3 +512,28 @@ def _markdown(report: dict) -> str:
     if report["warnings"]:
         lines += ["", "## warnings", *[f"- {w}" for w in report["warnings"][:30]]]
     return "\n".join(lines) + "\n"
+
+
+class _LiveLinks:
+    """Streams measured links to the recording while matching runs.
+
+    Rerun shows the latest logged set of an entity, so the growing set is re-logged,
+    but only when it has grown by a quarter since the last time: the recording then
+    holds at most about five times the final link set, however long the mission.
+    """
+
+    GROWTH = 1.25
+
+    def __init__(self, rec: Recorder, positions: np.ndarray, entity: str = "world/flown/links/measured"):
+        self.rec, self.pos, self.entity = rec, positions, entity
+        self.chunks: list[np.ndarray] = []
+        self.count = 0
+        self.logged = 0
+
+    def add(self, links: np.ndarray) -> None:
+        self.chunks.append(np.asarray(links, dtype=np.int64).reshape(-1, 2))
+        self.count += len(self.chunks[-1])
+        if self.count >= max(32, self.GROWTH * self.logged):
+            self.chunks = [np.concatenate(self.chunks)]
+            self.rec.links(self.entity, self.pos, self.chunks[0], (40, 120, 255, 160))
+            self.logged = self.count

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -231,3 +232,23 @@ def test_mission_without_featureless_region_is_not_replanned(tmp_path: Path) -> 
     assert rep["replanned"]["max_std_m"] == pytest.approx(rep["flown_predicted"]["max_std_m"], rel=1e-9)
     assert rep["replanned"]["links_predicted"] == rep["flown_predicted"]["links_predicted"]
     assert rep["outputs"]["rrd"] is None and not list((tmp_path / "out").glob("*.rrd"))
+
+
+def test_live_links_relog_the_growing_set_only_geometrically_often():
+    """1,000 chunks of 3 links: the set is re-logged O(log n) times, each time whole."""
+    from replay.pipeline import _LiveLinks
+
+    class FakeRecorder:
+        def __init__(self):
+            self.sizes = []
+
+        def links(self, entity, positions, links, color):
+            self.sizes.append(len(links))
+
+    rec = FakeRecorder()
+    live = _LiveLinks(rec, np.zeros((10, 2)))
+    for k in range(1000):
+        live.add(np.array([[0, 1], [1, 2], [2, 3]]) + k % 5)
+    assert rec.sizes == sorted(rec.sizes) and rec.sizes[-1] <= 3000
+    assert len(rec.sizes) <= 1 + math.ceil(math.log(3000 / 32) / math.log(_LiveLinks.GROWTH))
+    assert sum(rec.sizes) <= 5 * 3000

@@ -301,3 +301,12 @@ def test_cumulative_drift_variance_is_the_sum_of_leg_variances() -> None:
 
     cov = np.array([np.diag([1e-4, 3e-4]), np.diag([2e-4, 2e-4]), [[5e-4, 1e-4], [1e-4, 1e-4]]])
     np.testing.assert_allclose(cumulative_drift_variance(cov), [0.0, 2e-4, 4e-4, 7e-4])
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_on_links_streams_exactly_the_final_links_in_order(noise_world, ext: FeatureExtractor, workers: int) -> None:
+    states, feats = _mission(noise_world, ext)
+    got: list[np.ndarray] = []
+    res = measure_links(feats, states, MODEL, workers=workers, on_links=got.append)
+    assert res.n_links > 0 and all(len(c) for c in got)
+    np.testing.assert_array_equal(np.concatenate(got), res.links)

@@ -324,7 +324,8 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
                   guided: bool = True, footprint_m: float | None = None, workers: int = 2,
                   progress: Callable[[int, int], None] | None = None,
                   drift_var: np.ndarray | None = None, drift_k: float = 3.0,
-                  max_margin_m: float | None = None) -> MeasuredLinks:
+                  max_margin_m: float | None = None,
+                  on_links: Callable[[np.ndarray], None] | None = None) -> MeasuredLinks:
     """Measured camera links of a mission.
 
     features : per node (same order as positions).
@@ -346,6 +347,8 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         margin max(margin_m, drift_k * sqrt(|drift_var[j] - drift_var[i]|)), capped at
         max_margin_m (default one C_thresh): neighbouring tracklines of a long survey are
         minutes of odometry apart and drift further than consecutive images.
+    on_links : called with the (k, 2) links of each chunk of pairs as soon as it is matched
+        (in candidate order), for live display.
     """
     if min_inliers is not None:
         params = MatchParams(**{**params.__dict__, "min_inliers": int(min_inliers)})
@@ -415,17 +418,24 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     size = 32
     chunks = [cand[k:k + size] for k in range(0, len(cand), size)]
     results: list[tuple[int, PairMatch | None]] = []
+
+    def done(res: list[tuple[int, PairMatch | None]]) -> None:
+        start = len(results)
+        results.extend(res)
+        if on_links is not None:
+            new = [start + k for k, (_, m) in enumerate(res) if m is not None]
+            if new:
+                on_links(cand[new])
+        if progress is not None:
+            progress(len(results), len(cand))
+
     if workers > 1 and len(chunks) > 1:
         with ThreadPoolExecutor(workers) as pool:
             for res in pool.map(chunk, chunks):      # map keeps order: deterministic
-                results.extend(res)
-                if progress is not None:
-                    progress(len(results), len(cand))
+                done(res)
     else:
         for c in chunks:
-            results.extend(chunk(c))
-            if progress is not None:
-                progress(len(results), len(cand))
+            done(chunk(c))
 
     keep = [k for k, (_, m) in enumerate(results) if m is not None]
     ms = [results[k][1] for k in keep]
