@@ -23,11 +23,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from crlb import SensorModel, fisher_information, planned_graph  # noqa: E402
-from crlb.design import sweep  # noqa: E402
-from crlb.marginals import node_covariances  # noqa: E402
-from crlb.metrics import xy_std  # noqa: E402
-from crlb.survey import boustrophedon  # noqa: E402
+from crlb import SensorModel, fisher_information, planned_graph
+from crlb.design import sweep
+from crlb.marginals import node_covariances
+from crlb.metrics import xy_std
+from crlb.survey import boustrophedon
 
 
 def main() -> int:

@@ -30,11 +30,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from crlb import SensorModel, boustrophedon, fisher_information, node_covariances, planned_graph  # noqa: E402
+from crlb import SensorModel, boustrophedon, fisher_information, node_covariances, planned_graph
 
 
 def load() -> str:
-    return "load avg %.1f %.1f %.1f" % os.getloadavg()
+    return "load avg {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())
 
 
 def best_of(fn, repeats: int) -> tuple[float, float, object]:

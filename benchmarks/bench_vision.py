@@ -31,12 +31,15 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from crlb.sensors import SensorModel  # noqa: E402
-from replay.seabed import Seabed, render_view  # noqa: E402
-from replay.vision import FeatureExtractor, MatchParams, measure_links  # noqa: E402
+from crlb.sensors import SensorModel
+from replay.seabed import Seabed, render_view
+from replay.vision import FeatureExtractor, MatchParams, measure_links
 
 PLANS = {"sim": (0.3, 0.8), "G": (0.2, 0.5), "I": (0.5, 0.6)}   # (d, h) metres
 
+
+#: measure_links options that make it do exactly the bare loop's matching work.
+SAME_WORK = dict(guided=False, octave_window=None, max_pair_keypoints=None)
 
 def boustrophedon(n: int, d: float, h: float, length: float) -> np.ndarray:
     """(n, 3) states [x, y, yaw] spaced d along a lawn-mower path of trackline length `length`."""
@@ -140,8 +143,8 @@ def main() -> int:
     for _ in range(args.repeat):
         for key, kw in (("stage 2 threads", dict(workers=2)),
                         ("stage 1 thread", dict(workers=1)),
-                        ("stage same-work 2 threads", dict(workers=2, guided=False, octave_window=None, max_pair_keypoints=None)),
-                        ("stage same-work 1 thread", dict(workers=1, guided=False, octave_window=None, max_pair_keypoints=None))):
+                        ("stage same-work 2 threads", dict(workers=2, **SAME_WORK)),
+                        ("stage same-work 1 thread", dict(workers=1, **SAME_WORK))):
             r = stage(jpegs, dr, model, **kw)
             if key not in best or r[0] < best[key][0]:
                 best[key] = r
@@ -162,7 +165,7 @@ def main() -> int:
         print(f"{key:32s} {tot:8.2f} {n / tot:9.1f} {te:9.2f} {tm:8.2f} {r.n_links:6d} {tot / bare_t:8.2f}")
     print(f"{'bare OpenCV loop (1 thread)':32s} {bare_t:8.2f} {n / bare_t:9.1f} {'':9s} {'':8s} "
           f"{best['bare'][1]:6d} {1.0:8.2f}")
-    print(f"(OpenCV internal threads: {cv2_threads}; 'same-work' = guided=False, octave_window=None, max_pair_keypoints=None: "
+    print(f"(OpenCV internal threads: {cv2_threads}; 'same-work' = {SAME_WORK}: "
           f"the bare loop's exact matches)")
 
     # ------------------------------------------------------------------ memory

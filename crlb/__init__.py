@@ -2,22 +2,28 @@
 
 No file formats, images or viewers here: `replay` builds on this package, never the reverse.
 """
-from .fisher import fisher_information
-from .graph import PoseGraph, planned_graph, predicted_links
-from .marginals import SingularInformationError, UnboundedNodesError, dense_node_covariances, node_covariances
-from .metrics import (COVERAGE_AREA_DEFINITION, METRIC_DEFINITION, Evaluation, evaluate,
-                      footprint_union_area, xy_std)
-from .sensors import DEG, SensorModel, gamma_from_overlap, overlap_ratio
-from .survey import AREA_DEFINITION, boustrophedon, boustrophedon_waypoints, extend_boustrophedon, plan_area
 from .design import PlanResult, SweepResult, best_plan, evaluate_plan, pareto_front, sweep
+from .fisher import fisher_information
+from .geometry import arc_length, path_length, wrap_angle
+from .graph import PoseGraph, planned_graph, predicted_camera_links, predicted_links
+from .marginals import SingularInformationError, UnboundedNodesError, dense_node_covariances, node_covariances
+from .metrics import FOOTPRINT_AREA_DEFINITION, METRIC_DEFINITION, Evaluation, evaluate, footprint_union_area, xy_std
+from .pattern import SurveyPattern, estimate_pattern
+from .replan import Replan, replan
+from .sensors import DEG, SensorModel, gamma_from_overlap, overlap_ratio
+from .survey import PLAN_AREA_DEFINITION, boustrophedon, boustrophedon_waypoints, extend_boustrophedon, plan_area
 
 __all__ = [
     "DEG", "Evaluation", "METRIC_DEFINITION", "PoseGraph", "SensorModel", "UnboundedNodesError",
     "evaluate", "fisher_information", "gamma_from_overlap", "node_covariances", "overlap_ratio",
-    "planned_graph", "predicted_links", "xy_std",
+    "planned_graph", "predicted_camera_links", "predicted_links", "xy_std",
+    # geometry (crlb.geometry)
+    "arc_length", "path_length", "wrap_angle",
     # marginals and metrics (crlb.marginals, crlb.metrics)
-    "COVERAGE_AREA_DEFINITION", "SingularInformationError", "dense_node_covariances", "footprint_union_area",
+    "FOOTPRINT_AREA_DEFINITION", "SingularInformationError", "dense_node_covariances", "footprint_union_area",
     # survey design (crlb.survey, crlb.design)
-    "AREA_DEFINITION", "PlanResult", "SweepResult", "best_plan", "boustrophedon", "boustrophedon_waypoints",
+    "PLAN_AREA_DEFINITION", "PlanResult", "SweepResult", "best_plan", "boustrophedon", "boustrophedon_waypoints",
     "evaluate_plan", "extend_boustrophedon", "pareto_front", "plan_area", "sweep",
+    # re-planning (crlb.pattern, crlb.replan)
+    "Replan", "SurveyPattern", "estimate_pattern", "replan",
 ]

@@ -8,7 +8,7 @@ set of plans no other plan beats on both area and uncertainty.
 
 `evaluate_plan` is pure (numbers and a frozen SensorModel in, a frozen record
 out), so a sweep can be mapped by any engine (`map_fn=` a
-concurrent.futures executor's map, Dask or Ray) without change (DESIGN.md §10).
+concurrent.futures executor's map, Dask or Ray) without change.
 All lengths in metres, standard deviations in metres, areas in m^2.
 """
 from __future__ import annotations
@@ -17,14 +17,14 @@ import contextlib
 import functools
 import math
 import os
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
-from typing import Callable, Iterable, Iterator, Optional
 
 import numpy as np
 
 from .graph import planned_graph
 from .marginals import SingularInformationError, UnboundedNodesError
-from .metrics import evaluate
+from .metrics import evaluate, footprint_union_area
 from .sensors import SensorModel
 from .survey import boustrophedon, plan_area, resolve_line_length
 
@@ -97,8 +97,8 @@ class SweepResult:
     d: np.ndarray
     h: np.ndarray
     nodes: int
-    line_length: Optional[float]
-    width: Optional[float]
+    line_length: float | None
+    width: float | None
     model: SensorModel
     max_std_m: np.ndarray
     max_det_std_m: np.ndarray
@@ -238,3 +238,22 @@ def process_map(jobs: int, chunksize: int = 4) -> Iterator[MapFn]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def plan_at(result: SweepResult, d: float, h: float, model: SensorModel,
+            line_length: float | None = None, width: float | None = None) -> PlanResult:
+    """The plan (d, h) metres: the sweep's cell when it is on the grid, else evaluated."""
+    i = np.flatnonzero(np.isclose(result.h, h, rtol=0, atol=1e-9))
+    j = np.flatnonzero(np.isclose(result.d, d, rtol=0, atol=1e-9))
+    if i.size and j.size:
+        return result.plan(int(i[0]), int(j[0]))
+    return evaluate_plan(d, h, result.nodes, model, line_length=line_length, width=width)
+
+
+def footprint_area_m2(plan: PlanResult, model: SensorModel) -> float:
+    """Area (m^2) of the union of the plan's camera footprints: the general definition used for
+    flown surveys (crlb.metrics), to compare a plan with them. NaN for an infeasible plan."""
+    if not math.isfinite(plan.line_length):
+        return float("nan")
+    states = boustrophedon(plan.d, plan.h, plan.nodes, line_length=plan.line_length)
+    return footprint_union_area(states[:, :2], model.c_thresh)

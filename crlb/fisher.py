@@ -27,9 +27,9 @@ def _scatter_pairwise(i: np.ndarray, j: np.ndarray, G: np.ndarray, W: np.ndarray
     Gu = np.ascontiguousarray(G[:, :, used])
     H = np.swapaxes(Gu, 1, 2) @ (W @ Gu)      # (k, u, u) = G^T W G; batched matmul: ~15x faster than einsum
     itype = np.int32 if 3 * n < 2 ** 31 else np.int64
-    offs = np.array([0, 1, 2, 0, 1, 2], dtype=itype)[used]
+    offs: np.ndarray = np.array([0, 1, 2, 0, 1, 2], dtype=itype)[used]
     node = np.where(used < 3, 0, 1)
-    idx = 3 * np.stack([i, j], axis=1).astype(itype)[:, node] + offs             # (k, u)
+    idx: np.ndarray = 3 * np.stack([i, j], axis=1).astype(itype)[:, node] + offs   # (k, u)
     u = len(used)
     rows = np.broadcast_to(idx[:, :, None], (len(idx), u, u))
     cols = np.broadcast_to(idx[:, None, :], (len(idx), u, u))

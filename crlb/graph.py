@@ -12,7 +12,7 @@ if TYPE_CHECKING:
 
 @dataclass
 class PoseGraph:
-    """Planar pose graph (paper §II, DESIGN.md §3).
+    """Planar pose graph (paper §II; docs/model.md).
 
     Attributes
     ----------
@@ -61,12 +61,17 @@ class PoseGraph:
         """(n, 2) node positions, metres."""
         return self.states[:, :2]
 
-    def with_camera_links(self, links: np.ndarray, sigma: np.ndarray) -> "PoseGraph":
+    def with_camera_links(self, links: np.ndarray, sigma: np.ndarray) -> PoseGraph:
         """A copy of this graph with its camera links replaced."""
         return PoseGraph(self.states, self.odometry_edges, self.odometry_cov,
                          self.compass_sigma, links, sigma)
 
-    def subgraph(self, keep: np.ndarray) -> "PoseGraph":
+    def with_predicted_links(self, model: SensorModel,
+                             camera_mask: np.ndarray | None = None) -> PoseGraph:
+        """A copy whose camera links are every pair the model predicts (`predicted_camera_links`)."""
+        return self.with_camera_links(*predicted_camera_links(self.states, model, camera_mask))
+
+    def subgraph(self, keep: np.ndarray) -> PoseGraph:
         """Keep the camera measurements of nodes where `keep` is True only.
 
         Nodes stay (the vehicle still flies through them); links touching a
@@ -77,8 +82,23 @@ class PoseGraph:
         return self.with_camera_links(self.camera_links[ok], self.camera_sigma[ok])
 
 
+#: Camera links between nodes closer than this (metres) are left out of a graph: the
+#: azimuth between two coincident positions is undefined. Applies to predicted links and
+#: to measured ones (a stationary vehicle registers two images at one dead-reckoned spot).
+COINCIDENT_M = 1e-9
+
+
+def separated(positions: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """(k,) bool: links (k, 2) whose two nodes are at least COINCIDENT_M apart (the ones
+    that can carry an azimuth). positions: (n, 2+) metres."""
+    p = np.asarray(positions, dtype=float)[:, :2]
+    links = np.asarray(links, dtype=np.int64).reshape(-1, 2)
+    return np.linalg.norm(p[links[:, 1]] - p[links[:, 0]], axis=1) >= COINCIDENT_M
+
+
 def predicted_links(positions: np.ndarray, c_thresh: float) -> np.ndarray:
-    """(k, 2) all node pairs i < j closer than c_thresh metres (KD-tree)."""
+    """(k, 2) all node pairs i < j closer than c_thresh metres (KD-tree), rows sorted, without
+    coincident pairs (COINCIDENT_M)."""
     from scipy.spatial import cKDTree
 
     pos = np.asarray(positions, dtype=float)[:, :2]
@@ -87,12 +107,25 @@ def predicted_links(positions: np.ndarray, c_thresh: float) -> np.ndarray:
         return np.zeros((0, 2), dtype=np.int64)
     pairs = np.sort(pairs.astype(np.int64), axis=1)
     d = np.linalg.norm(pos[pairs[:, 1]] - pos[pairs[:, 0]], axis=1)
-    pairs = pairs[(d < c_thresh) & (d > 0)]   # strict threshold; coincident nodes carry no azimuth
+    pairs = pairs[(d < c_thresh) & (d >= COINCIDENT_M)]   # strict threshold
     order = np.lexsort((pairs[:, 1], pairs[:, 0]))
     return pairs[order]
 
 
-def planned_graph(states: np.ndarray, model: "SensorModel",
+def predicted_camera_links(states: np.ndarray, model: SensorModel,
+                           camera_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's predicted camera links of a trajectory: every pair of imaging nodes closer
+    than C_thresh, with noise sigma(r / C_thresh) (rad). `camera_mask` (n,) bool marks the
+    nodes that take an image (default: all). Returns (links (k, 2), sigma (k,))."""
+    s = np.asarray(states, dtype=float).reshape(-1, 3)
+    cam = np.arange(len(s)) if camera_mask is None else np.flatnonzero(camera_mask)
+    links = cam[predicted_links(s[cam, :2], model.c_thresh)] if len(cam) > 1 \
+        else np.zeros((0, 2), dtype=np.int64)
+    r = np.linalg.norm(s[links[:, 1], :2] - s[links[:, 0], :2], axis=1)
+    return links, model.camera_sigma(r)
+
+
+def planned_graph(states: np.ndarray, model: SensorModel,
                   camera_mask: np.ndarray | None = None) -> PoseGraph:
     """Pose graph of a planned trajectory under the paper's model.
 
@@ -106,8 +139,5 @@ def planned_graph(states: np.ndarray, model: "SensorModel",
     legs = np.linalg.norm(np.diff(states[:, :2], axis=0), axis=1)
     edges = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
     odo_cov = model.odometry_cov(legs / model.speed)
-    cam_nodes = np.arange(n) if camera_mask is None else np.flatnonzero(camera_mask)
-    links = cam_nodes[predicted_links(states[cam_nodes], model.c_thresh)] if len(cam_nodes) > 1 \
-        else np.zeros((0, 2), dtype=np.int64)
-    r = np.linalg.norm(states[links[:, 1], :2] - states[links[:, 0], :2], axis=1)
-    return PoseGraph(states, edges, odo_cov, np.full(n, model.sigma_h), links, model.camera_sigma(r))
+    links, sigma = predicted_camera_links(states, model, camera_mask)
+    return PoseGraph(states, edges, odo_cov, np.full(n, model.sigma_h), links, sigma)

@@ -1,6 +1,6 @@
 """Per-node covariance blocks of S = J^-1 (the CRLB), exactly, without a dense inverse.
 
-Method (DESIGN.md §3 "Numerics"):
+Method (docs/model.md, "Numerics"):
 
 1. Split. When J has no entry coupling a position (x, y) to a heading (theta) --
    the paper's world-frame camera azimuth -- the 2n x 2n position block and the
@@ -40,6 +40,7 @@ definite, e.g. a bearing-only cluster with a free direction) raises
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import scipy.linalg.blas as blas
@@ -121,7 +122,8 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     coupled = bool(np.any((J.indices % 3 == 2) != col_kind))
     del col_kind
     if coupled:
-        parts = [((0, 1, 2), J)]                  # positions and headings coupled (body frame)
+        # positions and headings coupled (body frame)
+        parts: list[tuple[tuple[int, ...], sp.csc_matrix]] = [((0, 1, 2), J)]
     else:
         # Exact split (world-frame azimuth): one symmetric permutation puts all xy dofs
         # (node-major) before all theta dofs; each part is then a slice of columns.
@@ -301,7 +303,7 @@ class _blas_threads:
 
     def __init__(self, block: int):
         self.limit = 1 if block < THREADED_BLOCK else None
-        self.ctx = None
+        self.ctx: Any = None
 
     def __enter__(self) -> None:
         if self.limit is not None:

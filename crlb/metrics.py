@@ -1,9 +1,9 @@
-"""Uncertainty and coverage metrics of a pose graph (paper §II.D, DESIGN.md §3).
+"""Uncertainty and coverage metrics of a pose graph (paper §II.D; docs/model.md).
 
 Uncertainty: per node, the 2x2 xy block S_xy of S = J^-1 (`crlb.marginals`).
 Coverage: the area of the union of the circular camera footprints, for any
 trajectory (flown, re-planned or planned). The boustrophedon-plan area of the
-paper, L * h * (k - 1), lives in `crlb.survey` (its own AREA_DEFINITION).
+paper, L * h * (k - 1), lives in `crlb.survey` (PLAN_AREA_DEFINITION).
 """
 from __future__ import annotations
 
@@ -21,10 +21,9 @@ METRIC_DEFINITION = ("std_m = sqrt(largest eigenvalue of the node's 2x2 xy covar
                      "J^-1): the 1-sigma semi-major axis, metres; max_std_m is its maximum over nodes. "
                      "det_std_m = det(S_xy)^(1/4), the paper's determinant reading.")
 
-AREA_DEFINITION = ("area_m2 = area of the union of the circular camera footprints (diameter "
+FOOTPRINT_AREA_DEFINITION = ("area_m2 = area of the union of the circular camera footprints (diameter "
                    "C_thresh = 2 z tan(FOV/2), centred on every camera node), exact up to rounding "
                    "(boundary-arc integration, no rasterisation), m^2")
-COVERAGE_AREA_DEFINITION = AREA_DEFINITION   # the name exported from `crlb`
 
 
 def xy_std(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -40,7 +39,7 @@ def xy_std(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def footprint_union_area(positions: np.ndarray, diameter: float) -> float:
     """Area (m^2) of the union of discs of `diameter` metres centred on `positions` (n, 2+).
 
-    Exact method (see AREA_DEFINITION): by Green's theorem the area is the sum, over
+    Exact method (see FOOTPRINT_AREA_DEFINITION): by Green's theorem the area is the sum, over
     the boundary arcs of the union, of 1/2 * closed-integral (x dy - y dx). A disc's
     boundary arc is on the union boundary where no other disc covers it; disc j
     covers the arc of disc i within arccos(r_ij / diameter) of the direction to j.
@@ -114,7 +113,7 @@ class Evaluation:
     """CRLB metrics of one pose graph.
 
     cov: (n, 3, 3) node covariance blocks (m^2, m*rad, rad^2); std_m, det_std_m: (n,)
-    metres (see METRIC_DEFINITION). `area_m2` (see AREA_DEFINITION) is computed on
+    metres (see METRIC_DEFINITION). `area_m2` (see FOOTPRINT_AREA_DEFINITION) is computed on
     first use from `camera_positions` and `footprint_m` (C_thresh).
     """
 
@@ -138,14 +137,14 @@ class Evaluation:
 
     @cached_property
     def area_m2(self) -> float:
-        """Coverage area, m^2 (AREA_DEFINITION); nan if no camera positions were given."""
+        """Coverage area, m^2 (FOOTPRINT_AREA_DEFINITION); nan if no camera positions were given."""
         if self.camera_positions is None or not np.isfinite(self.footprint_m):
             return float("nan")
         return footprint_union_area(self.camera_positions, self.footprint_m)
 
     @property
     def area_definition(self) -> str:
-        return AREA_DEFINITION
+        return FOOTPRINT_AREA_DEFINITION
 
 
 def evaluate(graph: PoseGraph, model: SensorModel,

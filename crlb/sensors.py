@@ -1,4 +1,4 @@
-"""Sensor noise models of the paper's survey model (§II, DESIGN.md §3).
+"""Sensor noise models of the paper's survey model (§II; docs/model.md).
 
 All quantities are SI: metres, seconds, radians. Angles given in degrees on the
 command line are converted at the edge (replay.cli), never here.
@@ -6,7 +6,7 @@ command line are converted at the edge (replay.cli), never here.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -15,7 +15,7 @@ DEG = np.pi / 180.0
 
 @dataclass(frozen=True)
 class SensorModel:
-    """Noise model of DVL odometry, compass and camera (paper §II, DESIGN.md §3).
+    """Noise model of DVL odometry, compass and camera (paper §II; docs/model.md).
 
     Attributes
     ----------
@@ -65,7 +65,7 @@ class SensorModel:
         """Camera link threshold C_thresh = 2 z tan(FOV/2), metres (footprint diameter)."""
         return 2.0 * self.scene_depth * float(np.tan(self.fov / 2.0))
 
-    def with_(self, **changes: object) -> "SensorModel":
+    def with_(self, **changes: Any) -> SensorModel:
         """A copy with some fields changed."""
         return replace(self, **changes)
 

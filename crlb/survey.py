@@ -1,4 +1,4 @@
-"""Boustrophedon survey plans (paper Fig. 1, DESIGN.md §3).
+"""Boustrophedon survey plans (paper Fig. 1; docs/model.md).
 
 A boustrophedon ("lawn-mower") survey flies tracklines of length L, spaced h
 apart, joined by turn legs of length h. Nodes (camera images) are spaced d
@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-AREA_DEFINITION = ("boustrophedon coverage area = L * h * (k - 1), with trackline length L, "
+PLAN_AREA_DEFINITION = ("boustrophedon coverage area = L * h * (k - 1), with trackline length L, "
                    "trackline spacing h and k = ((n - 1) d + h) / (L + h) the fractional number of "
                    "tracklines flown by n nodes spaced d along the path (turn legs included); "
                    "paper §II.D / Table I")
@@ -43,6 +43,7 @@ def resolve_line_length(d: float, h: float, nodes: int, line_length: float | Non
     if line_length is not None:
         _check_positive(line_length=line_length)
         return float(line_length)
+    assert width is not None
     _check_positive(width=width)
     k = width / h + 1.0
     L = ((nodes - 1) * d + h) / k - h
@@ -56,7 +57,7 @@ def plan_area(d: float, h: float, nodes: int, line_length: float) -> float:
     """Coverage area L * h * (k - 1) of a boustrophedon plan (units of d squared).
 
     k = ((n - 1) d + h) / (L + h) is the fractional number of tracklines
-    (DESIGN.md §3; gives the paper's Table I areas to 0.2%). See AREA_DEFINITION.
+    (gives the paper's Table I areas to 0.2%). See PLAN_AREA_DEFINITION.
     A path shorter than one trackline (k < 1) covers no area by this definition: 0.
     """
     _check_positive(d=d, h=h, line_length=line_length)

@@ -1,4 +1,4 @@
-"""Command line of survey-replay (DESIGN.md §7): argument parsing and dispatch only.
+"""Command line of survey-replay (exit codes: docs/exit-codes.md): argument parsing and dispatch only.
 
     survey-replay LOG [options]          # same as: survey-replay analyze LOG
     survey-replay info LOG
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from . import __version__
 from .errors import SurveyReplayError
@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _normalise(argv: list[str]) -> list[str]:
+def normalise_argv(argv: list[str]) -> list[str]:
     """`survey-replay LOG ...` means `survey-replay analyze LOG ...`."""
     if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version"):
         return ["analyze", *argv]
@@ -50,7 +50,7 @@ def _normalise(argv: list[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args_list = _normalise(list(sys.argv[1:] if argv is None else argv))
+    args_list = normalise_argv(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     if not args_list:
         parser.print_help()

@@ -1,12 +1,32 @@
-"""`survey-replay LOG` / `survey-replay analyze LOG` (DESIGN.md §7): flown vs
-re-planned CRLB, featureless re-plan, Rerun recording, report, CSVs and PNG."""
+"""`survey-replay LOG` / `survey-replay analyze LOG`: flown vs re-planned CRLB, featureless
+re-plan, Rerun recording, report, CSVs and PNG (docs/architecture.md).
+
+This module maps the command line to the configuration (`AnalysisConfig`, `OutputConfig`),
+runs the analysis with its observers (recorder, progress bars, stage timer) and hands the
+result to the sinks.
+"""
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from ..errors import UsageError
-from .argtypes import fov_deg, non_negative, positive
+from ..analysis import Analysis, AnalysisConfig, CameraConfig, Observers, OutputConfig, StageTimer, run_analysis
+from ..analysis.observers import Observer
+from ..errors import ConfigError
+from ..logs.logfile import open_log
+from ..logs.selection import TopicSelection
+from ..output.paths import OutputPaths
+from ..output.progress import ProgressBars
+from .argtypes import fov_deg, integer_at_least, non_negative, positive
+
+#: Configuration field -> the flag that sets it (for error messages).
+FLAGS = {"dvl": "--dvl", "heading": "--heading", "images": "--images", "altitude": "--altitude",
+         "ground_truth": "--ground-truth", "frame": "--frame", "heading_units": "--heading-units",
+         "fov_deg": "--fov", "scene_depth_m": "--scene-depth", "featureless_threshold": "--featureless-threshold",
+         "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "rrd": "--rrd",
+         "connect": "--connect"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -14,9 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o = parser.add_argument_group("outputs")
     o.add_argument("--out", metavar="DIR", type=Path,
                    help="output directory (default: beside the log); files are named after the log")
-    o.add_argument("--rrd", metavar="PATH", type=Path, help="save the Rerun recording here "
-                   "(default: DIR/<log>.rrd)")
-    o.add_argument("--no-rrd", action="store_true", help="do not save a Rerun recording")
+    rrd = o.add_mutually_exclusive_group()
+    rrd.add_argument("--rrd", metavar="PATH", type=Path, help="save the Rerun recording here "
+                     "(default: DIR/<log>.rrd)")
+    rrd.add_argument("--no-rrd", action="store_true", help="do not save a Rerun recording")
     o.add_argument("--spawn", action="store_true", help="open a Rerun viewer and stream to it live")
     o.add_argument("--connect", metavar="URL", help="stream live to a running Rerun viewer "
                    "(e.g. rerun+http://127.0.0.1:9876/proxy)")
@@ -39,61 +60,119 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--suggest-max-std", type=positive, metavar="M",
                    help="also sweep (d, h) at this mission's scene depth and node count and print "
                    "the plan covering most area within M metres max std")
-    m.add_argument("--workers", type=int, default=2, metavar="N",
+    m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
                    help="feature-extraction threads (default 2)")
 
 
+def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputConfig]:
+    """The analysis and output configurations of the command line (a bad value: UsageError
+    naming its flag)."""
+    try:
+        topics = TopicSelection(dvl=args.dvl, heading=args.heading, images=args.images,
+                                altitude=args.altitude, frame=args.frame, heading_units=args.heading_units)
+        config = AnalysisConfig(log=Path(args.log), topics=topics,
+                                camera=CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth),
+                                featureless_threshold=args.featureless_threshold,
+                                suggest_max_std_m=args.suggest_max_std, workers=args.workers)
+        outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
+                               connect=args.connect, png=not args.no_png, quiet=args.quiet)
+    except ConfigError as exc:
+        raise for_command_line(exc) from None
+    return config, outputs
+
+
+def for_command_line(exc: ConfigError) -> Exception:
+    """A configuration error worded with the flag that sets its field."""
+    return exc.for_option(FLAGS[exc.field]) if exc.field in FLAGS else exc
+
+
+class StageProgress(Observer):
+    """Progress bars of the long stages: reading (images/s), matching (pairs), sweeping (plans)."""
+
+    def __init__(self, bars: ProgressBars) -> None:
+        self.bars = bars
+        self.images = 0
+        self.tasks: dict[str, Any] = {}
+
+    def stage_started(self, stage: str, total: float | None = None) -> None:
+        from ..analysis import stages as S
+
+        if stage == S.READ:
+            self.tasks[stage] = self.bars.task("reading log", total, "images", rate_count=lambda: self.images)
+        elif stage == S.MATCH:
+            self.tasks[stage] = self.bars.task("matching images", total, "pairs")
+        elif stage == S.SWEEP:
+            self.tasks[stage] = self.bars.task("design sweep", total, "plans")
+
+    def stage_progress(self, stage: str, done: float, total: float | None = None) -> None:
+        if stage in self.tasks:
+            self.tasks[stage](done, total)
+
+    def image_read(self, index: int, t_ns: int, image: object) -> None:
+        self.images += 1
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What `analyse_log` did: the analysis, the report as written, the paths and the timings."""
+
+    analysis: Analysis
+    report: dict
+    paths: OutputPaths
+    timings: dict[str, float]
+
+
+def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> Outcome:
+    """Analyse a log and write every output: the recording streams during the run, then the
+    CSVs, the summary PNG, the recording's report text, and the report JSON last (it carries
+    every stage's timing, the recording's included)."""
+    from ..output.csvs import write_nodes_csv, write_waypoints_csv
+    from ..output.report import final_report, report_body, write_report
+    from ..output.tables import report_markdown
+    from ..record import Recorder
+
+    outputs = outputs or OutputConfig()
+    timer = StageTimer()
+    with timer.timed("inspect"):
+        log = open_log(config.log)                     # InputError (exit 3) if unreadable
+    with log:
+        paths = OutputPaths.plan(config.log, outputs)   # OutputError (exit 5) before any work
+        recorder = Recorder.open(paths.rrd, spawn=outputs.spawn, connect=outputs.connect,
+                                 recording_name=config.log.name)
+        ok = False
+        try:
+            with ProgressBars(outputs.quiet) as bars:
+                try:
+                    analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]))
+                except ConfigError as exc:
+                    raise for_command_line(exc) from None
+            with timer.timed("report"):
+                body = report_body(analysis, paths)
+            recorder.report(report_markdown(body))
+            with timer.timed("write csv"):
+                write_nodes_csv(paths.nodes_csv, analysis)
+                write_waypoints_csv(paths.waypoints_csv, analysis)
+            if paths.png is not None:
+                from ..output.summary import render_summary
+
+                with timer.timed("summary png"):
+                    render_summary(paths.png, analysis)
+            ok = True
+        finally:
+            with timer.timed("write rrd"):
+                recorder.close(ok=ok)
+    report = final_report(body, timer.timings, recorder.warnings)
+    write_report(paths.report, report)
+    return Outcome(analysis, report, paths, dict(timer.timings))
+
+
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
+    config, outputs = configs_from_args(args)
+    outcome = analyse_log(config, outputs)
+    if not outputs.quiet:
+        from rich.console import Console
 
-    from ..pipeline import Options, run as run_pipeline
-    from ..report import summary_table
+        from ..output.tables import print_run_summary
 
-    if args.no_rrd and args.rrd:
-        raise UsageError("--rrd and --no-rrd contradict each other; give one")
-    if args.workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {args.workers}")
-    opts = Options(log=Path(args.log), out_dir=args.out, rrd=args.rrd, no_rrd=args.no_rrd,
-                   spawn=args.spawn, connect=args.connect, dvl=args.dvl, heading=args.heading,
-                   images=args.images, altitude=args.altitude, frame=args.frame,
-                   heading_units=args.heading_units, fov_deg=args.fov, scene_depth_m=args.scene_depth,
-                   featureless_threshold=args.featureless_threshold,
-                   suggest_max_std=args.suggest_max_std, quiet=args.quiet, workers=args.workers,
-                   png=not args.no_png)
-    result = run_pipeline(opts)
-    if args.quiet:
-        return 0
-    console = Console()
-    rpt = result.report
-    console.print(summary_table(rpt))
-    c = rpt["camera"]
-    console.print(f"scene depth {c['scene_depth_m']:.3g} m ({c['scene_depth_source']}), "
-                  f"C_thresh {c['c_thresh_m']:.4g} m; featureless nodes {rpt['featureless']['nodes']} "
-                  f"in {len(rpt['featureless']['regions'])} region(s)")
-    sug = rpt.get("suggestion")
-    if sug is not None:
-        b = sug["best"]
-        if b is None:
-            console.print(f"design sweep: no plan of {sug['nodes']} nodes keeps max std within "
-                          f"{sug['max_std_m']} m on the grid")
-        else:
-            console.print(f"suggested plan ({sug['nodes']} nodes, lines {sug['line_length_m']:.3g} m, "
-                          f"max std <= {sug['max_std_m']} m): d = {b['d']:.3g} m, h = {b['h']:.3g} m "
-                          f"-> max std {b['max_std_m']:.4g} m, area {b['area_m2']:.4g} m^2")
-            if sug.get("best_at_grid_edge"):
-                console.print(f"  (at the edge of the sweep grid in {', '.join(sug['best_at_grid_edge'])}: "
-                              "a wider sweep with `survey-replay design` may do better)")
-    timings = ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items())
-    console.print(f"stage timings: {timings}")
-    if rpt["warnings"]:
-        console.print(f"[yellow]{len(rpt['warnings'])} warning(s)[/yellow] (see the report):")
-        for w in rpt["warnings"][:8]:
-            console.print(f"  - {w}", markup=False, highlight=False)
-    console.print("outputs:")
-    for key, path in rpt["outputs"].items():
-        if path:
-            console.print(f"  {key:14s} {path}", markup=False, highlight=False)
-    if result.outputs.rrd is not None:
-        console.print(f"open the recording with: rerun {result.outputs.rrd}", markup=False,
-                      highlight=False)
+        print_run_summary(Console(), outcome.report, outcome.paths.rrd)
     return 0

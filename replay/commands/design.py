@@ -10,23 +10,24 @@ the scene depth, as in the paper's Fig. 5/6.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import re
 import sys
-from typing import Sequence
+from collections.abc import Callable
 
 import numpy as np
 
+from crlb.design import SweepResult, best_plan, pareto_front, plan_at, process_map, sweep
+from crlb.sensors import DEG, SensorModel
+
 from ..errors import UsageError
+from .argtypes import fov_deg, integer_at_least, non_negative, number, positive
 
 SCHEMA = "survey-replay/design/1"
 MAX_CELLS = 20_000      # a typo in STEP should not start a day-long sweep
 
 
 # ----------------------------------------------------------------------------- option parsing
-from .argtypes import fov_deg, integer_at_least, non_negative, number, positive  # noqa: E402
-
 node_count = integer_at_least(2, "node count (a survey needs at least 2 nodes)")
 _margin = integer_at_least(0, "margin")
 _jobs = integer_at_least(1, "job count")
@@ -95,7 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--normalised", action="store_true",
                    help="lengths (--d, --h, --line-length, --width, --max-std, --mark) are in units of "
                         "the scene depth, as in the paper's Fig. 5/6; the picture is drawn normalised")
-    s = parser.add_argument_group("sensor model (DESIGN.md §3)")
+    s = parser.add_argument_group("sensor model (docs/model.md)")
     s.add_argument("--sigma-v", type=positive, default=0.012, metavar="M/S",
                    help="DVL velocity noise, m/s (default 0.012)")
     s.add_argument("--dvl-period", type=positive, default=1.0, metavar="S",
@@ -125,9 +126,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # ----------------------------------------------------------------------------- running
-def _model(args: argparse.Namespace):
-    from crlb.sensors import DEG, SensorModel
-
+def _model(args: argparse.Namespace) -> SensorModel:
     try:
         return SensorModel(sigma_v=args.sigma_v, dvl_period=args.dvl_period, speed=args.speed,
                            sigma_h=args.sigma_h * DEG, fov=args.fov * DEG, scene_depth=args.scene_depth,
@@ -138,29 +137,13 @@ def _model(args: argparse.Namespace):
         raise UsageError(str(exc)) from None
 
 
-def _progress_sweep(run_sweep, total: int, quiet: bool):
-    """Run `run_sweep(progress_fn)` under a rich progress bar on stderr."""
-    if quiet:
-        return run_sweep(None)
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
-
-    console = Console(stderr=True)
-    with Progress(TextColumn("sweeping (d, h)"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("eta"), TimeRemainingColumn(), console=console) as bar:
-        task = bar.add_task("sweep", total=total)
-        return run_sweep(lambda done, _total: bar.update(task, completed=done))
-
-
 def run(args: argparse.Namespace) -> int:
-    from crlb.design import best_plan, pareto_front, sweep
-    from crlb.survey import AREA_DEFINITION
-    from crlb.metrics import COVERAGE_AREA_DEFINITION, METRIC_DEFINITION
+    from ..output.design_plot import render_design
+    from ..output.design_report import design_document, summary_lines, write_design_json
+    from ..output.progress import ProgressBars
 
     model = _model(args)
-    z = args.scene_depth
-    scale = z if args.normalised else 1.0          # option units -> metres
+    scale = args.scene_depth if args.normalised else 1.0          # option units -> metres
     if args.width:
         line_length_m, width_m = None, args.width * scale
     else:   # default: the Saratoga survey's 30 m tracklines
@@ -174,10 +157,8 @@ def run(args: argparse.Namespace) -> int:
     if total > MAX_CELLS:
         raise UsageError(f"--d and --h make {total} plans (limit {MAX_CELLS}); use larger steps")
 
-    def run_sweep(progress):
+    def run_sweep(progress: Callable[[int, int], None]) -> SweepResult:
         if args.jobs > 1:
-            from crlb.design import process_map
-
             with process_map(args.jobs, chunksize=max(1, min(8, total // (8 * args.jobs)))) as pmap:
                 return sweep(d_m, h_m, args.nodes, model, line_length=line_length_m, width=width_m,
                              progress=progress, map_fn=pmap)
@@ -185,8 +166,9 @@ def run(args: argparse.Namespace) -> int:
                      progress=progress)
 
     try:
-        result = _progress_sweep(run_sweep, total, args.quiet)
-        marks = {name: _mark_plan(result, d * scale, h * scale, model, line_length_m, width_m)
+        with ProgressBars(args.quiet) as bars:
+            result = run_sweep(bars.task("sweeping (d, h)", total, "plans"))
+        marks = {name: plan_at(result, d * scale, h * scale, model, line_length_m, width_m)
                  for name, d, h in args.mark}
     except ValueError as exc:     # e.g. a trackline length that cannot be flown
         raise UsageError(str(exc)) from None
@@ -195,196 +177,13 @@ def run(args: argparse.Namespace) -> int:
         print("survey-replay: warning: no plan of the grid has a path longer than one trackline, so "
               "every coverage area is 0 (L h (k - 1) with k < 1); use more --nodes or a shorter "
               "--line-length", file=sys.stderr)
-    front = pareto_front(result)
-
-    doc = {
-        "schema": SCHEMA,
-        "camera": {"fov_deg": args.fov, "scene_depth_m": z, "c_thresh_m": model.c_thresh},
-        "model": {"sigma_v_mps": model.sigma_v, "dvl_period_s": model.dvl_period, "speed_mps": model.speed,
-                  "sigma_h_deg": args.sigma_h, "sigma_c0_deg": args.sigma_c0,
-                  "gamma_exponent": model.gamma_exponent, "sigma_floor_deg": args.sigma_floor,
-                  "anchor_information": model.anchor_information, "camera_frame": model.camera_frame,
-                  "metric": METRIC_DEFINITION, "area_definition": AREA_DEFINITION,
-                  "footprint_area_definition": COVERAGE_AREA_DEFINITION},
-        "survey": {"pattern": "boustrophedon", "nodes": args.nodes, "line_length_m": line_length_m,
-                   "width_m": width_m, "normalised_options": bool(args.normalised),
-                   "units": "metres; divide by camera.scene_depth_m (areas by its square) for the "
-                            "paper's normalised axes"},
-        "grid": {"d_m": d_m.tolist(), "h_m": h_m.tolist(), "layout": "arrays are [h index][d index]"},
-        "max_std_m": _nan_to_none(result.max_std_m),
-        "max_det_std_m": _nan_to_none(result.max_det_std_m),
-        "area_m2": _nan_to_none(result.area_m2),
-        "max_std_budget_m": budget_m,
-        "best_margin_cells": args.margin,
-        "best": best.to_dict() if best else None,
-        "pareto_front": [p.to_dict() for p in front],
-        "marks": {name: _mark_dict(p, model) for name, p in marks.items()},
-    }
     if args.json:
-        from ..outputs import write_atomic
-
-        write_atomic(args.json, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        write_design_json(args.json, design_document(
+            result, model, fov_deg=args.fov, line_length_m=line_length_m, width_m=width_m,
+            normalised=args.normalised, budget_m=budget_m, margin=args.margin, best=best,
+            front=pareto_front(result), marks=marks))
     if args.png:
-        from ..outputs import write_atomic
-
-        write_atomic(args.png, lambda tmp: _plot(tmp, result, model, marks, best, budget_m,
-                                                 args.normalised, line_length_m, width_m))
-    _summary(sys.stdout, model, result, marks, best, budget_m, args)
+        render_design(args.png, result, model, marks, best, budget_m, args.normalised, line_length_m, width_m)
+    print("\n".join(summary_lines(result, model, fov_deg=args.fov, budget_m=budget_m, margin=args.margin,
+                                  best=best, marks=marks)))
     return 0
-
-
-def _mark_plan(result, d: float, h: float, model, line_length_m, width_m):
-    """The marked plan: the sweep's cell when the mark is on the grid, else evaluated."""
-    from crlb.design import evaluate_plan
-
-    i = np.flatnonzero(np.isclose(result.h, h, rtol=0, atol=1e-9))
-    j = np.flatnonzero(np.isclose(result.d, d, rtol=0, atol=1e-9))
-    if i.size and j.size:
-        return result.plan(int(i[0]), int(j[0]))
-    return evaluate_plan(d, h, result.nodes, model, line_length=line_length_m, width=width_m)
-
-
-def _nan_to_none(a: np.ndarray) -> list:
-    return [[None if not math.isfinite(v) else float(v) for v in row] for row in np.asarray(a, float)]
-
-
-def _mark_dict(p, model) -> dict:
-    from crlb.metrics import footprint_union_area
-    from crlb.survey import boustrophedon
-
-    d = p.to_dict()
-    out = {"d": d["d"], "h": d["h"], "nodes": d["nodes"], "max_std_m": d["max_std_m"],
-           "max_det_std_m": d["max_det_std_m"], "area_m2": d["area_m2"],
-           "line_length_m": d["line_length"], "camera_links": d["camera_links"], "status": d["status"]}
-    # The general area definition (union of footprints) too, to compare with flown surveys.
-    if math.isfinite(p.line_length):
-        states = boustrophedon(p.d, p.h, p.nodes, line_length=p.line_length)
-        out["footprint_area_m2"] = footprint_union_area(states[:, :2], model.c_thresh)
-    return out
-
-
-def _summary(out, model, result, marks, best, budget_m, args) -> None:
-    z = args.scene_depth
-    print(f"C_thresh = {model.c_thresh:.4f} m (scene depth {z:g} m, FOV {args.fov:g} deg); "
-          f"{result.d.size} x {result.h.size} plans of {args.nodes} nodes", file=out)
-    finite = np.isfinite(result.max_std_m)
-    if finite.any():
-        print(f"max std over the grid: {np.nanmin(result.max_std_m):.4g} .. "
-              f"{np.nanmax(result.max_std_m):.4g} m", file=out)
-    if budget_m is not None:
-        if best is None:
-            print(f"no plan in the grid has max std <= {budget_m:g} m", file=out)
-        else:
-            robust = f" (and its neighbours within {args.margin} steps)" if args.margin else ""
-            print(f"best within max std {budget_m:g} m{robust}: d = {best.d:.4g} m, h = {best.h:.4g} m, "
-                  f"area {best.area_m2:.2f} m^2, max std {best.max_std_m:.4f} m", file=out)
-    for name, p in marks.items():
-        print(f"mark {name}: d = {p.d:.4g} m, h = {p.h:.4g} m, area {p.area_m2:.2f} m^2, "
-              f"max std {p.max_std_m:.4f} m, max det std {p.max_det_std_m:.4f} m", file=out)
-
-
-# ----------------------------------------------------------------------------- picture
-def _plot(path, result, model, marks, best, budget_m, normalised: bool, line_length_m, width_m) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib import colors, patheffects, ticker
-
-    z = model.scene_depth
-    s = z if normalised else 1.0
-    unit = " (scene depths)" if normalised else " (m)"
-    D, H = result.d / s, result.h / s
-    std = np.ma.masked_invalid(result.max_std_m / s)
-    area = np.ma.masked_invalid(result.area_m2 / s ** 2)
-    from matplotlib.lines import Line2D
-
-    fig, ax = plt.subplots(figsize=(9.5, 7.0), dpi=120)
-    legend: list = []
-    if std.count() and D.size >= 2 and H.size >= 2:
-        lo, hi = float(std.min()), float(std.max())
-        if hi <= lo * 1.0001:
-            hi = lo * 1.01
-        levels = np.geomspace(lo, hi, 16)
-        cf = ax.contourf(D, H, std, levels=levels, norm=colors.LogNorm(lo, hi), cmap="viridis",
-                         extend="neither")
-        cb = fig.colorbar(cf, ax=ax, pad=0.02)
-        cb.set_label("max node std, 1-sigma semi-major axis" + (" (scene depths)" if normalised else " (m)"))
-        cb.locator = ticker.LogLocator(subs=(1.0, 1.5, 2.0, 3.0, 5.0, 7.0))
-        cb.formatter = ticker.FuncFormatter(lambda v, _: f"{v:.3g}")
-        cb.minorticks_off()
-        cb.update_ticks()
-        if area.count():
-            a_levels = ticker.MaxNLocator(8).tick_values(float(area.min()), float(area.max()))
-            a_levels = a_levels[(a_levels > area.min()) & (a_levels < area.max())]
-            if a_levels.size:
-                halo = [patheffects.withStroke(linewidth=2.2, foreground="black")]
-                cs = ax.contour(D, H, area, levels=a_levels, colors="white", linewidths=1.0)
-                cs.set(path_effects=halo)
-                labels = ax.clabel(cs, fmt=lambda v: f"{v:g}" + ("" if normalised else " m²"), fontsize=8)
-                for t in labels:
-                    t.set_path_effects(halo)
-        if budget_m is not None and lo < budget_m / s < hi:
-            ax.contour(D, H, std, levels=[budget_m / s], colors="red", linewidths=2.0)
-            legend.append(Line2D([], [], color="red", lw=2.0,
-                                 label=f"max std = budget {budget_m / s:g}" + ("" if normalised else " m")))
-    elif std.count():
-        mesh = ax.pcolormesh(D, H, std, shading="nearest", cmap="viridis", norm=colors.LogNorm())
-        fig.colorbar(mesh, ax=ax, label="max node std" + unit)
-    ct = model.c_thresh / s
-    ct_text = f"C_thresh = {ct:.3g}" + ("" if normalised else " m")
-    if D.size >= 2 and H.size >= 2:     # the grid sets the view; C_thresh is drawn only inside it
-        ax.set_xlim(D.min(), D.max())
-        ax.set_ylim(H.min(), H.max())
-    if H.min() <= ct <= H.max():
-        ax.axhline(ct, color="orange", ls="--", lw=1.5)
-        ax.annotate("h = " + ct_text, (D.min(), ct), xytext=(4, 4), textcoords="offset points",
-                    color="darkorange", fontsize=9, fontweight="bold",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    else:
-        where = "above" if ct > H.max() else "below"
-        ax.annotate(f"h = {ct_text} is {where} the grid", (0.01, 0.99 if where == "above" else 0.01),
-                    xycoords="axes fraction", va="top" if where == "above" else "bottom",
-                    color="darkorange", fontsize=9, fontweight="bold",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    if D.min() < ct < D.max():
-        ax.axvline(ct, color="orange", ls=":", lw=1.2)
-        ax.annotate("d = C_thresh", (ct, H.max()), xytext=(4, -14), textcoords="offset points",
-                    color="darkorange", fontsize=8, bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    mid = 0.5 * (D.min() + D.max())
-
-    def offset(x: float, dy: int) -> dict:    # keep labels inside the axes
-        return dict(xytext=(8 if x <= mid else -8, dy), textcoords="offset points",
-                    ha="left" if x <= mid else "right")
-
-    for name, p in marks.items():
-        ax.plot(p.d / s, p.h / s, "o", ms=7, mfc="white", mec="black", clip_on=False, zorder=5)
-        ax.annotate(f"{name}\n{p.max_std_m / s:.3g}, {p.area_m2 / s ** 2:.4g}", (p.d / s, p.h / s),
-                    **offset(p.d / s, 4), fontsize=8, color="black",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    if best is not None:
-        ax.plot(best.d / s, best.h / s, "*", ms=16, mfc="red", mec="white", clip_on=False, zorder=5)
-        ax.annotate(f"best: {best.area_m2 / s ** 2:.4g}" + ("" if normalised else " m²"),
-                    (best.d / s, best.h / s), **offset(best.d / s, -14), fontsize=9,
-                    color="red", fontweight="bold",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    legend.append(Line2D([], [], color="orange", ls="--", lw=1.5,
-                         label="C_thresh = 2 z tan(FOV/2): no cross-track links above"))
-    if best is not None:
-        legend.append(Line2D([], [], color="red", marker="*", ms=12, ls="", mec="white",
-                             label="best: largest area within the budget"))
-    if marks:
-        legend.append(Line2D([], [], color="black", marker="o", mfc="white", ls="", label="marked plans"))
-    ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8,
-              frameon=False)
-    size = (f"L = {line_length_m / s:g}" + ("" if normalised else " m")) if line_length_m else \
-        (f"width {width_m / s:g}" + ("" if normalised else " m"))
-    ax.set_title(f"Boustrophedon design: {result.nodes} nodes, {size}, scene depth {z:g} m, "
-                 f"FOV {np.degrees(model.fov):g}°\ncolour: max std (log); white lines: coverage area"
-                 + (" (scene depths²)" if normalised else " (m²)")
-                 + "; marks: name, max std, area", fontsize=10)
-    ax.set_xlabel("d, along-track node spacing" + unit)
-    ax.set_ylabel("h, cross-track trackline spacing" + unit)
-    fig.tight_layout()
-    fig.savefig(path, format="png")
-    plt.close(fig)

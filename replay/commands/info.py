@@ -1,7 +1,7 @@
 """`survey-replay info LOG [--json]`: format, size, duration, topics (type, count, rate, role).
 
 Like `mcap info` / `ros2 bag info`, read from the log's summary or index (no decoding). Rates are
-messages per second over the log's duration. Exit codes: 3 unreadable input (DESIGN.md §7).
+messages per second over the log's duration. Exit codes (docs/exit-codes.md): 3 unreadable input.
 """
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import json
 from datetime import datetime, timezone
 
 from ..errors import MissingDataError
-from ..logs.reader import inspect_log
+from ..logs.logfile import inspect_log
+from ..logs.roles import ROLE_FLAGS, listing, missing_roles
 from ..logs.samples import LogInfo
 
 
@@ -93,10 +94,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _check_roles(info: LogInfo) -> int:
     """Exit 4 (after printing) when the log lacks a DVL, heading or image topic."""
-    missing = [k for k in ("dvl", "heading", "images") if getattr(info.roles, k) is None]
+    missing = missing_roles(info.roles)
     if missing:
-        listing = ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics) or "none"
         raise MissingDataError(
-            f"{info.path}: no {' / '.join(missing)} topic detected; topics: {listing}; "
-            "name them with " + ", ".join(f"--{m}" for m in missing) + " when analysing")
+            f"{info.path}: no {' / '.join(missing)} topic detected; topics: {listing(info.topics)}; "
+            "name them with " + ", ".join(ROLE_FLAGS[m] for m in missing) + " when analysing")
     return 0

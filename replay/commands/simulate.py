@@ -10,9 +10,13 @@ import argparse
 import math
 import re
 import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ..errors import UsageError
+from ..errors import ConfigError, UsageError
 
+if TYPE_CHECKING:
+    from ..sim.mission import MissionConfig
 
 
 def _floats(option: str, text: str, n: int) -> tuple[float, ...]:
@@ -73,10 +77,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
-def config_from_args(args: argparse.Namespace):  # -> MissionConfig
-    from ..simulate import MissionConfig
+#: MissionConfig field -> the flag that sets it (for error messages).
+FLAGS = {"nodes": "--nodes", "d": "--d", "h": "--h", "line_length": "--line-length", "speed": "--speed",
+         "scene_depth": "--scene-depth", "fov_deg": "--fov", "image_size": "--image-size",
+         "featureless": "--featureless", "current": "--current", "heading_wander_deg": "--heading-wander",
+         "sigma_v": "--sigma-v", "sigma_h_deg": "--sigma-h", "dvl_rate": "--dvl-rate",
+         "heading_rate": "--heading-rate", "jpeg_quality": "--jpeg-quality", "seed": "--seed",
+         "format": "--format"}
 
-    cfg = MissionConfig(
+
+def _for_command_line(exc: ConfigError) -> Exception:
+    return exc.for_option(FLAGS[exc.field]) if exc.field in FLAGS else exc
+
+
+def config_from_args(args: argparse.Namespace) -> MissionConfig:
+    """The mission of the command line (a bad value: UsageError naming its flag)."""
+    try:
+        return _mission_config(args)
+    except ConfigError as exc:
+        raise _for_command_line(exc) from None
+
+
+def _mission_config(args: argparse.Namespace) -> MissionConfig:
+    from ..sim.mission import MissionConfig
+
+    return MissionConfig(
         nodes=args.nodes, d=args.d, h=args.h, line_length=args.line_length, speed=args.speed,
         scene_depth=args.scene_depth, fov_deg=args.fov, image_size=_image_size(args.image_size),
         featureless=tuple(_floats("--featureless", f, 4) for f in args.featureless),  # type: ignore[misc]
@@ -84,16 +109,22 @@ def config_from_args(args: argparse.Namespace):  # -> MissionConfig
         heading_wander_deg=args.heading_wander, sigma_v=args.sigma_v, sigma_h_deg=args.sigma_h,
         dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, jpeg_quality=args.jpeg_quality,
         seed=args.seed)
-    cfg.validate()
-    return cfg
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..simulate import TOPICS, write_mission
+    from ..output.progress import ProgressBars
+    from ..sim.messages import TOPICS
+    from ..sim.writers import write_mission
 
     cfg = config_from_args(args)
-    summary = write_mission(cfg, args.out, fmt=args.format, force=args.force,
-                            progress=not args.quiet and sys.stderr.isatty())
+    out = Path(args.out)
+    with ProgressBars(quiet=args.quiet or not sys.stderr.isatty(), transient=True) as bars:
+        update = bars.task(f"simulate {out.name}", None, "")
+        try:
+            summary = write_mission(cfg, out, fmt=args.format, force=args.force,
+                                    on_progress=lambda done, total: update(done, total) if done % 50 == 0 else None)
+        except ConfigError as exc:
+            raise _for_command_line(exc) from None
     if not args.quiet:
         lines = [f"wrote {summary.path} ({summary.format}, {summary.bytes / 1e6:.2f} MB, "
                  f"{summary.duration_s:.1f} s of mission)"]

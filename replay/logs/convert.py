@@ -12,7 +12,8 @@ yaw_enu = pi/2 - heading.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np

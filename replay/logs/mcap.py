@@ -8,7 +8,8 @@ what was read is kept and a warning says where reading stopped.
 from __future__ import annotations
 
 import os
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message, Schema
@@ -37,7 +38,7 @@ class McapSource(LogSource):
         super().__init__()
         self.path = path
         self.size_bytes = os.path.getsize(path)
-        self._file = open(path, "rb")
+        self._file = open(path, "rb")  # noqa: SIM115 (held open for the source's life; closed by close())
         try:
             self._reader = make_reader(self._file, decoder_factories=_factories())
         except Exception as exc:
@@ -137,17 +138,9 @@ class McapSource(LogSource):
         # does) so that one undecodable message is skipped and counted, not fatal.
         factories = _factories()
         decoders: dict[int, Any] = {}
-        n = bad = 0
-        while True:
-            try:
-                schema, channel, message = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:  # a bad record: keep what was read
-                note = self._damage_note(self._file.tell(), n, exc)
-                if note not in self.warnings:
-                    self.warnings.append(note)
-                break
+
+        def decode(record: tuple[Schema, Channel, Message]) -> tuple[str, int, Any]:
+            schema, channel, message = record
             dec = decoders.get(channel.id)
             if dec is None:
                 for f in factories:
@@ -155,15 +148,9 @@ class McapSource(LogSource):
                     if dec is not None:
                         break
                 decoders[channel.id] = dec
-            try:
-                msg = dec(message.data)
-            except Exception:
-                bad += 1
-                continue
-            n += 1
-            yield channel.topic, message.log_time, msg
-        if bad:
-            self.warnings.append(f"{self.path}: {bad} messages could not be decoded, skipped")
+            return channel.topic, message.log_time, dec(message.data)
+
+        yield from self.tolerant(it, decode, lambda n, exc: self._damage_note(self._file.tell(), n, exc))
 
     def close(self) -> None:
         self._file.close()

@@ -7,20 +7,16 @@ marine DVL types of `types.py`.
 """
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from rosbags.highlevel import AnyReader
 
 from ..errors import InputError
 from . import types as T
-from .source import LogSource, SourceTopic
-
-
-def _size(path: Path) -> int:
-    if path.is_dir():
-        return sum(p.stat().st_size for p in path.iterdir() if p.is_file())
-    return path.stat().st_size
+from .source import LogSource, SourceTopic, disk_size
 
 
 class RosbagSource(LogSource):
@@ -31,7 +27,7 @@ class RosbagSource(LogSource):
         self.path = path
         p = Path(path)
         self.format = "ros1" if p.suffix == ".bag" and p.is_file() else "ros2"
-        self.size_bytes = _size(p)
+        self.size_bytes = disk_size(p)
         self._fallback = T.typestore(1 if self.format == "ros1" else 2)
         try:
             self._reader = AnyReader([p], default_typestore=self._fallback)
@@ -78,29 +74,15 @@ class RosbagSource(LogSource):
                  and c.msgtype in self._reader.typestore.fielddefs]
         if not conns:
             return
-        it = self._reader.messages(connections=conns)
-        n = bad = 0
-        while True:
-            try:
-                conn, t_ns, raw = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:  # damaged storage: keep what was read
-                self.warnings.append(f"{self.path}: bag damaged or truncated after {n} messages "
-                                     f"({type(exc).__name__}: {exc}); kept what was read")
-                break
-            try:
-                msg = self._reader.deserialize(raw, conn.msgtype)
-            except Exception:
-                bad += 1
-                continue
-            n += 1
-            yield conn.topic, t_ns, msg
-        if bad:
-            self.warnings.append(f"{self.path}: {bad} messages could not be decoded, skipped")
+        def decode(record: tuple[Any, int, bytes]) -> tuple[str, int, Any]:
+            conn, t_ns, raw = record
+            return conn.topic, t_ns, self._reader.deserialize(raw, conn.msgtype)
+
+        yield from self.tolerant(
+            self._reader.messages(connections=conns), decode,
+            lambda n, exc: (f"{self.path}: bag damaged or truncated after {n} messages "
+                            f"({type(exc).__name__}: {exc}); kept what was read"))
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):    # a reader that failed to open has nothing to close
             self._reader.close()
-        except Exception:
-            pass

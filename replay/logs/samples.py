@@ -110,6 +110,10 @@ class SurveyLog:
     images_decoded: bool = False    # False: no image_sink, image_ok is True for every image
     stats: dict[str, int] = field(default_factory=dict)  # counters behind the warnings
 
+    def to_ns(self, t_s: np.ndarray) -> np.ndarray:
+        """(k,) int64 absolute log times (ns since the Unix epoch) of times t_s (s since t0_ns)."""
+        return (self.t0_ns + np.round(np.asarray(t_s, dtype=float) * 1e9)).astype(np.int64)
+
 
 @dataclass
 class LogInfo:

@@ -1,8 +1,15 @@
-"""What every log backend (mcap.py, rosbag.py) provides to the reader."""
+"""What every log backend (mcap.py, rosbag.py) provides to the reader, and the tolerant
+read loop they share: damage stops the iteration with a warning, an undecodable message is
+skipped and counted, nothing raises."""
 from __future__ import annotations
 
+import os
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from pathlib import Path
+from typing import Any, TypeVar
+
+Record = TypeVar("Record")
 
 
 @dataclass
@@ -27,7 +34,6 @@ class LogSource:
     start_ns: int = 0
     end_ns: int = 0
     size_bytes: int = 0
-    storage: str | None = None
 
     def __init__(self) -> None:
         self.topics: list[SourceTopic] = []
@@ -39,8 +45,46 @@ class LogSource:
     def close(self) -> None:
         pass
 
-    def __enter__(self):
+    def __enter__(self) -> LogSource:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def tolerant(self, records: Iterator[Record],
+                 decode: Callable[[Record], tuple[str, int, Any]],
+                 damage_note: Callable[[int, Exception], str]) -> Iterator[tuple[str, int, Any]]:
+        """Yield decode(record) for each record of a library iterator, in order.
+
+        An exception from the iterator (a damaged or truncated file) ends the stream with the
+        warning `damage_note(messages_read, exc)`; an exception from `decode` skips that one
+        message, and the count of skipped messages is warned about at the end.
+        """
+        n = bad = 0
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except Exception as exc:  # a bad record: keep what was read
+                note = damage_note(n, exc)
+                if note not in self.warnings:
+                    self.warnings.append(note)
+                break
+            try:
+                item = decode(record)
+            except Exception:
+                bad += 1
+                continue
+            n += 1
+            yield item
+        if bad:
+            self.warnings.append(f"{self.path}: {bad} messages could not be decoded, skipped")
+
+
+def disk_size(path: str | os.PathLike) -> int:
+    """Bytes on disk of a file, or of every file below a directory (a ROS 2 bag)."""
+    p = Path(path)
+    if p.is_dir():
+        return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+    return p.stat().st_size

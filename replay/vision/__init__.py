@@ -1,4 +1,4 @@
-"""Vision stage (DESIGN.md §5): ORB features, feature density, candidate pairs, matching,
+"""Vision (docs/architecture.md): ORB features, feature density, candidate pairs, matching,
 measured links and featureless regions. Numpy images and positions in, arrays out.
 
 Typical use by the main job::
@@ -15,7 +15,7 @@ Typical use by the main job::
                                   valid=[f.ok for f in feats])
     regions = featureless_regions(states, mask, link_radius_m=model.c_thresh)
 
-Conventions (docs common.md): image +u = body forward, +v = body starboard; the footprint
+Conventions (docs/camera.md): image +u = body forward, +v = body starboard; the footprint
 is the circle of diameter C_thresh (= image width) centred on the image centre
 ((W-1)/2, (H-1)/2). Keypoints are in working pixels (after the single downscale to
 `working_width`), so one footprint diameter = the working width in pixels.
@@ -55,9 +55,10 @@ measure_links(features, positions_or_states, model, margin_m=None, min_inliers=N
 featureless_nodes(density, threshold=None, relative=0.5, quantile=0.9, floor=0.05, valid=None)
     -> (mask, threshold_used): absolute if threshold is given, else
     max(relative * quantile_0.9(valid densities), floor).
-featureless_regions(positions, mask, link_radius_m, min_nodes=2, pad_m=0.0) -> list[Region]
-    (nodes, bbox_m (x0, y0, x1, y1) ENU m): connected components of featureless nodes closer
-    than link_radius_m.
+featureless_regions(positions, mask, link_radius_m, min_nodes=2, pad_m=0.0, axis=None,
+    cell_m=(0, 0)) -> list[Region] (nodes, bbox_m (x0, y0, x1, y1) ENU m, outline_m (4, 2) box
+    aligned with `axis`, e.g. the survey's tracklines): connected components of featureless
+    nodes closer than link_radius_m.
 
 Assumptions about field imagery: images may be vignetted, unevenly lit (strobes), turbid or
 motion-blurred, grey or colour, 8 or 12/16 bit. CLAHE (clip 2) before ORB evens out the
@@ -73,13 +74,24 @@ h = 0.8 m at C_thresh 1.09 m there are no cross-track measured links.
 """
 from .featureless import Region, featureless_nodes, featureless_regions
 from .features import FeatureExtractor, ImageFeatures, StreamingExtractor, decode_image, densities, to_gray8
-from .matching import MatchParams, MeasuredLinks, PairMatch, fit_pair, is_link, match_pair, measure_links, \
-    overlap_subsets, strongest
+from .matching import (
+                       MatchParams,
+                       MeasuredLinks,
+                       PairMatch,
+                       fit_pair,
+                       is_link,
+                       match_pair,
+                       measure_links,
+                       overlap_subsets,
+                       ratio_matches,
+                       strongest,
+)
 from .pairs import candidate_pairs, cumulative_drift_variance, default_margin, drift_margin
 
 __all__ = [
     "FeatureExtractor", "ImageFeatures", "MatchParams", "MeasuredLinks", "PairMatch", "Region",
-    "StreamingExtractor", "candidate_pairs", "cumulative_drift_variance", "decode_image", "default_margin", "densities", "drift_margin",
+    "StreamingExtractor", "candidate_pairs", "cumulative_drift_variance", "decode_image", "default_margin",
+    "densities", "drift_margin",
     "featureless_nodes", "featureless_regions", "fit_pair", "is_link", "match_pair", "measure_links",
-    "overlap_subsets", "strongest", "to_gray8",
+    "overlap_subsets", "ratio_matches", "strongest", "to_gray8",
 ]

@@ -7,6 +7,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from crlb.geometry import oriented_box
+
 from .pairs import candidate_pairs
 
 #: Default relative threshold: featureless below this fraction of the mission's reference density.
@@ -56,12 +58,18 @@ class Region:
     """A connected group of featureless nodes.
 
     nodes : (m,) int node indices, ascending.
-    bbox_m : (x0, y0, x1, y1) ENU metres: bounding box of the nodes' positions (image
-        centres), padded by `pad_m` (e.g. half a footprint to cover the images).
+    bbox_m : (x0, y0, x1, y1) ENU metres: axis-aligned bounding box of the nodes' positions
+        (image centres), padded by `pad_m`.
+    outline_m : (4, 2) ENU metres, counter-clockwise: the box around the nodes aligned with
+        the survey's trackline axis (on a diagonal track the axis-aligned box is mostly seabed
+        that was never seen), each node standing for the cell it samples (half a node spacing
+        along the axis, half a trackline spacing across it). The axis-aligned box if no axis
+        is given.
     """
 
     nodes: np.ndarray
     bbox_m: tuple[float, float, float, float]
+    outline_m: np.ndarray
 
     @property
     def size(self) -> int:
@@ -69,11 +77,16 @@ class Region:
 
 
 def featureless_regions(positions: np.ndarray, mask: np.ndarray, link_radius_m: float,
-                        min_nodes: int = 2, pad_m: float = 0.0) -> list[Region]:
+                        min_nodes: int = 2, pad_m: float = 0.0, axis: np.ndarray | None = None,
+                        cell_m: tuple[float, float] = (0.0, 0.0)) -> list[Region]:
     """Group featureless nodes into regions: connected components of the graph joining
     featureless nodes closer than link_radius_m (metres; e.g. C_thresh, so consecutive
     nodes of a run and neighbouring tracklines join). Regions with fewer than min_nodes
     nodes are dropped (min_nodes=1 keeps singletons). Sorted by their smallest node index.
+
+    axis : (2,) trackline direction of the survey for the outlines (None: axis-aligned).
+    cell_m : (along, across) size of the seabed cell each node samples, metres (the node
+        spacing d and the trackline spacing h); outlines are padded by half of it.
     """
     pos = np.asarray(positions, dtype=float)[:, :2]
     m = np.asarray(mask, bool).reshape(-1)
@@ -93,6 +106,12 @@ def featureless_regions(positions: np.ndarray, mask: np.ndarray, link_radius_m: 
             continue
         p = pos[members]
         lo, hi = p.min(axis=0) - pad_m, p.max(axis=0) + pad_m
-        regions.append(Region(np.sort(members), (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))))
+        a = np.array([1.0, 0.0]) if axis is None else np.asarray(axis, dtype=float)
+        outline = oriented_box(p, a, pad_m)
+        along = a / np.linalg.norm(a)
+        du, dv = 0.5 * cell_m[0] * along, 0.5 * cell_m[1] * np.array([-along[1], along[0]])
+        outline = outline + np.array([-du - dv, du - dv, du + dv, -du + dv])
+        regions.append(Region(np.sort(members), (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+                              outline))
     regions.sort(key=lambda r: int(r.nodes[0]))
     return regions

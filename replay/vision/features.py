@@ -1,17 +1,17 @@
-"""ORB features and the feature-density score of one image (DESIGN.md §5).
+"""ORB features and the feature-density score of one image.
 
 Units: keypoints are in WORKING pixels (the image after the one downscale to
 `working_width`), u to the right, v down, origin at the centre of the top-left
 pixel. Because the camera's horizontal footprint spans the image width
-(C_thresh, docs common.md), one footprint diameter is `size[0]` working pixels
+(C_thresh, docs/camera.md), one footprint diameter is `size[0]` working pixels
 whatever the camera's native resolution.
 """
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
 
 import cv2
 import numpy as np
@@ -53,7 +53,7 @@ class ImageFeatures:
 
     @staticmethod
     def empty(original_size: tuple[int, int] = (0, 0), size: tuple[int, int] = (0, 0),
-              ok: bool = False) -> "ImageFeatures":
+              ok: bool = False) -> ImageFeatures:
         """Zero features (a failed, blank or featureless image)."""
         return ImageFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8),
                              size, original_size, 0.0, ok, np.zeros(0, np.int8),
@@ -169,7 +169,7 @@ class FeatureExtractor:
         _, clahe = self._tools()
         return clahe.apply(g) if clahe is not None else g
 
-    def extract(self, image: "np.ndarray | bytes | bytearray | memoryview | None") -> ImageFeatures:
+    def extract(self, image: np.ndarray | bytes | bytearray | memoryview | None) -> ImageFeatures:
         """Features of one image: an array (grey/colour, uint8/uint16/float, any size), encoded
         bytes (JPEG, PNG, ...), or None. Never raises on bad images: they give zero features
         with ok=False."""
@@ -252,7 +252,7 @@ class StreamingExtractor:
         self._pending: list[tuple[int, Future]] = []
         self._done: dict[int, ImageFeatures] = {}
 
-    def __enter__(self) -> "StreamingExtractor":
+    def __enter__(self) -> StreamingExtractor:
         return self
 
     def __exit__(self, *exc: object) -> None:

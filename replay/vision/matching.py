@@ -1,6 +1,6 @@
-"""Pairwise registration of ORB features and measured camera links (DESIGN.md §5).
+"""Pairwise registration of ORB features and measured camera links.
 
-Geometry (camera convention, docs common.md): image +u = body forward (+x), image +v =
+Geometry (camera convention, docs/camera.md): image +u = body forward (+x), image +v =
 body starboard (-y), so pixel coordinates are body coordinates reflected in the u axis.
 A fitted similarity `A` maps pixels of image b (node j) to pixels of image a (node i).
 If node j is yawed by dtheta = theta_j - theta_i (CCW positive) relative to node i, the
@@ -13,13 +13,15 @@ pixels (W_a and s * W_b: equal at equal altitude), and overlap = crlb.overlap_ra
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Literal, Sequence
+from typing import Literal
 
 import cv2
 import numpy as np
 
+from crlb.geometry import world_to_body, wrap_angle
 from crlb.graph import PoseGraph
 from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
 
@@ -117,11 +119,7 @@ def _centre(size: tuple[int, int]) -> np.ndarray:
     return np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0])
 
 
-def _wrap(a: float) -> float:
-    return float(math.atan2(math.sin(a), math.cos(a)))
-
-
-def _ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+def ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """Indices (qa, tb) of a's descriptors whose Hamming nearest neighbour in b passes the
     ratio test. cv2.batchDistance(K=2) is the brute-force kNN that BFMatcher(NORM_HAMMING)
     .knnMatch(k=2) runs, returned as arrays instead of DMatch objects (same matches)."""
@@ -135,13 +133,13 @@ def _ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.nda
 
 def _octave_matches(da: np.ndarray, oa: np.ndarray, db: np.ndarray, ob: np.ndarray, ratio: float,
                     window: int) -> tuple[np.ndarray, np.ndarray]:
-    """`_ratio_matches` restricted to pyramid levels within +-window; oa, ob ascending."""
+    """`ratio_matches` restricted to pyramid levels within +-window; oa, ob ascending."""
     levels = np.unique(oa)
     a_lo, a_hi = np.searchsorted(oa, levels), np.searchsorted(oa, levels + 1)
     b_lo, b_hi = np.searchsorted(ob, levels - window), np.searchsorted(ob, levels + window + 1)
     qs, ts = [], []
     for a0, a1, b0, b1 in zip(a_lo.tolist(), a_hi.tolist(), b_lo.tolist(), b_hi.tolist()):
-        q, t = _ratio_matches(da[a0:a1], db[b0:b1], ratio)
+        q, t = ratio_matches(da[a0:a1], db[b0:b1], ratio)
         qs.append(a0 + q)
         ts.append(b0 + t)
     if not qs:
@@ -165,7 +163,7 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
         q, t = _octave_matches(fa.descriptors[ia], fa.octaves[ia], fb.descriptors[ib], fb.octaves[ib],
                                params.ratio, int(params.octave_window))
     else:
-        q, t = _ratio_matches(fa.descriptors[ia], fb.descriptors[ib], params.ratio)
+        q, t = ratio_matches(fa.descriptors[ia], fb.descriptors[ib], params.ratio)
     if len(q) < params.min_matches:
         return None
     pa = fa.keypoints[ia[q]].astype(np.float64)
@@ -211,7 +209,7 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
     offset = np.array([du, -dv]) / diameter
     gamma = float(np.hypot(*offset))
     return PairMatch(matches=int(len(q)), inliers=int(np.count_nonzero(inl)), transform=transform,
-                     scale=float(scale), rel_heading=_wrap(-phi), offset=offset, gamma=gamma,
+                     scale=float(scale), rel_heading=float(wrap_angle(-phi)), offset=offset, gamma=gamma,
                      overlap=float(overlap_ratio(gamma)), rotation_sigma=float(rot_sigma))
 
 
@@ -244,9 +242,7 @@ def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, s
     c, s = math.cos(-dth), math.sin(-dth)
     rot = (wa / wb) * np.array([[c, -s], [s, c]])   # b px -> a px (each width is one footprint)
     ca, cb = _centre(fa.size), _centre(fb.size)
-    ct, st = math.cos(state_a[2]), math.sin(state_a[2])
-    dx, dy = float(state_b[0] - state_a[0]), float(state_b[1] - state_a[1])
-    body = np.array([ct * dx + st * dy, -st * dx + ct * dy]) / mpp     # R(-theta_a) d, a px
+    body = world_to_body(np.asarray(state_b[:2], float) - state_a[:2], state_a[2]) / mpp   # a px
     t = ca + np.array([body[0], -body[1]]) - rot @ cb
     tol = margin_m / mpp + 0.5 * math.hypot(wa, ha) * math.sin(heading_tol)
 
@@ -395,15 +391,12 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         gate = 2.0 * m_ij + 0.1 * foot
         if states is not None and np.all(np.isfinite(states[[i, j]])):
             sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij)
-            ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
-            d = states[j, :2] - states[i, :2]
-            pred = np.array([ct * d[0] + st * d[1], -st * d[0] + ct * d[1]])    # body frame of i, m
+            pred = world_to_body(states[j, :2] - states[i, :2], states[i, 2])    # body frame of i, m
             if np.hypot(*pred) < params.cap_max_gamma * foot:
                 sa, sb = strongest(fa, sa, params.max_pair_keypoints), strongest(fb, sb, params.max_pair_keypoints)
             m = fit_pair(fa, fb, params, sa, sb)
-            if m is not None:
-                if np.hypot(*(m.offset * foot - pred)) > gate:
-                    return None
+            if m is not None and np.hypot(*(m.offset * foot - pred)) > gate:
+                return None
             return m
         return fit_pair(fa, fb, params)
 

@@ -40,7 +40,7 @@ def drift_margin(model: SensorModel, dt_s: float, k: float = 3.0,
                  min_fraction: float = 0.1) -> float:
     """Search margin (m) for pairs whose dead-reckoned positions were integrated over
     up to dt_s seconds apart: k times the relative odometry error
-    sigma_v * sqrt(dt * tau) of the model (DESIGN.md §3), never below
+    sigma_v * sqrt(dt * tau) of the model (docs/model.md), never below
     min_fraction * C_thresh (headings, lever arms and altitude errors also move the
     footprints). For a boustrophedon pass dt_s as the time between neighbouring tracklines
     (about two trackline durations); a constant compass bias rotates the whole

@@ -1,0 +1,149 @@
+"""The results of the analysis stages: frozen, numbers and domain objects only.
+
+Frames and units throughout: local ENU metres from the dead-reckoning start (x east, y
+north), headings ENU yaw in radians, times seconds from the log start (`SurveyLog.to_ns`
+gives absolute log time), standard deviations metres, areas m^2.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from crlb import Evaluation, PoseGraph, Replan, SensorModel, SurveyPattern
+from crlb.design import PlanResult
+
+from ..logs.samples import LogInfo, SurveyLog
+from ..navigation import FlownTrajectory
+from ..vision import ImageFeatures, MeasuredLinks, Region
+from .config import AnalysisConfig
+
+
+@dataclass(frozen=True)
+class LogData:
+    """The read stage: the log's summary, its sensor streams, and each image's features
+    (in image-message order, `survey.image_t`)."""
+
+    info: LogInfo
+    survey: SurveyLog
+    features: tuple[ImageFeatures, ...]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """The camera model of the mission: the sensor model with its field of view and scene
+    depth (m), and where the depth came from. C_thresh = 2 z tan(FOV / 2), metres."""
+
+    model: SensorModel
+    fov_deg: float
+    scene_depth_m: float
+    scene_depth_source: str
+
+    @property
+    def c_thresh_m(self) -> float:
+        return self.model.c_thresh
+
+
+@dataclass(frozen=True)
+class NodeTexture:
+    """Texture of each node's image: its ORB features, density score, and whether it is
+    featureless (density below `threshold`, absolute or relative to the mission)."""
+
+    features: tuple[ImageFeatures, ...]
+    density: np.ndarray
+    featureless: np.ndarray
+    threshold: float
+    threshold_kind: str
+
+    @property
+    def readable(self) -> np.ndarray:
+        """(n,) bool: the node's image could be read."""
+        return np.array([f.ok for f in self.features], dtype=bool)
+
+
+@dataclass(frozen=True)
+class FlownBounds:
+    """CRLB of the flown trajectory: with the measured camera links (`graph`, `measured`)
+    and with every link the model predicts (`predicted_graph`, `predicted`).
+
+    cross_track_measured / cross_track_predicted: links between nodes more than
+    2 C_thresh apart along the path (across tracklines), measured and predicted.
+    ellipse_scale: the factor 1-sigma ellipses are drawn at for visibility.
+    coincident_links: measured links dropped because their nodes coincide.
+    """
+
+    graph: PoseGraph
+    measured: Evaluation
+    predicted_graph: PoseGraph
+    predicted: Evaluation
+    cross_track_measured: int
+    cross_track_predicted: int
+    ellipse_scale: float
+    coincident_links: int
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Replanned:
+    """The re-plan: the survey pattern estimated from the flown track, the featureless regions
+    (outlines along its tracklines) and the re-planned survey (crlb.replan)."""
+
+    pattern: SurveyPattern
+    regions: tuple[Region, ...]
+    replan: Replan
+
+
+@dataclass(frozen=True)
+class ReplannedBounds:
+    """CRLB of the re-planned survey (predicted links among its camera nodes)."""
+
+    evaluation: Evaluation
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    """A design sweep at the mission's scene depth and node count (`--suggest-max-std`).
+    Lengths metres; `best` is None when no plan of the grid meets max_std_m."""
+
+    max_std_m: float
+    nodes: int
+    line_length_m: float
+    d_grid_m: np.ndarray
+    h_grid_m: np.ndarray
+    grid: str
+    best: PlanResult | None
+    best_at_grid_edge: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"max_std_m": self.max_std_m, "nodes": self.nodes, "line_length_m": self.line_length_m,
+                "d_grid_m": self.d_grid_m.tolist(), "h_grid_m": self.h_grid_m.tolist(),
+                "grid": self.grid, "best": None if self.best is None else self.best.to_dict(),
+                "best_at_grid_edge": list(self.best_at_grid_edge)}
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """Every result of one analysis, in the order the stages made them."""
+
+    config: AnalysisConfig
+    log: LogData
+    trajectory: FlownTrajectory
+    camera: Camera
+    texture: NodeTexture
+    links: MeasuredLinks
+    bounds: FlownBounds
+    replanned: Replanned
+    replanned_bounds: ReplannedBounds
+    suggestion: Suggestion | None
+
+    @property
+    def node_t_ns(self) -> np.ndarray:
+        """(n,) absolute log time of each flown node, ns."""
+        return self.log.survey.to_ns(self.trajectory.t)
+
+    @property
+    def warnings(self) -> list[str]:
+        """The run's warnings, reader first, then each stage's, in stage order."""
+        return [*self.log.survey.warnings, *self.trajectory.warnings, *self.bounds.warnings,
+                *self.replanned.replan.warnings]

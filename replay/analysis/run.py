@@ -1,0 +1,55 @@
+"""`survey-replay LOG` as data flow: stage after stage, each once (docs/architecture.md).
+
+    read log + features -> dead reckoning -> camera -> texture -> vision links
+      -> crlb flown -> featureless + re-plan -> crlb re-planned [-> design sweep]
+      -> Analysis
+
+Every stage is a function of earlier results (`replay.analysis.stages`); the observer hears
+each stage start and finish (with its result) and the events streamed inside the read and
+matching stages. Writing files, recording and printing happen in sinks, after (or, through
+the observer, during) the run.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from ..logs.logfile import LogFile
+from . import stages as S
+from .config import AnalysisConfig
+from .observers import Observer
+from .results import Analysis
+
+R = TypeVar("R")
+
+
+def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None = None) -> Analysis:
+    """Analyse an open survey log; user problems raise `replay.errors` exceptions."""
+    stage = _Stages(observer or Observer())
+    data = stage(S.READ, S.read_log, log, config, stage.observer)
+    trajectory = stage("dead reckoning", S.dead_reckoning, data, config)
+    cam = stage("camera", S.camera, trajectory, config)
+    texture = stage("texture", S.node_texture, data, trajectory, config)
+    links = stage(S.MATCH, S.match_images, texture, trajectory, cam, config, stage.observer)
+    bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape)
+    replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)
+    replanned_bounds = stage("crlb re-planned", S.bound_replanned, replanned, cam)
+    suggestion = None
+    if config.suggest_max_std_m is not None:
+        suggestion = stage(S.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
+                           trajectory.graph.n_nodes, replanned, stage.observer)
+    return Analysis(config, data, trajectory, cam, texture, links, bounds, replanned,
+                    replanned_bounds, suggestion)
+
+
+class _Stages:
+    """Runs one stage between `stage_started` and `stage_finished` events."""
+
+    def __init__(self, observer: Observer) -> None:
+        self.observer = observer
+
+    def __call__(self, name: str, fn: Callable[..., R], *args: Any) -> R:
+        self.observer.stage_started(name)
+        result = fn(*args)
+        self.observer.stage_finished(name, result)
+        return result

@@ -1,0 +1,413 @@
+"""Dead reckoning of a survey log into the flown pose graph (docs/model.md).
+
+Input: the typed streams of `replay.logs.samples.SurveyLog` (world ENU, body
+FLU, seconds since the log start). Output: a `crlb.PoseGraph` whose nodes are
+the image stamps, joined by DVL odometry edges with covariances, a compass
+measurement on every node, and no camera links (the vision stage adds them).
+
+Method
+------
+* Nodes: one per image stamp (after sorting and dropping duplicated stamps).
+  Images that could not be decoded (`image_ok` False) stay nodes: the camera
+  fired and the vehicle flew through, so dropping them would merge two legs
+  and hide a camera problem; the vision stage gives them zero features (they
+  then count as featureless) and `FlownTrajectory.image_ok` says which they are.
+  Node 0 is at (0, 0) with its own heading; the world frame is ENU.
+* Integrand: world velocity w(t) = R(yaw(t)) v_body[:2](t). Pitch and roll are
+  ignored (planar model): at 5 deg of pitch the horizontal speed is 0.4 % short.
+  The body velocity is linearly interpolated between valid DVL samples (and held
+  before the first / after the last valid one); yaw is unwrapped and linearly
+  interpolated, so the rotation is evaluated on a time grid made of the valid DVL
+  stamps, the node stamps, and extra points every DVL period inside gaps (so a
+  turn during lost bottom lock follows the compass). The integral is the
+  trapezoid rule on that grid (second order: error <= T h^2 max|w''| / 12).
+  Across a gap the body velocity is interpolated between the pings that bound
+  it rather than zeroed: the speed controller keeps the body velocity nearly
+  constant and the heading is still measured; zero would shorten every gap.
+* Odometry covariance: the estimator above is linear in the pings, D_i =
+  sum_k M_ik v_k, so with independent pings of covariance C_k its covariance is
+  exact. C_k is the driver's covariance where `DvlSeries.cov` holds a usable
+  (finite, positive-diagonal) xy block, else the SensorModel's: white noise
+  whose average over `model.dvl_period` (tau) has std `model.sigma_v`, that is a
+  per-ping covariance sigma_v^2 tau / period * I. For uniform pings and nodes on
+  ping stamps this gives exactly sigma_v^2 * dt * tau * I per leg (docs/model.md)
+  and, with message covariances, sum over the leg's ping intervals of
+  R C R^T dt_k^2. A ping that straddles a node is shared by two legs; since
+  the PoseGraph holds independent edges, the shared part is attributed
+  (cov_i = sym(sum_k M_ik C_k M_k^T), M_k = sum over legs), which keeps the
+  sum of leg covariances equal to the exact covariance of the whole path.
+* Gaps (valid pings further apart than 1.5 periods: lost bottom lock or no
+  messages): the true velocity departs from the interpolation as a random walk
+  of intensity q = gap_velocity_walk^2 (a Brownian bridge between the bounding
+  pings, a random walk where held before the first / after the last ping). Its
+  integral adds q G^3 / 12 (bridge) or q G^3 / 3 (hold) per axis over a gap of
+  length G, attributed to the legs it overlaps as above. Gaps longer than
+  `max_gap_s` are reported as warnings with their times.
+* Heading noise is not folded into the odometry covariance: in the paper's model
+  (world-frame odometry, compass on the nodes) positions and headings decouple.
+  White compass noise, sampled at the pings (independent there when the compass
+  runs at least twice as fast as the DVL), adds up to (v sigma_h)^2 * Delta * dt
+  of cross-track variance per leg (Delta the ping period): at 0.2 m/s, 1 deg and
+  5 Hz pings of 1.2 cm/s that is under 10 % of the DVL part (4 % of the trace
+  measured on a simulated mission). A compass bias is not covered by any
+  white-noise model: it bends the whole track.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from crlb.geometry import rotation, wrap_angle
+from crlb.graph import PoseGraph
+from crlb.sensors import SensorModel
+
+from ..errors import MissingDataError
+from ..logs.samples import SurveyLog
+
+GAP_FACTOR = 1.5            # an interval between valid pings longer than this many periods is a gap
+MAX_LISTED = 10             # individual warnings listed per kind before summarising
+
+
+@dataclass(frozen=True)
+class FlownTrajectory:
+    """The flown trajectory as a pose graph plus per-node metadata.
+
+    graph : nodes at image stamps, odometry edges (i, i+1) with covariances (m^2),
+        compass sigma per node (rad); no camera links yet.
+    t : (n,) node times, s since the log start.
+    image_index : (n,) index of each node's image in `SurveyLog.image_t` (stream order).
+    altitude : (n,) m above the seabed at each node, NaN where unknown.
+    image_ok : (n,) bool, the node's image was decoded (False: zero features downstream).
+    warnings : human-readable problems found, with times in s since the log start.
+    stats : counts (see `dead_reckon`).
+    """
+
+    graph: PoseGraph
+    t: np.ndarray
+    image_index: np.ndarray
+    altitude: np.ndarray
+    warnings: list[str] = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+    image_ok: np.ndarray | None = None
+
+
+def _clean_stamps(t: np.ndarray, secondary: np.ndarray | None = None) -> tuple[np.ndarray, int, int, int]:
+    """Order of a stream by time, without non-finite or duplicated stamps.
+
+    Returns (indices into `t`, backwards, duplicates, non-finite): `backwards` counts
+    stamps earlier than their predecessor in arrival order, `duplicates` stamps equal
+    to an earlier one (the first, or the first with `secondary` True, is kept).
+    """
+    t = np.asarray(t, dtype=float)
+    finite = np.flatnonzero(np.isfinite(t))
+    tf = t[finite]
+    backwards = int(np.count_nonzero(np.diff(tf) < 0))
+    if secondary is None:
+        order = np.argsort(tf, kind="stable")
+    else:
+        order = np.lexsort((~np.asarray(secondary, dtype=bool)[finite], tf))
+    ts = tf[order]
+    keep = np.ones(len(ts), dtype=bool)
+    keep[1:] = ts[1:] != ts[:-1]
+    return finite[order[keep]], backwards, int(np.count_nonzero(~keep)), int(len(t) - len(finite))
+
+
+def _listed(items: list[str], kind: str) -> list[str]:
+    if len(items) <= MAX_LISTED:
+        return items
+    return items[:MAX_LISTED] + [f"... and {len(items) - MAX_LISTED} more {kind}"]
+
+
+def _usable_cov(cov: np.ndarray) -> np.ndarray:
+    """(k,) bool: the message's xy covariance block can be used (finite, positive
+    diagonal, not all zero: ROS drivers write zeros or -1 for 'unknown')."""
+    c = cov[:, :2, :2]
+    d0, d1 = c[:, 0, 0], c[:, 1, 1]
+    ok = np.all(np.isfinite(c.reshape(len(c), -1)), axis=1) & (d0 > 0) & (d1 > 0)
+    # Positive definite (a driver might write an inconsistent off-diagonal).
+    return ok & (d0 * d1 - c[:, 0, 1] * c[:, 1, 0] > 0)
+
+
+def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
+                heading_tolerance_s: float = 1.0, gap_velocity_walk: float = 0.01,
+                use_message_covariance: bool = True) -> FlownTrajectory:
+    """Dead-reckon `log` into the flown pose graph.
+
+    Parameters
+    ----------
+    log : typed streams (ENU world, FLU body, s since log start).
+    model : noise model: sigma_v (m/s), dvl_period tau (s), sigma_h (rad).
+    max_gap_s : DVL gaps (no valid ping) longer than this, s, are warned about;
+        nodes further than this from any valid ping are dropped (no velocity).
+    heading_tolerance_s : a node before the first / after the last heading sample
+        takes the nearest one if within this many seconds, else it is dropped.
+    gap_velocity_walk : random-walk intensity of the true velocity during a gap,
+        (m/s)/sqrt(s); sets the covariance inflation over gaps (see module doc).
+    use_message_covariance : use the DVL messages' covariance where usable.
+
+    Returns a FlownTrajectory. `stats` keys: nodes, images, dropped_images,
+    undecodable_nodes, dvl_samples, dvl_invalid, dvl_period_s, dvl_gaps,
+    dvl_gaps_long, dvl_gap_time_s, dvl_message_cov_used, heading_samples,
+    heading_gaps_long, backwards_time, duplicate_stamps (totals) and per stream
+    backwards_time_{dvl,heading,images}, duplicate_stamps_{dvl,heading,images}.
+
+    Raises MissingDataError (exit 4) without valid DVL velocity, heading, or
+    with fewer than two nodes.
+    """
+    if max_gap_s <= 0 or heading_tolerance_s < 0 or gap_velocity_walk < 0:
+        raise ValueError("max_gap_s must be > 0, heading_tolerance_s and gap_velocity_walk >= 0")
+    warnings: list[str] = []
+    stats: dict = {}
+    topics = log.roles
+    dvl_name = f"DVL topic {topics.dvl!r}" if topics.dvl else "the DVL stream"
+    hdg_name = f"heading topic {topics.heading!r}" if topics.heading else "the heading stream"
+    img_name = f"image topic {topics.images!r}" if topics.images else "the image stream"
+
+    # --- streams: sort, drop duplicates / non-finite stamps -----------------------------------
+    dvl = log.dvl
+    dvl_t = np.asarray(dvl.t, dtype=float)
+    vel = np.asarray(dvl.velocity, dtype=float).reshape(len(dvl_t), 3)
+    valid_in = np.asarray(dvl.valid, dtype=bool) & np.all(np.isfinite(vel[:, :2]), axis=1)
+    d_idx, d_back, d_dup, d_nan = _clean_stamps(dvl_t, secondary=valid_in)
+    h_t_in = np.asarray(log.heading.t, dtype=float)
+    h_yaw_in = np.asarray(log.heading.yaw, dtype=float)
+    h_idx, h_back, h_dup, h_nan = _clean_stamps(h_t_in, secondary=np.isfinite(h_yaw_in))
+    img_t_in = np.asarray(log.image_t, dtype=float)
+    i_idx, i_back, i_dup, i_nan = _clean_stamps(img_t_in)
+    for name, back, dup, nan in ((dvl_name, d_back, d_dup, d_nan), (hdg_name, h_back, h_dup, h_nan),
+                                 (img_name, i_back, i_dup, i_nan)):
+        if back:
+            warnings.append(f"{name}: time went backwards {back} time(s); samples sorted by stamp")
+        if dup:
+            warnings.append(f"{name}: {dup} duplicated stamp(s) dropped (first kept)")
+        if nan:
+            warnings.append(f"{name}: {nan} sample(s) with a non-finite stamp dropped")
+    for key, vals in (("backwards_time", (d_back, h_back, i_back)), ("duplicate_stamps", (d_dup, h_dup, i_dup))):
+        stats[key] = int(sum(vals))
+        for stream, v in zip(("dvl", "heading", "images"), vals):
+            stats[f"{key}_{stream}"] = int(v)
+
+    # Heading: finite samples, unwrapped so interpolation goes the short way round.
+    h_idx = h_idx[np.isfinite(h_yaw_in[h_idx])]
+    if len(h_idx) == 0:
+        raise MissingDataError(f"{log.path}: {hdg_name} has no usable heading sample; "
+                               "name another with --heading")
+    h_t = h_t_in[h_idx]
+    h_yaw = np.unwrap(h_yaw_in[h_idx])
+    stats["heading_samples"] = int(len(h_t))
+
+    # DVL: the period from all stamps (invalid pings still mark the ping rate).
+    all_dvl_t = dvl_t[d_idx]
+    valid = valid_in[d_idx]
+    stats["dvl_samples"] = int(len(dvl_t))
+    stats["dvl_invalid"] = int(np.count_nonzero(~valid_in))
+    if not valid.any():
+        raise MissingDataError(f"{log.path}: {dvl_name} has no valid velocity ({len(dvl_t)} message(s), "
+                               "none with bottom lock and finite values); name another with --dvl")
+    steps = np.diff(all_dvl_t)
+    period = float(np.median(steps)) if len(steps) else float(model.dvl_period)
+    stats["dvl_period_s"] = period
+    k_idx = d_idx[valid]
+    s = dvl_t[k_idx]                              # valid ping stamps, sorted, unique
+    v_body = vel[k_idx, :2]
+    if dvl.cov is not None and use_message_covariance:
+        cov_all = np.asarray(dvl.cov, dtype=float).reshape(len(dvl_t), 3, 3)[k_idx]
+        msg_ok = _usable_cov(cov_all)
+    else:
+        cov_all = np.zeros((len(k_idx), 3, 3))
+        msg_ok = np.zeros(len(k_idx), dtype=bool)
+    stats["dvl_message_cov_used"] = int(np.count_nonzero(msg_ok))
+    C = np.empty((len(k_idx), 2, 2))
+    C[:] = np.eye(2) * (model.sigma_v ** 2 * model.dvl_period / period)
+    C[msg_ok] = cov_all[msg_ok, :2, :2]
+    C = 0.5 * (C + np.swapaxes(C, 1, 2))
+
+    # --- nodes ---------------------------------------------------------------------------------
+    cand = i_idx                                   # image indices, by time
+    ct = img_t_in[cand]
+    n_images = len(img_t_in)
+    keep = np.ones(len(cand), dtype=bool)
+    no_heading = (ct < h_t[0] - heading_tolerance_s) | (ct > h_t[-1] + heading_tolerance_s)
+    if no_heading.any():
+        warnings.append(f"{img_name}: {int(no_heading.sum())} image(s) outside the heading coverage "
+                        f"[{h_t[0]:.3f}, {h_t[-1]:.3f}] s (+-{heading_tolerance_s:g} s) dropped")
+    keep &= ~no_heading
+    no_dvl = (ct < s[0] - max_gap_s) | (ct > s[-1] + max_gap_s)
+    if (no_dvl & keep).any():
+        warnings.append(f"{img_name}: {int((no_dvl & keep).sum())} image(s) more than {max_gap_s:g} s "
+                        f"outside the valid DVL coverage [{s[0]:.3f}, {s[-1]:.3f}] s dropped")
+    keep &= ~no_dvl
+    node_img = cand[keep]
+    tn = img_t_in[node_img]
+    n = len(tn)
+    stats["images"] = int(n_images)
+    stats["nodes"] = int(n)
+    stats["dropped_images"] = int(n_images - n)
+    if n < 2:
+        raise MissingDataError(
+            f"{log.path}: only {n} node(s) with heading and DVL coverage ({n_images} message(s) on "
+            f"{img_name}, DVL valid {s[0]:.1f}-{s[-1]:.1f} s, heading {h_t[0]:.1f}-{h_t[-1]:.1f} s); "
+            "need at least 2 images during the survey")
+    ok_in = np.asarray(log.image_ok, dtype=bool)
+    node_ok = ok_in[node_img] if len(ok_in) == n_images else np.ones(n, dtype=bool)
+    stats["undecodable_nodes"] = int(np.count_nonzero(~node_ok))
+
+    # --- integration grid ----------------------------------------------------------------------
+    T0, T1 = tn[0], tn[-1]
+    spacing = float(np.clip(period, 1e-2, 1.0))    # extra rotation points inside gaps
+    G = np.diff(s)
+    is_gap = GAP_FACTOR * period < G
+    extra = [s, tn]
+    if is_gap.any():
+        cnt = np.ceil(G[is_gap] / spacing).astype(np.int64) - 1
+        start = np.repeat(s[:-1][is_gap], cnt)
+        offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt) + 1
+        extra.append(start + offs * spacing)
+    if s[0] > T0:
+        extra.append(s[0] - spacing * np.arange(1, int(np.ceil((s[0] - T0) / spacing))))
+    if s[-1] < T1:
+        extra.append(s[-1] + spacing * np.arange(1, int(np.ceil((T1 - s[-1]) / spacing))))
+    g = np.unique(np.concatenate(extra))
+    g = g[(g >= T0) & (g <= T1)]
+    K = len(s)
+    # Linear interpolation weights of each grid point on the valid pings (hold outside).
+    kl = np.searchsorted(s, g, side="right") - 1
+    before, after = kl < 0, kl >= K - 1
+    kl_c = np.clip(kl, 0, K - 1)
+    kr = np.where(before | after, kl_c, kl_c + 1)
+    lam = np.where(before | after, 0.0, (g - s[kl_c]) / np.where(kr > kl_c, s[kr] - s[kl_c], 1.0))
+    u = (1.0 - lam)[:, None] * v_body[kl_c] + lam[:, None] * v_body[kr]
+    Rg = rotation(np.interp(g, h_t, h_yaw))
+    w = np.einsum("gab,gb->ga", Rg, u)
+    h = np.diff(g)
+    P = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * h[:, None] * (w[:-1] + w[1:]), axis=0)])
+    node_g = np.searchsorted(g, tn)
+    positions = P[node_g] - P[node_g[0]]
+
+    # --- odometry covariance: exact linear propagation of ping noise, shared pings attributed --
+    m = n - 1
+    leg = np.searchsorted(tn, g[:-1], side="right") - 1          # leg of each grid interval
+    # Entries (ping k, leg, coefficient * R_g): 2 grid ends x 2 interpolation pings per interval.
+    ends = np.concatenate([np.arange(len(h)), np.arange(1, len(h) + 1)])
+    e_leg = np.concatenate([leg, leg])
+    e_w = np.concatenate([0.5 * h, 0.5 * h])
+    ping = np.concatenate([kl_c[ends], kr[ends]])
+    coef = np.concatenate([e_w * (1.0 - lam[ends]), e_w * lam[ends]])
+    e_leg = np.concatenate([e_leg, e_leg])
+    Rm = Rg[np.concatenate([ends, ends])]
+    nz = coef != 0
+    ping, e_leg, coef, Rm = ping[nz], e_leg[nz], coef[nz], Rm[nz]
+    key, inv = np.unique(ping.astype(np.int64) * m + e_leg, return_inverse=True)
+    M = np.zeros((len(key), 2, 2))
+    np.add.at(M, inv, coef[:, None, None] * Rm)
+    k_of, l_of = key // m, key % m
+    Mtot = np.zeros((K, 2, 2))
+    np.add.at(Mtot, k_of, M)
+    part = np.einsum("uab,ubc,udc->uad", M, C[k_of], Mtot[k_of])
+    cov = np.zeros((m, 2, 2))
+    np.add.at(cov, l_of, 0.5 * (part + np.swapaxes(part, 1, 2)))
+
+    # Gap inflation per grid interval (each lies within one ping interval and one leg).
+    q = gap_velocity_walk ** 2
+    a, b = g[:-1], g[1:]
+    kla = kl[:-1]
+    infl = np.zeros(len(h))
+    inner = (kla >= 0) & (kla < K - 1)
+    if inner.any():
+        ki = kla[inner]
+        Gi = s[ki + 1] - s[ki]
+        xa, xb = a[inner] - s[ki], b[inner] - s[ki]
+        # Brownian bridge over the gap, attributed: integral of q x (G - x) / 2
+        bridge = 0.5 * q * (Gi * (xb * xb - xa * xa) / 2 - (xb ** 3 - xa ** 3) / 3)
+        infl[inner] = np.where(Gi > GAP_FACTOR * period, bridge, 0.0)
+    for mask, origin, length, sign in ((kla < 0, s[0], s[0] - T0, -1.0), (kla >= K - 1, s[-1], T1 - s[-1], 1.0)):
+        if mask.any() and length > GAP_FACTOR * period:
+            xa, xb = sign * (a[mask] - origin), sign * (b[mask] - origin)
+            # random walk from the held ping, attributed: integral of q (length x - x^2 / 2)
+            infl[mask] = np.abs(q * (length * (xb * xb - xa * xa) / 2 - (xb ** 3 - xa ** 3) / 6))
+    leg_infl = np.bincount(leg, weights=infl, minlength=m)
+    cov += leg_infl[:, None, None] * np.eye(2)
+    # Guard positive definiteness (attribution of shared pings is symmetric, not always PSD).
+    ev, evec = np.linalg.eigh(cov)
+    ev = np.maximum(ev, np.maximum(ev.max(axis=1, keepdims=True) * 1e-9, 1e-18))
+    cov = np.einsum("lab,lb,lcb->lac", evec, ev, evec)
+
+    # --- gap statistics and warnings --------------------------------------------------------
+    in_win = (s[1:] > T0) & (s[:-1] < T1)
+    gaps = is_gap & in_win
+    stats["dvl_gaps"] = int(np.count_nonzero(gaps))
+    gap_time = float(np.sum(np.minimum(s[1:], T1)[gaps] - np.maximum(s[:-1], T0)[gaps]))
+    gap_list = [(s[k], s[k + 1]) for k in np.flatnonzero(gaps & (max_gap_s < G))]
+    if s[0] - GAP_FACTOR * period > T0:
+        gap_time += s[0] - T0
+        if s[0] - T0 > max_gap_s:
+            gap_list.insert(0, (T0, s[0]))
+    if s[-1] + GAP_FACTOR * period < T1:
+        gap_time += T1 - s[-1]
+        if T1 - s[-1] > max_gap_s:
+            gap_list.append((s[-1], T1))
+    stats["dvl_gaps_long"] = len(gap_list)
+    stats["dvl_gap_time_s"] = gap_time
+    warnings += _listed([f"{dvl_name}: no valid velocity for {t1 - t0:.2f} s (t = {t0:.3f} to {t1:.3f} s): "
+                         "velocity interpolated/held, odometry covariance inflated"
+                         for t0, t1 in gap_list], "DVL gaps")
+    hg = np.diff(h_t)
+    h_long = np.flatnonzero((hg > max_gap_s) & (h_t[1:] > T0) & (h_t[:-1] < T1))
+    stats["heading_gaps_long"] = int(len(h_long))
+    warnings += _listed([f"{hdg_name}: no heading for {h_t[k + 1] - h_t[k]:.2f} s (t = {h_t[k]:.3f} to "
+                         f"{h_t[k + 1]:.3f} s): interpolated" for k in h_long], "heading gaps")
+    if stats["undecodable_nodes"]:
+        warnings.append(f"{img_name}: {stats['undecodable_nodes']} node image(s) could not be decoded; "
+                        "kept as nodes without features")
+
+    # --- node states, compass, altitude --------------------------------------------------------
+    yaw_n = np.interp(tn, h_t, h_yaw)
+    theta = wrap_angle(yaw_n)
+    states = np.column_stack([positions, theta])
+    compass = np.full(n, model.sigma_h)
+    h_sigma = getattr(log.heading, "sigma", None)  # optional per-sample yaw std (rad), e.g. from Imu covariance
+    if h_sigma is not None:
+        hs = np.asarray(h_sigma, dtype=float)[h_idx]
+        near = _nearest(h_t, tn)
+        ok = np.isfinite(hs[near]) & (hs[near] > 0)
+        compass[ok] = hs[near][ok]
+    edges = np.column_stack([np.arange(m), np.arange(1, n)])
+    graph = PoseGraph(states, edges, cov, compass)
+    altitude = _node_altitude(log, d_idx, tn, max_gap_s)
+    return FlownTrajectory(graph=graph, t=tn, image_index=node_img.astype(np.int64), altitude=altitude,
+                           warnings=warnings, stats=stats, image_ok=node_ok)
+
+
+def _nearest(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Index of the sample of sorted `t` nearest to each `x`."""
+    j = np.clip(np.searchsorted(t, x), 1, len(t) - 1) if len(t) > 1 else np.zeros(len(x), dtype=np.int64)
+    if len(t) > 1:
+        j = np.where(np.abs(x - t[j - 1]) <= np.abs(t[j] - x), j - 1, j)
+    return j
+
+
+def _node_altitude(log: SurveyLog, d_idx: np.ndarray, tn: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """Altitude (m) at node times: the altitude topic if it has data, else the DVL's.
+    Linear interpolation; NaN where the nearest sample is more than max_gap_s away."""
+    t = alt = None
+    if log.altitude is not None and len(log.altitude.t):
+        at, aa = np.asarray(log.altitude.t, dtype=float), np.asarray(log.altitude.altitude, dtype=float)
+        ok = np.isfinite(at) & np.isfinite(aa) & (aa > 0)
+        if ok.any():
+            t, alt = at[ok], aa[ok]
+    if t is None:
+        da = np.asarray(log.dvl.altitude, dtype=float)
+        if len(da) == len(log.dvl.t):
+            at, aa = np.asarray(log.dvl.t, dtype=float)[d_idx], da[d_idx]
+            ok = np.isfinite(aa) & (aa > 0)
+            if ok.any():
+                t, alt = at[ok], aa[ok]
+    if t is None:
+        return np.full(len(tn), np.nan)
+    order = np.argsort(t, kind="stable")
+    t, alt = t[order], alt[order]
+    out = np.interp(tn, t, alt)
+    far = np.abs(t[_nearest(t, tn)] - tn) > max_gap_s
+    out[far] = np.nan
+    return out

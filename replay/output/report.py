@@ -1,0 +1,210 @@
+"""The report of `survey-replay LOG` (`*.report.json`, schema `survey-replay/report/1`;
+docs/report.md), built from an `Analysis`.
+
+`report_body` is everything the analysis decided; `final_report` adds what the run's sinks
+learnt afterwards (stage timings, the recorder's warnings). Positions are local ENU metres
+(x east, y north, origin at the dead-reckoning start), headings yaw in radians
+counter-clockwise from east, times seconds from the log start.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crlb import Evaluation, SensorModel, path_length
+from crlb.metrics import FOOTPRINT_AREA_DEFINITION, METRIC_DEFINITION
+
+from ..analysis.results import Analysis
+from .csvs import NODES_UNITS
+from .files import write_atomic
+from .paths import OutputPaths
+
+SCHEMA = "survey-replay/report/1"
+
+#: The contract keys of docs/report.md (tests check every one is present).
+GRAPH_KEYS = ("nodes", "links_predicted", "links_measured", "max_std_m", "mean_std_m",
+              "max_det_std_m", "area_m2", "path_length_m")
+TOP_KEYS = ("schema", "input", "camera", "model", "flown", "replanned", "featureless",
+            "outputs", "warnings")
+AREA_DEFINITION = (FOOTPRINT_AREA_DEFINITION + "; flown: every node; re-planned: the kept "
+                   "and added camera nodes")
+CROSS_TRACK_DEFINITION = "links between nodes more than 2 C_thresh apart along the path"
+
+
+def json_float(x: Any) -> float | None:
+    """JSON-safe float (NaN / inf become null)."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _degrees(rad: float) -> float:
+    return float(f"{math.degrees(rad):.12g}")     # 1.0, not 1.0000000000000002
+
+
+def model_dict(model: SensorModel) -> dict[str, Any]:
+    """The sensor model's parameters (SI, angles in degrees) and the metric's definition."""
+    return {"sigma_v_mps": model.sigma_v, "dvl_period_s": model.dvl_period, "speed_mps": model.speed,
+            "sigma_h_deg": _degrees(model.sigma_h), "sigma_c0_deg": _degrees(model.sigma_c0),
+            "gamma_exponent": model.gamma_exponent, "sigma_floor_deg": _degrees(model.sigma_floor),
+            "anchor_information": model.anchor_information, "camera_frame": model.camera_frame,
+            "metric": METRIC_DEFINITION}
+
+
+def graph_block(*, nodes: int, links_predicted: int, links_measured: int | None,
+                std_m: np.ndarray, det_std_m: np.ndarray, area_m2: float,
+                path_length_m: float, **extra: Any) -> dict:
+    """One `flown` / `replanned` block of the report (the GRAPH_KEYS), plus extras."""
+    std = np.asarray(std_m, dtype=float)
+    det = np.asarray(det_std_m, dtype=float)
+    block = {
+        "nodes": int(nodes),
+        "links_predicted": int(links_predicted),
+        "links_measured": None if links_measured is None else int(links_measured),
+        "max_std_m": json_float(np.max(std)) if std.size else None,
+        "mean_std_m": json_float(np.mean(std)) if std.size else None,
+        "max_det_std_m": json_float(np.max(det)) if det.size else None,
+        "area_m2": json_float(area_m2),
+        "path_length_m": json_float(path_length_m),
+    }
+    block.update(extra)
+    return block
+
+
+def _evaluation_block(ev: Evaluation, *, nodes: int, links_predicted: int, links_measured: int | None,
+                      path_length_m: float, **extra: Any) -> dict:
+    return graph_block(nodes=nodes, links_predicted=links_predicted, links_measured=links_measured,
+                       std_m=ev.std_m, det_std_m=ev.det_std_m, area_m2=ev.area_m2,
+                       path_length_m=path_length_m, **extra)
+
+
+def _input(a: Analysis) -> dict:
+    s, roles, topics = a.log.survey, a.log.survey.roles, a.config.topics
+    return {"path": str(a.config.log), "format": s.format,
+            "topics": {"dvl": roles.dvl, "heading": roles.heading, "images": roles.images,
+                       "altitude": roles.altitude},
+            "duration_s": float(s.duration_s), "t0_ns": int(s.t0_ns), "frame": topics.frame,
+            "frame_applied": ("NED input converted to ENU" if topics.frame == "ned"
+                              else "ENU (ROS REP 103), as recorded"),
+            "heading_units": topics.heading_units, "images": int(len(s.image_t)),
+            "role_notes": list(roles.notes)}
+
+
+def _flown(a: Analysis) -> tuple[dict, dict]:
+    b, n = a.bounds, a.trajectory.graph.n_nodes
+    length = path_length(b.graph.positions)
+    n_pred = len(b.predicted_graph.camera_links)
+    inliers = a.links.inliers
+    flown = _evaluation_block(
+        b.measured, nodes=n, links_predicted=n_pred, links_measured=len(b.graph.camera_links),
+        path_length_m=length, camera_links="measured",
+        measured_inliers_median=float(np.median(inliers)) if len(inliers) else None,
+        links_measured_cross_track=b.cross_track_measured,
+        links_predicted_cross_track=b.cross_track_predicted,
+        cross_track_definition=CROSS_TRACK_DEFINITION)
+    predicted = _evaluation_block(
+        b.predicted, nodes=n, links_predicted=n_pred, links_measured=None, path_length_m=length,
+        camera_links="predicted (every pair closer than C_thresh)")
+    return flown, predicted
+
+
+def _replanned(a: Analysis) -> dict:
+    rp = a.replanned.replan
+    return _evaluation_block(
+        a.replanned_bounds.evaluation, nodes=rp.graph.n_nodes, links_predicted=len(rp.graph.camera_links),
+        links_measured=None, path_length_m=rp.path_length_m, removed_nodes=rp.removed_nodes,
+        added_nodes=rp.added_nodes, removed_node_ids=[int(i) for i in rp.removed],
+        camera_nodes=int(rp.camera.sum()), waypoints=int(len(rp.waypoints)),
+        pattern=rp.pattern.as_dict(),
+        camera_links="predicted among camera nodes (none in featureless regions)",
+        odometry=("flown legs kept, merged across removed nodes (covariances summed); extension "
+                  "legs at the flown median odometry variance per metre"))
+
+
+def _featureless(a: Analysis) -> dict:
+    t, n = a.texture, a.trajectory.graph.n_nodes
+    count = int(np.count_nonzero(t.featureless))
+    return {"nodes": count, "fraction": count / n if n else 0.0, "threshold": float(t.threshold),
+            "threshold_kind": t.threshold_kind, "removed_nodes": a.replanned.replan.removed_nodes,
+            "regions": [{"bbox_m": [float(v) for v in r.bbox_m], "nodes": int(len(r.nodes)),
+                         "outline_m": np.round(r.outline_m, 6).tolist(),
+                         "area_m2": json_float(_polygon_area(r.outline_m))}
+                        for r in a.replanned.regions],
+            "region_shape": ("outline_m: box along the survey's tracklines around the nodes, each "
+                             "node standing for half a node spacing along and half a trackline "
+                             "spacing across; bbox_m: axis-aligned box of the image centres")}
+
+
+def _polygon_area(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def report_body(a: Analysis, paths: OutputPaths) -> dict:
+    """Everything the analysis decided, as the report's JSON-ready dict (no timings)."""
+    flown, predicted = _flown(a)
+    c = a.camera
+    body = {
+        "schema": SCHEMA,
+        "input": _input(a),
+        "camera": {"fov_deg": float(c.fov_deg), "scene_depth_m": float(c.scene_depth_m),
+                   "scene_depth_source": c.scene_depth_source, "c_thresh_m": float(c.c_thresh_m)},
+        "model": {**model_dict(c.model), "area_definition": AREA_DEFINITION,
+                  "ellipse_scale": a.bounds.ellipse_scale},
+        "flown": flown,
+        "flown_predicted": predicted,
+        "replanned": _replanned(a),
+        "featureless": _featureless(a),
+        "outputs": paths.as_dict(),
+        "nodes_csv_columns": NODES_UNITS,
+        "warnings": list(a.warnings),
+    }
+    if a.suggestion is not None:
+        body["suggestion"] = a.suggestion.to_dict()
+    return body
+
+
+def final_report(body: Mapping[str, Any], timings: Mapping[str, float],
+                 sink_warnings: Sequence[str] = ()) -> dict:
+    """The report as written: the body, the sinks' warnings after the analysis's, and the
+    stage timings (s)."""
+    return {**body, "warnings": [*body["warnings"], *sink_warnings],
+            "timings_s": {k: round(v, 3) for k, v in timings.items()}}
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return json_float(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def report_json(report: Mapping[str, Any]) -> str:
+    """The report as JSON text (NaN -> null, numpy -> plain)."""
+    missing = [k for k in TOP_KEYS if k not in report]
+    if missing:
+        raise ValueError(f"report lacks contract keys {missing}")
+    return json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n"
+
+
+def write_report(path: str | Path, report: Mapping[str, Any]) -> Path:
+    """Write `report` (a dict with the contract keys) as JSON, atomically."""
+    return write_atomic(path, report_json(report))

@@ -1,0 +1,124 @@
+"""The summary picture of a run (matplotlib, PNG): flown and re-planned surveys side by side
+on the same axes limits, nodes coloured by their CRLB std, 1-sigma ellipses scaled for
+visibility (the factor is in the title), featureless regions (outlined along the tracklines),
+removed and added nodes and measured links. Local ENU metres."""
+from __future__ import annotations
+
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis.results import Analysis
+from .drawing import ellipse_strips
+from .files import write_atomic
+
+#: Narrowest a panel may get (inches): its two-line title must fit above it.
+MIN_PANEL_IN = 4.6
+
+
+@dataclass(frozen=True)
+class _Panel:
+    label: str
+    xy: np.ndarray
+    cov: np.ndarray
+    std: np.ndarray
+
+
+def _figure_size(span: np.ndarray) -> tuple[float, float]:
+    """(width, height) inches for two panels side by side of a survey spanning span (m)."""
+    aspect = float(span[1] / span[0])               # panel height / width
+    width = 12.0 if aspect <= 1 else max(2 * MIN_PANEL_IN + 1.5, 2 * 6.0 / aspect + 1.5)
+    height = (width - 1.5) / 2 * aspect + 2.2
+    return min(width, 16.0), float(np.clip(height, 4.0, 10.0))
+
+
+def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
+    """Write the two-panel summary PNG of an analysis atomically to `path`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.patches import Polygon
+
+    b, rp = a.bounds, a.replanned.replan
+    ev_rp = a.replanned_bounds.evaluation
+    flown = _Panel("flown (measured links)", b.graph.positions, b.measured.cov, b.measured.std_m)
+    replanned = _Panel("re-planned (predicted links)", rp.graph.positions, ev_rp.cov, ev_rp.std_m)
+    allxy = np.vstack([flown.xy, replanned.xy])
+    lo, hi = allxy.min(axis=0), allxy.max(axis=0)
+    pad = 0.05 * max(hi - lo) + 0.2
+    span = hi - lo + 2 * pad
+    both = np.concatenate([flown.std, replanned.std])
+    both = both[np.isfinite(both) & (both > 0)]
+    # Log colour scale: the two surveys' bounds can differ by 10x and node 0's is ~0;
+    # a shared scale keeps the panels comparable.
+    if len(both) and both.max() > 2 * np.percentile(both, 2):
+        norm = LogNorm(vmin=float(np.percentile(both, 2)), vmax=float(both.max()))
+    else:
+        norm = Normalize(vmin=0.0, vmax=float(both.max()) if len(both) else 1.0)
+    fig, axes = plt.subplots(1, 2, figsize=_figure_size(span), sharex=True, sharey=True,
+                             layout="constrained")
+    scale = b.ellipse_scale
+    sc = None
+    for ax, panel in zip(axes, (flown, replanned)):
+        for k, region in enumerate(a.replanned.regions):
+            ax.add_patch(Polygon(region.outline_m, closed=True, facecolor=(0.9, 0.2, 0.2, 0.12),
+                                 edgecolor=(0.85, 0.1, 0.1), lw=1.2, ls="--",
+                                 label="featureless region" if k == 0 else None))
+        ax.plot(panel.xy[:, 0], panel.xy[:, 1], "-", color="0.6", lw=0.7, zorder=1, label="path")
+        ax.add_collection(LineCollection(ellipse_strips(panel.xy, panel.cov, scale), colors="k", lw=0.35,
+                                         alpha=0.55, zorder=2, label=f"1-sigma ellipse x{scale:g}"))
+        sc = ax.scatter(panel.xy[:, 0], panel.xy[:, 1], c=np.clip(panel.std, norm.vmin, None), cmap="plasma",
+                        norm=norm, s=9, zorder=3, edgecolors="none")
+        ax.set_title(f"{panel.label}\nmax std {np.nanmax(panel.std):.4f} m, mean {np.nanmean(panel.std):.4f} m",
+                     fontsize=9.5)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x east (m)")
+        ax.grid(True, lw=0.3, alpha=0.5)
+    ax_f, ax_r = axes
+    links = b.graph.camera_links
+    if len(links):
+        segs = np.stack([flown.xy[links[:, 0]], flown.xy[links[:, 1]]], axis=1)
+        ax_f.add_collection(LineCollection(segs, colors=[(0.1, 0.4, 0.9, 0.35)], lw=0.5, zorder=1,
+                                           label="measured links"))
+    f = a.texture.featureless
+    if f.any():
+        ax_f.scatter(flown.xy[f, 0], flown.xy[f, 1], s=16, facecolors="none", edgecolors="r", lw=0.6,
+                     zorder=4, label=f"featureless ({int(f.sum())})")
+    cam = rp.camera
+    if (~cam).any():
+        ax_r.scatter(replanned.xy[~cam, 0], replanned.xy[~cam, 1], s=14, facecolors="none", edgecolors="k",
+                     lw=0.6, zorder=4, label="no camera")
+    added = rp.source < 0
+    if added.any():
+        ax_r.scatter(replanned.xy[added, 0], replanned.xy[added, 1], marker="^", s=22, facecolors="none",
+                     edgecolors=(0.0, 0.6, 0.2), lw=0.8, zorder=4, label=f"added ({int(added.sum())})")
+    if len(rp.removed):
+        rm = flown.xy[rp.removed]
+        ax_r.scatter(rm[:, 0], rm[:, 1], marker="x", s=10, color="0.45", lw=0.6, zorder=2,
+                     label=f"removed ({len(rm)})")
+    ax_f.set_ylabel("y north (m)")
+    ax_f.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax_f.set_ylim(lo[1] - pad, hi[1] + pad)
+    handles, labels = [], []
+    for ax in axes:                 # one legend for both panels, below them
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    width_in = fig.get_size_inches()[0]
+    fig.legend(handles, labels, loc="outside lower center", ncol=max(1, min(len(labels), int(width_in // 2.2))),
+               fontsize=8, frameon=False, markerscale=1.5)
+    cb = fig.colorbar(sc, ax=list(axes), shrink=0.85, pad=0.01)
+    cb.set_label("CRLB std per node (m, 1-sigma semi-major axis)")
+    title = (f"{Path(a.config.log).name}: CRLB, flown vs re-planned "
+             f"(C_thresh {a.camera.c_thresh_m:.3f} m, ellipses x{scale:g})")
+    fig.suptitle("\n".join(textwrap.wrap(title, width=int(width_in * 9))), fontsize=11)
+    try:
+        return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
+    finally:
+        plt.close(fig)

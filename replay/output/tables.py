@@ -1,0 +1,124 @@
+"""The side-by-side summary (flown vs re-planned) of a report: rows, a rich table for the
+terminal, markdown for the recording and the README, and the run's closing lines."""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+Report = Mapping[str, Any]
+
+
+def _fmt(v: Any, unit: str = "", scale: float = 1.0, digits: int = 4) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, (int, np.integer)):
+        return f"{int(v):,}"
+    return f"{float(v) * scale:.{digits}g}{unit}"
+
+
+def summary_rows(report: Report) -> list[tuple[str, str, str]]:
+    """(quantity, flown, re-planned) rows of the side-by-side summary."""
+    f, r = report["flown"], report["replanned"]
+    rows = [
+        ("CRLB computed with", "measured links", "predicted links"),
+        ("nodes", _fmt(f["nodes"]), _fmt(r["nodes"])),
+        ("  removed / added", "", f"-{r['removed_nodes']} / +{r['added_nodes']}"),
+        ("camera links measured", _fmt(f["links_measured"]), "-"),
+        ("camera links predicted", _fmt(f["links_predicted"]), _fmt(r["links_predicted"])),
+        ("max std (m)", _fmt(f["max_std_m"]), _fmt(r["max_std_m"])),
+        ("mean std (m)", _fmt(f["mean_std_m"]), _fmt(r["mean_std_m"])),
+        ("max det std (m)", _fmt(f["max_det_std_m"]), _fmt(r["max_det_std_m"])),
+        ("area (m^2)", _fmt(f["area_m2"], digits=5), _fmt(r["area_m2"], digits=5)),
+        ("path length (m)", _fmt(f["path_length_m"], digits=5), _fmt(r["path_length_m"], digits=5)),
+    ]
+    fp = report.get("flown_predicted")
+    if fp:
+        rows.insert(6, ("  max std if all predicted links", _fmt(fp["max_std_m"]), ""))
+    return rows
+
+
+def summary_table(report: Report) -> Any:  # -> rich.table.Table
+    """A rich Table: flown (measured links) vs re-planned (predicted links)."""
+    from rich.table import Table
+
+    t = Table(title="flown vs re-planned (CRLB, 1-sigma)", title_justify="left")
+    t.add_column("")
+    t.add_column("flown", justify="right")
+    t.add_column("re-planned", justify="right")
+    for row in summary_rows(report):
+        t.add_row(*row)
+    return t
+
+
+def summary_markdown(report: Report) -> str:
+    """The same summary as a markdown table (for the recording and the README)."""
+    lines = ["| | flown | re-planned |", "| --- | ---: | ---: |"]
+    lines += [f"| {a.strip()} | {b} | {c} |" for a, b, c in summary_rows(report)]
+    return "\n".join(lines)
+
+
+def _suggestion_line(sug: Mapping[str, Any]) -> str | None:
+    b = sug.get("best")
+    if not b:
+        return None
+    return (f"suggested plan within {sug['max_std_m']} m: d = {b['d']:.3g} m, h = {b['h']:.3g} m "
+            f"(max std {b['max_std_m']:.4g} m, area {b['area_m2']:.4g} m^2)")
+
+
+def report_markdown(report: Report) -> str:
+    """The run's summary as a markdown document (the recording's `report` entity)."""
+    c, f = report["camera"], report["featureless"]
+    lines = [f"# survey-replay: {Path(report['input']['path']).name}", "",
+             summary_markdown(report), "",
+             f"- camera: FOV {c['fov_deg']:g} deg, scene depth {c['scene_depth_m']:.3g} m "
+             f"({c['scene_depth_source']}), C_thresh {c['c_thresh_m']:.4g} m",
+             f"- featureless: {f['nodes']} node(s) ({100 * f['fraction']:.1f} %), "
+             f"{len(f['regions'])} region(s); {report['replanned']['removed_nodes']} removed, "
+             f"{report['replanned']['added_nodes']} added",
+             f"- ellipses: 1-sigma CRLB, drawn x{report['model']['ellipse_scale']:g} for visibility",
+             f"- metric: {report['model']['metric']}",
+             f"- area: {report['model']['area_definition']}"]
+    line = _suggestion_line(report.get("suggestion", {}))
+    if line:
+        lines.append(f"- {line}")
+    if report["warnings"]:
+        lines += ["", "## warnings", *[f"- {w}" for w in report["warnings"][:30]]]
+    return "\n".join(lines) + "\n"
+
+
+def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
+    """The terminal's closing lines of `survey-replay LOG`: the table, camera, suggestion,
+    timings, warnings and output paths (a rich Console)."""
+    console.print(summary_table(report))
+    c = report["camera"]
+    console.print(f"scene depth {c['scene_depth_m']:.3g} m ({c['scene_depth_source']}), "
+                  f"C_thresh {c['c_thresh_m']:.4g} m; featureless nodes {report['featureless']['nodes']} "
+                  f"in {len(report['featureless']['regions'])} region(s)")
+    sug = report.get("suggestion")
+    if sug is not None:
+        b = sug["best"]
+        if b is None:
+            console.print(f"design sweep: no plan of {sug['nodes']} nodes keeps max std within "
+                          f"{sug['max_std_m']} m on the grid")
+        else:
+            console.print(f"suggested plan ({sug['nodes']} nodes, lines {sug['line_length_m']:.3g} m, "
+                          f"max std <= {sug['max_std_m']} m): d = {b['d']:.3g} m, h = {b['h']:.3g} m "
+                          f"-> max std {b['max_std_m']:.4g} m, area {b['area_m2']:.4g} m^2")
+            if sug.get("best_at_grid_edge"):
+                console.print(f"  (at the edge of the sweep grid in {', '.join(sug['best_at_grid_edge'])}: "
+                              "a wider sweep with `survey-replay design` may do better)")
+    timings = ", ".join(f"{k} {v:.2f}s" for k, v in report.get("timings_s", {}).items())
+    console.print(f"stage timings: {timings}")
+    if report["warnings"]:
+        console.print(f"[yellow]{len(report['warnings'])} warning(s)[/yellow] (see the report):")
+        for w in report["warnings"][:8]:
+            console.print(f"  - {w}", markup=False, highlight=False)
+    console.print("outputs:")
+    for key, path in report["outputs"].items():
+        if path:
+            console.print(f"  {key:14s} {path}", markup=False, highlight=False)
+    if rrd is not None:
+        console.print(f"open the recording with: rerun {rrd}", markup=False, highlight=False)

@@ -1,0 +1,83 @@
+"""The layout of a survey-replay recording (docs/recording.md): entity paths, timelines,
+colours and the default blueprint. The one place that knows where things go in Rerun.
+
+World coordinates are local ENU metres (x east, y north).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+APP_ID = "survey-replay"
+
+# Timelines: the node (image) index, and absolute log time.
+NODE_TIMELINE = "node"
+TIME_TIMELINE = "time"
+
+# Entities.
+IMAGE = "camera/image"
+KEYPOINTS = "camera/image/keypoints"
+FLOWN = "world/flown"
+FLOWN_PATH = f"{FLOWN}/path"
+FLOWN_NODES = f"{FLOWN}/nodes"
+VEHICLE = f"{FLOWN}/vehicle"
+MEASURED_LINKS = f"{FLOWN}/links/measured"
+FLOWN_PREDICTED_LINKS = f"{FLOWN}/links/predicted"
+FLOWN_ELLIPSES = f"{FLOWN}/ellipses"
+REPLANNED = "world/replanned"
+REPLANNED_PATH = f"{REPLANNED}/path"
+REPLANNED_NODES = f"{REPLANNED}/nodes"
+REPLANNED_ADDED = f"{REPLANNED}/added"
+REPLANNED_REMOVED = f"{REPLANNED}/removed"
+REPLANNED_LINKS = f"{REPLANNED}/links/predicted"
+REPLANNED_ELLIPSES = f"{REPLANNED}/ellipses"
+FEATURELESS = "world/featureless"
+STD_PLOTS = "plots/std"
+STD_FLOWN = f"{STD_PLOTS}/flown"
+STD_FLOWN_PREDICTED = f"{STD_PLOTS}/flown_predicted"
+STD_REPLANNED = f"{STD_PLOTS}/replanned"
+DENSITY_PLOT = "plots/feature_density"
+REPORT = "report"
+
+# Colours (RGBA).
+PATH_FLOWN = (200, 200, 200, 255)
+PATH_REPLANNED = (255, 170, 60, 255)
+VEHICLE_RGBA = (255, 160, 0, 255)
+KEYPOINT_RGBA = (60, 255, 120, 255)
+MEASURED_RGBA = (40, 120, 255, 160)
+PREDICTED_RGBA = (160, 160, 160, 60)
+REPLANNED_LINK_RGBA = (255, 170, 60, 60)
+ADDED_RGBA = (255, 120, 0, 255)
+REMOVED_RGBA = (120, 120, 120, 255)
+FEATURELESS_RGBA = (230, 40, 40, 255)
+STD_FLOWN_RGB = (40, 120, 255)
+STD_PREDICTED_RGB = (150, 150, 150)
+STD_REPLANNED_RGB = (255, 140, 0)
+DENSITY_RGB = (60, 170, 90)
+
+
+def blueprint() -> Any:
+    """Flown and re-planned maps stacked on the left (the featureless regions on both; the
+    flown view hides the predicted links until asked, so the measured ones stand out);
+    camera image, per-node std, feature density and the report on the right."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="world", name="flown (ENU, m)",
+                                  contents=[f"+ /{FLOWN}/**", f"+ /{FEATURELESS}"],
+                                  overrides={FLOWN_PREDICTED_LINKS: rrb.EntityBehavior(visible=False)}),
+                rrb.Spatial2DView(origin="world", name="re-planned (ENU, m)",
+                                  contents=[f"+ /{REPLANNED}/**", f"+ /{FEATURELESS}"]),
+            ),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="camera", name="camera image"),
+                rrb.TimeSeriesView(origin=STD_PLOTS, name="CRLB std per node (m)"),
+                rrb.TimeSeriesView(origin=DENSITY_PLOT, name="feature density"),
+                rrb.TextDocumentView(origin=REPORT, name="report"),
+                row_shares=[3, 2, 1, 2],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )

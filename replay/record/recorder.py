@@ -1,0 +1,284 @@
+"""The Rerun recording of a run: an observer of the analysis that records each stage's result
+as it finishes, images as the log is read and links as they are matched.
+
+Where things go is `replay.record.layout`; where the recording goes (file, spawned or running
+viewer) is `replay.record.stream`. A recorder with nowhere to send does nothing, so the
+caller needs no ifs. World coordinates: local ENU metres.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crlb import Evaluation
+
+from ..analysis.observers import Observer
+from ..analysis.results import FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds
+from ..navigation import FlownTrajectory
+from ..output.drawing import density_colors, ellipse_strips, std_colors
+from ..vision import ImageFeatures, Region
+from . import layout as L
+from .stream import RecordingStream
+
+IMAGE_MAX_WIDTH = 320        # px: recorded image width (keeps a 1,000-image .rrd small)
+JPEG_QUALITY = 80
+
+
+def encode_image(gray: np.ndarray | None, max_width: int = IMAGE_MAX_WIDTH,
+                 quality: int = JPEG_QUALITY) -> bytes | None:
+    """Downscale a uint8 image to at most `max_width` px wide and JPEG-encode it."""
+    import cv2
+
+    if gray is None or gray.size == 0:
+        return None
+    h, w = gray.shape[:2]
+    if w > max_width:
+        gray = cv2.resize(gray, (max_width, max(1, round(h * max_width / w))),
+                          interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", gray, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return buf.tobytes() if ok else None
+
+
+class GrowingLinks:
+    """A growing set of links, re-sent whole (Rerun shows an entity's latest value) only when
+    it has grown by GROWTH since it was last sent: the recording then holds at most about five
+    times the final set, however long the mission."""
+
+    GROWTH = 1.25
+    MIN_SEND = 32
+
+    def __init__(self, send: Callable[[np.ndarray], None]) -> None:
+        self.send = send
+        self.chunks: list[np.ndarray] = []
+        self.count = 0
+        self.sent = 0
+
+    def add(self, links: np.ndarray) -> None:
+        self.chunks.append(np.asarray(links, dtype=np.int64).reshape(-1, 2))
+        self.count += len(self.chunks[-1])
+        if self.count >= max(self.MIN_SEND, self.GROWTH * self.sent):
+            self.chunks = [np.concatenate(self.chunks)]
+            self.send(self.chunks[0])
+            self.sent = self.count
+
+
+class Recorder(Observer):
+    """Records a run into a RecordingStream (see the module docstring and docs/recording.md)."""
+
+    def __init__(self, stream: RecordingStream) -> None:
+        self.stream = stream
+        self.rec = stream.rec
+        self.enabled = stream.enabled
+        self.images_logged = 0
+        self.warnings: list[str] = []
+        self._t0_ns = 0
+        self._positions: np.ndarray | None = None
+        self._live: GrowingLinks | None = None
+        self._ellipse_scale = 1.0
+        self._replanned: Replanned | None = None
+        self._node_t_ns: np.ndarray | None = None
+        if self.enabled:
+            import rerun as rr
+
+            self.rr = rr
+
+    @staticmethod
+    def open(rrd_path: Path | None = None, *, spawn: bool = False, connect: str | None = None,
+             recording_name: str | None = None) -> Recorder:
+        """A recorder on a new stream (see RecordingStream)."""
+        return Recorder(RecordingStream(rrd_path=rrd_path, spawn=spawn, connect=connect,
+                                        recording_name=recording_name))
+
+    def close(self, ok: bool = True) -> Path | None:
+        """Finish the recording (renamed into place if `ok`); its warnings join `warnings`."""
+        path = self.stream.close(ok)
+        self.warnings += self.stream.warnings
+        return path
+
+    # ------------------------------------------------------------------ observer events
+    def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
+        """`camera/image`: the image downscaled and JPEG-encoded, on both timelines."""
+        if not self.enabled:
+            return
+        data = encode_image(image)
+        if data is None:
+            return
+        self._at(index, t_ns)
+        self.rec.log(L.IMAGE, self.rr.EncodedImage(contents=data, media_type="image/jpeg"))
+        self.images_logged += 1
+
+    def links_matched(self, links: np.ndarray) -> None:
+        if self._live is not None:
+            self._live.add(links)
+
+    def stage_finished(self, stage: str, result: object) -> None:
+        if not self.enabled:
+            return
+        for kind, record in self._RECORDS:
+            if isinstance(result, kind):
+                record(self, result)
+
+    # ------------------------------------------------------------------ stage results
+    def log_data(self, data: LogData) -> None:
+        """`camera/image/keypoints` of every image, in one columnar send."""
+        self._t0_ns = int(data.survey.t0_ns)
+        self.keypoints(np.arange(len(data.features)), data.survey.to_ns(data.survey.image_t), data.features)
+
+    def trajectory(self, traj: FlownTrajectory) -> None:
+        """The flown path, and the vehicle at each node on the timelines."""
+        pos = traj.graph.positions
+        self._positions = pos
+        self._live = GrowingLinks(lambda links: self._links(L.MEASURED_LINKS, pos, links, L.MEASURED_RGBA))
+        t_ns = self._t0_ns + np.round(np.asarray(traj.t) * 1e9).astype(np.int64)
+        idx = np.asarray(traj.image_index, dtype=np.int64)
+        if not np.array_equal(idx, np.arange(len(idx))):
+            self.warnings.append("some image stamps were dropped or reordered: in the recording, "
+                                 "camera/image is indexed by the image's position in the log on the "
+                                 "`node` timeline (use the `time` timeline to match it to a node)")
+        self._path(L.FLOWN_PATH, pos, L.PATH_FLOWN)
+        self._static(L.VEHICLE, self.rr.Points2D.from_fields(radii=0.08, colors=[L.VEHICLE_RGBA]))
+        self.rec.send_columns(L.VEHICLE, indexes=self._indexes(np.arange(len(pos)), t_ns),
+                              columns=self.rr.Points2D.columns(positions=pos))
+        self._node_t_ns = t_ns
+
+    def texture(self, texture: NodeTexture) -> None:
+        """Flown nodes coloured by feature density (featureless ones red), and the density plot."""
+        if self._positions is None:
+            return
+        self._static(L.FLOWN_NODES, self.rr.Points2D(
+            self._positions, radii=0.025, colors=density_colors(texture.density, texture.featureless,
+                                                                L.FEATURELESS_RGBA)))
+        self.scalars(L.DENSITY_PLOT, texture.density, "feature density", L.DENSITY_RGB, self._node_t_ns)
+
+    def flown_bounds(self, b: FlownBounds) -> None:
+        """Measured and predicted links, the flown CRLB ellipses and the std plots."""
+        pos = b.graph.positions
+        self._ellipse_scale = b.ellipse_scale
+        self._live = None
+        self._links(L.MEASURED_LINKS, pos, b.graph.camera_links, L.MEASURED_RGBA)
+        self._links(L.FLOWN_PREDICTED_LINKS, pos, b.predicted_graph.camera_links, L.PREDICTED_RGBA)
+        self._ellipses(L.FLOWN_ELLIPSES, pos, b.measured)
+        self.scalars(L.STD_FLOWN, b.measured.std_m, "flown (measured links)", L.STD_FLOWN_RGB,
+                     self._node_t_ns)
+        self.scalars(L.STD_FLOWN_PREDICTED, b.predicted.std_m, "flown (predicted links)",
+                     L.STD_PREDICTED_RGB, self._node_t_ns)
+
+    def replanned(self, r: Replanned) -> None:
+        """Featureless regions, and the re-planned path, nodes, added / removed nodes, links."""
+        self._replanned = r
+        self.regions(r.regions)
+        rp = r.replan
+        rpos = rp.graph.positions
+        self._path(L.REPLANNED_PATH, rpos, L.PATH_REPLANNED)
+        self._static(L.REPLANNED_NODES, self.rr.Points2D(rpos, radii=0.025))
+        self._points(L.REPLANNED_ADDED, rpos[rp.source < 0], L.ADDED_RGBA, 0.03)
+        if self._positions is not None:
+            self._points(L.REPLANNED_REMOVED, self._positions[rp.removed], L.REMOVED_RGBA, 0.02)
+        self._links(L.REPLANNED_LINKS, rpos, rp.graph.camera_links, L.REPLANNED_LINK_RGBA)
+
+    def replanned_bounds(self, b: ReplannedBounds) -> None:
+        """The re-planned survey's CRLB ellipses and std plot."""
+        if self._replanned is None:
+            return
+        self._ellipses(L.REPLANNED_ELLIPSES, self._replanned.replan.graph.positions, b.evaluation)
+        self.scalars(L.STD_REPLANNED, b.evaluation.std_m, "re-planned (predicted links)",
+                     L.STD_REPLANNED_RGB)
+
+    def report(self, markdown: str) -> None:
+        """`report`: the run's markdown summary."""
+        if self.enabled:
+            self._static(L.REPORT, self.rr.TextDocument(markdown, media_type=self.rr.MediaType.MARKDOWN))
+
+    _RECORDS: Sequence[tuple[type, Callable[[Any, Any], None]]] = (
+        (LogData, log_data), (FlownTrajectory, trajectory), (NodeTexture, texture),
+        (FlownBounds, flown_bounds), (Replanned, replanned), (ReplannedBounds, replanned_bounds))
+
+    # ------------------------------------------------------------------ drawing
+    def keypoints(self, indices: np.ndarray, t_ns: np.ndarray, features: Sequence[ImageFeatures]) -> None:
+        """`camera/image/keypoints`: each image's ORB keypoints over the recorded (downscaled)
+        image; `features[k]` belongs to image `indices[k]`. Keypoints are in the vision stage's
+        working pixels and are scaled to the recorded image width."""
+        if not self.enabled or not len(features):
+            return
+        pts, lengths = [], []
+        for f in features:
+            ow = f.original_size[0]
+            if not f.ok or not ow or not f.size[0] or not len(f.keypoints):
+                lengths.append(0)
+                continue
+            scale = min(ow, IMAGE_MAX_WIDTH) / f.size[0]
+            pts.append(np.asarray(f.keypoints, dtype=np.float32) * np.float32(scale))
+            lengths.append(len(f.keypoints))
+        if not pts:
+            return
+        rr = self.rr
+        self._static(L.KEYPOINTS, rr.Points2D.from_fields(radii=1.0, colors=[L.KEYPOINT_RGBA]))
+        self.rec.send_columns(L.KEYPOINTS, indexes=self._indexes(indices, t_ns),
+                              columns=rr.Points2D.columns(positions=np.concatenate(pts)).partition(lengths))
+
+    def regions(self, regions: Sequence[Region]) -> None:
+        """`world/featureless`: each region's outline (along the tracklines), labelled."""
+        if not self.enabled or not regions:
+            return
+        outlines = [np.vstack([r.outline_m, r.outline_m[:1]]) for r in regions]
+        labels = [f"featureless region {k} ({len(r.nodes)} nodes)" for k, r in enumerate(regions)]
+        self._static(L.FEATURELESS, self.rr.LineStrips2D(outlines, colors=[L.FEATURELESS_RGBA],
+                                                         labels=labels, radii=0.02))
+
+    def scalars(self, entity: str, values: np.ndarray, name: str, color: tuple[int, int, int],
+                t_ns: np.ndarray | None = None) -> None:
+        """A per-node series on the `node` (and `time`) timeline, in one columnar send."""
+        if not self.enabled:
+            return
+        v = np.asarray(values, dtype=float)
+        ok = np.isfinite(v)
+        if not ok.any():
+            return
+        nodes = np.arange(len(v))[ok]
+        self._static(entity, self.rr.SeriesLines(names=name, colors=color, widths=1.5))
+        self.rec.send_columns(entity, indexes=self._indexes(nodes, None if t_ns is None else t_ns[ok]),
+                              columns=self.rr.Scalars.columns(scalars=v[ok]))
+
+    def _indexes(self, nodes: np.ndarray, t_ns: np.ndarray | None) -> list:
+        rr = self.rr
+        idx = [rr.TimeColumn(L.NODE_TIMELINE, sequence=np.asarray(nodes, dtype=np.int64))]
+        if t_ns is not None:
+            idx.append(rr.TimeColumn(L.TIME_TIMELINE, timestamp=np.asarray(t_ns).astype("datetime64[ns]")))
+        return idx
+
+    def _at(self, node: int, t_ns: int) -> None:
+        self.rec.reset_time()
+        self.rec.set_time(L.NODE_TIMELINE, sequence=int(node))
+        self.rec.set_time(L.TIME_TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
+
+    def _static(self, entity: str, *archetypes: Any) -> None:
+        self.rec.reset_time()
+        self.rec.log(entity, *archetypes, static=True)
+
+    def _path(self, entity: str, positions: np.ndarray, rgba: tuple[int, int, int, int]) -> None:
+        self._static(entity, self.rr.LineStrips2D([np.asarray(positions)[:, :2]], colors=[rgba], radii=0.01))
+
+    def _points(self, entity: str, positions: np.ndarray, rgba: tuple[int, int, int, int],
+                radius: float) -> None:
+        if len(positions):
+            self._static(entity, self.rr.Points2D(np.asarray(positions)[:, :2], colors=[rgba], radii=radius))
+
+    def _links(self, entity: str, positions: np.ndarray, links: np.ndarray,
+               rgba: tuple[int, int, int, int]) -> None:
+        """Camera links as line segments."""
+        if not self.enabled or not len(links):
+            return
+        p = np.asarray(positions, dtype=float)[:, :2]
+        self._static(entity, self.rr.LineStrips2D(np.stack([p[links[:, 0]], p[links[:, 1]]], axis=1),
+                                                  colors=[rgba], radii=0.004))
+
+    def _ellipses(self, entity: str, positions: np.ndarray, ev: Evaluation) -> None:
+        """1-sigma ellipses drawn at the run's ellipse scale, coloured by std (plasma)."""
+        if not len(positions):
+            return
+        strips = ellipse_strips(positions, ev.cov, self._ellipse_scale)
+        self._static(entity, self.rr.LineStrips2D(list(strips), colors=std_colors(ev.std_m), radii=0.006),
+                     self.rr.AnyValues(ellipse_scale=float(self._ellipse_scale)))

@@ -1,0 +1,338 @@
+"""crlb.marginals.node_covariances against independent references.
+
+- Well-conditioned graphs (d = 0.5, h = 0.6 plans, random geometric graphs, body
+  frame, partial camera coverage): equal to numpy's dense inverse to 1e-8 relative,
+  with the block recursion forced through many small blocks and through the
+  sparse-LU fallback.
+- Ill-conditioned plan G (d = 0.2, h = 0.5, 1060 nodes): against a reference
+  refined in 80-bit extended precision (see the test for the accuracy reached).
+- Disconnected / unobservable graphs: the right nodes are named.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+import crlb.marginals as marginals
+from crlb import (
+    PoseGraph,
+    SensorModel,
+    SingularInformationError,
+    UnboundedNodesError,
+    fisher_information,
+    node_covariances,
+    planned_graph,
+)
+from crlb.sensors import DEG
+
+
+def boustrophedon_states(d: float, h: float, nodes: int, line_length: float) -> np.ndarray:
+    """Local generator: nodes every d along the path (turn legs included), lines L long, h apart."""
+    L = float(line_length)
+    s = np.arange(nodes) * d
+    seg = np.floor(s / (L + h)).astype(np.int64)
+    u = s - seg * (L + h)
+    on, fwd = u < L, seg % 2 == 0
+    x = np.where(on, np.where(fwd, u, L - u), np.where(fwd, L, 0.0))
+    y = seg * h + np.where(on, 0.0, u - L)
+    th = np.where(on, np.where(fwd, 0.0, np.pi), np.pi / 2)
+    return np.column_stack([x, y, th])
+
+
+def dense_blocks(J: sp.spmatrix) -> np.ndarray:
+    S = np.linalg.inv(J.toarray())
+    n = S.shape[0] // 3
+    idx = np.arange(n)[:, None] * 3 + np.arange(3)
+    return S[idx[:, :, None], idx[:, None, :]]
+
+
+def rel_err(C: np.ndarray, R: np.ndarray) -> float:
+    """Largest per-node error relative to that node's largest covariance entry."""
+    return float(np.max(np.abs(C - R).max(axis=(1, 2)) / np.abs(R).max(axis=(1, 2))))
+
+
+def random_geometric_graph(seed: int, n: int = 150, frame: str = "world") -> tuple[PoseGraph, SensorModel]:
+    """A random walk that wanders and crosses itself: not a boustrophedon."""
+    rng = np.random.default_rng(seed)
+    model = SensorModel(camera_frame=frame, scene_depth=1.0)
+    heading = np.cumsum(rng.normal(0.0, 0.5, n))
+    pos = np.cumsum(0.25 * np.column_stack([np.cos(heading), np.sin(heading)]), axis=0)
+    states = np.column_stack([pos, heading])
+    g = planned_graph(states, model)
+    # random subsets of the links, with random noise in a moderate range
+    keep = rng.random(len(g.camera_links)) < 0.7
+    sig = rng.uniform(0.3, 2.0, keep.sum()) * DEG
+    return g.with_camera_links(g.camera_links[keep], sig), model
+
+
+@pytest.fixture
+def small_blocks(monkeypatch):
+    """Force the block recursion through many small blocks (one BFS level each)."""
+    monkeypatch.setattr(marginals, "MIN_BLOCK_DOFS", 1)
+
+
+WELL_CONDITIONED = [
+    ("plan d=0.5 h=0.6 world", lambda: (boustrophedon_states(0.5, 0.6, 300, 10.0), SensorModel())),
+    ("plan d=0.5 h=0.6 body", lambda: (boustrophedon_states(0.5, 0.6, 300, 10.0),
+                                       SensorModel(camera_frame="body"))),
+    ("plan d=0.45 h=0.3 body", lambda: (boustrophedon_states(0.45, 0.3, 250, 8.0),
+                                        SensorModel(camera_frame="body"))),
+]
+
+
+@pytest.mark.parametrize("name,make", WELL_CONDITIONED, ids=[w[0] for w in WELL_CONDITIONED])
+@pytest.mark.parametrize("blocks", ["default", "small"])
+def test_equals_dense_inverse_on_plans(name, make, blocks, monkeypatch):
+    states, model = make()
+    J = fisher_information(planned_graph(states, model), model)
+    if blocks == "small":
+        monkeypatch.setattr(marginals, "MIN_BLOCK_DOFS", 1)
+    assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_sparse_lu_fallback_equals_dense_inverse(frame):
+    model = SensorModel(camera_frame=frame)
+    J = fisher_information(planned_graph(boustrophedon_states(0.5, 0.6, 120, 6.0), model), model)
+    # max_block_bytes=0: the dense blocks "do not fit", the SuperLU path runs
+    with pytest.warns(RuntimeWarning, match="sparse LU"):
+        C = node_covariances(J, max_block_bytes=0)
+    assert rel_err(C, dense_blocks(J)) < 1e-8
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_equals_dense_inverse_on_random_graphs(frame, seed, small_blocks):
+    g, model = random_geometric_graph(seed, frame=frame)
+    J = fisher_information(g, model)
+    assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
+
+
+def test_cross_hatched_survey(small_blocks):
+    # A lawn-mower survey followed by a perpendicular one over the same ground: every
+    # region is revisited, the graph is a 2-D mesh (no thin strip), levels are wide.
+    model = SensorModel()
+    a = boustrophedon_states(0.4, 0.6, 120, 6.0)
+    b = boustrophedon_states(0.4, 0.6, 120, 6.0)[:, [1, 0, 2]]       # mirrored: lines along y
+    b[:, 2] = np.pi / 2 - b[:, 2]
+    states = np.vstack([a, b + [0.1, 0.1, 0.0]])
+    J = fisher_information(planned_graph(states, model), model)
+    assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
+
+
+def test_partial_camera_coverage_many_components(small_blocks):
+    # Every third node takes no image: in the world frame the heading part then has
+    # isolated nodes (compass only) and the xy part is held together by odometry.
+    model = SensorModel()
+    states = boustrophedon_states(0.5, 0.6, 200, 10.0)
+    mask = np.arange(200) % 3 != 0
+    J = fisher_information(planned_graph(states, model, camera_mask=mask), model)
+    assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
+
+
+def test_tiny_graphs():
+    model = SensorModel()
+    for n in (1, 2, 3):
+        J = fisher_information(planned_graph(boustrophedon_states(0.5, 0.6, n, 10.0), model), model)
+        assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-12
+
+
+def test_ill_conditioned_plan_g_against_extended_precision_reference():
+    """Plan G (Saratoga, 1060 nodes): compare the xy blocks with a refined reference.
+
+    Reference: S_xy = (J_xy)^-1 columns for 16 nodes by dense LU, refined with
+    residuals E - J X accumulated in 80-bit extended precision (np.longdouble,
+    eps 1.1e-19). Measured here: cond(J_xy) ~ 5e9; after refinement the
+    corrections stall near 2e-12 relative, the accuracy of this reference.
+    Rounding J's entries by one float64 ulp (relative 2.2e-16, random) already
+    moves node_covariances by ~6e-10 relative: that is the accuracy the
+    conditioning allows in float64. We require 2e-8 (measured ~5e-9; numpy's own
+    dense LU solve is off by ~1e-9 before refinement).
+    """
+    model = SensorModel()
+    g = planned_graph(boustrophedon_states(0.2, 0.5, 1060, 30.0), model)
+    J = fisher_information(g, model)
+    n = g.n_nodes
+    C = node_covariances(J)[:, :2, :2]
+
+    xy = np.flatnonzero(np.arange(3 * n) % 3 < 2)
+    Jxy = sp.csr_matrix(J[xy][:, xy])
+    lu = sla.lu_factor(Jxy.toarray())
+    nodes = np.linspace(0, n - 1, 16).astype(int)
+    cols = (nodes[:, None] * 2 + np.arange(2)).ravel()
+    E = np.zeros((2 * n, len(cols)))
+    E[cols, np.arange(len(cols))] = 1.0
+    X = sla.lu_solve(lu, E)
+    vals = Jxy.data.astype(np.longdouble)
+    corrections = []
+    for _ in range(3):
+        JX = np.add.reduceat(vals[:, None] * X[Jxy.indices].astype(np.longdouble),
+                             Jxy.indptr[:-1], axis=0)
+        dX = sla.lu_solve(lu, (E - JX).astype(float))
+        corrections.append(np.abs(dX).max() / np.abs(X).max())
+        X = (X.astype(np.longdouble) + dX).astype(float)
+    assert corrections[-1] < 1e-10                 # the reference has converged
+    Xb = X[cols]                                   # rows and columns of the sampled nodes
+    ref = np.stack([Xb[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(len(nodes))])
+    assert rel_err(C[nodes], ref) < 2e-8
+
+    # Sensitivity to float64 rounding of J itself (symmetric random ulp perturbation).
+    assert rel_err(node_covariances(ulp_perturbed(J))[:, :2, :2], C) < 1e-8
+
+
+def refined_blocks(J: sp.spmatrix, sweeps: int = 3) -> tuple[np.ndarray, float]:
+    """Node blocks of J^-1 by dense LU refined with extended-precision residuals.
+
+    Returns the blocks and the relative size of the last correction (how far the
+    refinement got)."""
+    Jr = sp.csr_matrix(J)
+    m = J.shape[0]
+    lu = sla.lu_factor(Jr.toarray())
+    E = np.eye(m)
+    X = sla.lu_solve(lu, E)
+    vals = Jr.data.astype(np.longdouble)
+    corr = np.inf
+    for _ in range(sweeps):
+        R = np.empty((m, m))
+        for c0 in range(0, m, 64):          # residual E - J X in extended precision, by chunks
+            Xc = X[:, c0:c0 + 64].astype(np.longdouble)
+            JX = np.add.reduceat(vals[:, None] * Xc[Jr.indices], Jr.indptr[:-1], axis=0)
+            R[:, c0:c0 + 64] = (E[:, c0:c0 + 64] - JX).astype(float)
+        dX = sla.lu_solve(lu, R)
+        corr = float(np.abs(dX).max() / np.abs(X).max())
+        X = (X.astype(np.longdouble) + dX).astype(float)
+    idx = np.arange(m // 3)[:, None] * 3 + np.arange(3)
+    return X[idx[:, :, None], idx[:, None, :]], corr
+
+
+def ulp_perturbed(J: sp.spmatrix, seed: int = 0) -> sp.csc_matrix:
+    """J with every entry changed by a random relative 2.2e-16 (symmetrically)."""
+    U = sp.triu(J).tocoo()
+    U.data *= 1 + 2.2e-16 * np.random.default_rng(seed).uniform(-1, 1, U.nnz)
+    return (U + sp.triu(U, 1).T).tocsc()
+
+
+def test_extremely_ill_conditioned_within_rounding_sensitivity():
+    """A floor 100x lower than the default and d = 0.05 m: cond(J) ~ 2e13.
+
+    Here float64 cannot do much better than 1e-4: one-ulp rounding of J's entries
+    moves the node blocks by ~2e-4 (relative, measured), numpy's dense inverse is off
+    by ~8e-5 from the refined reference (whose own last correction is ~2e-7).
+    node_covariances must stay within that envelope (measured ~7e-5)."""
+    model = SensorModel(sigma_floor=1e-4 * DEG)
+    states = boustrophedon_states(0.05, 0.3, 150, 2.0)
+    J = fisher_information(planned_graph(states, model), model)
+    ref, corr = refined_blocks(J, sweeps=2)
+    assert corr < 1e-6
+    C = node_covariances(J)
+    sensitivity = rel_err(node_covariances(ulp_perturbed(J)), C)
+    dense_err = rel_err(dense_blocks(J), ref)
+    assert rel_err(C, ref) < 3 * max(sensitivity, dense_err)
+    assert rel_err(C, ref) < 1e-3
+
+
+def test_partial_coverage_matches_refined_reference(small_blocks):
+    # cond(J) ~ 6e7: both the dense inverse and node_covariances reach ~1e-10.
+    model = SensorModel()
+    states = boustrophedon_states(0.5, 0.6, 200, 10.0)
+    mask = np.arange(200) % 3 != 0
+    J = fisher_information(planned_graph(states, model, camera_mask=mask), model)
+    ref, corr = refined_blocks(J)
+    assert corr < 1e-12
+    assert rel_err(node_covariances(J), ref) < 1e-9
+
+
+# ---------------------------------------------------------------- unbounded / singular
+def chain(n: int, offset=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    states = np.column_stack([np.arange(n) * 0.3 + offset[0], np.full(n, offset[1]), np.zeros(n)])
+    edges = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
+    return states, edges, np.tile(1e-4 * np.eye(2), (n - 1, 1, 1))
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_disconnected_chain_is_named(frame):
+    model = SensorModel(camera_frame=frame)
+    s1, e1, c1 = chain(10)
+    s2, e2, c2 = chain(6, offset=(0.0, 5.0))            # a second survey, never linked
+    states = np.vstack([s1, s2])
+    edges = np.vstack([e1, e2 + 10])
+    g = PoseGraph(states, edges, np.vstack([c1, c2]), np.full(16, DEG),
+                  [[0, 2], [3, 5], [11, 13]], np.full(3, DEG))
+    with pytest.raises(UnboundedNodesError) as exc:
+        node_covariances(fisher_information(g, model))
+    np.testing.assert_array_equal(exc.value.nodes, np.arange(10, 16))
+    assert "10, 11, 12, 13, 14, 15" in str(exc.value)
+
+
+def test_isolated_node_and_headingless_nodes_are_named():
+    model = SensorModel()
+    s, e, c = chain(8)
+    sigma_h = np.full(8, DEG)
+    sigma_h[[5, 6]] = np.inf            # no compass on 5 and 6, no camera link there
+    # node 7: odometry edge removed, nothing else -> its position is free
+    g = PoseGraph(s, e[:-1], c[:-1], sigma_h, [[0, 2], [1, 3]], np.full(2, DEG))
+    with pytest.raises(UnboundedNodesError) as exc:
+        node_covariances(fisher_information(g, model))
+    np.testing.assert_array_equal(exc.value.nodes, [5, 6, 7])
+
+
+def test_heading_tied_through_camera_is_bounded():
+    # Node 5 has no compass but a relative-heading link to node 4: bounded.
+    model = SensorModel()
+    s, e, c = chain(8)
+    sigma_h = np.full(8, DEG)
+    sigma_h[5] = np.inf
+    g = PoseGraph(s, e, c, sigma_h, [[4, 5], [0, 2]], np.full(2, DEG))
+    J = fisher_information(g, model)
+    assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
+
+
+def test_unobserved_direction_raises_singular():
+    # Node 8 is tied to the graph by one bearing only (no odometry): its range along
+    # that bearing is unobserved although it is "connected".
+    model = SensorModel()
+    s, e, c = chain(8)
+    states = np.vstack([s, [[0.9, 0.4, 0.0]]])
+    g = PoseGraph(states, e, c, np.full(9, DEG), [[0, 2], [3, 8]], np.full(2, DEG))
+    with pytest.raises(SingularInformationError) as exc:
+        node_covariances(fisher_information(g, model))
+    assert 8 in exc.value.nodes
+    assert "not positive definite" in str(exc.value)
+
+
+def test_bad_matrices_rejected():
+    model = SensorModel()
+    s, e, c = chain(5)
+    J = fisher_information(PoseGraph(s, e, c, np.full(5, DEG)), model)
+    with pytest.raises(ValueError, match="3n"):
+        node_covariances(J[:-1, :-1])
+    A = J.tolil()
+    A[3, 6] += 1.0
+    with pytest.raises(ValueError, match="not symmetric"):
+        node_covariances(A.tocsc())
+    A = J.tolil()
+    A[4, 4] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        node_covariances(A.tocsc())
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_positions_only_matches_dense_and_marks_headings(frame):
+    """headings=False: the xy blocks still equal the dense inverse; theta is NaN only
+    where it decouples (world frame), and computed where it cannot be split (body)."""
+    from crlb import SensorModel, fisher_information, planned_graph
+    from crlb.marginals import dense_node_covariances
+    from crlb.survey import boustrophedon
+
+    model = SensorModel(camera_frame=frame)
+    g = planned_graph(boustrophedon(0.5, 0.6, 120, line_length=6.0), model)
+    J = fisher_information(g, model)
+    ref = dense_node_covariances(J)
+    got = node_covariances(J, headings=False)
+    np.testing.assert_allclose(got[:, :2, :2], ref[:, :2, :2], rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+    if frame == "world":
+        assert np.all(np.isnan(got[:, 2, :])) and np.all(np.isnan(got[:, :, 2]))
+    else:
+        np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())

@@ -1,0 +1,202 @@
+"""Helpers (no tests): write small logs directly with the libraries, in all formats.
+
+A log is a list of (topic, msgtype, [(log_time_ns, fields dict), ...]). Messages are built as
+rosbags dataclasses from (partial) dicts, missing fields filled with zeros, then written with:
+  * "mcap"     : mcap_ros2.writer.Writer (dict messages, ROS 2 CDR)
+  * "mcap-ros1": mcap.writer.Writer, ROS 1 serialisation by rosbags (mcap_ros1's writer needs
+                 genpy classes), schema encoding ros1msg; read back by mcap_ros1's decoder
+  * "ros1"     : rosbags.rosbag1.Writer
+  * "ros2" / "ros2-mcap": rosbags.rosbag2.Writer (sqlite3 / mcap storage)
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+from rosbags.typesys import get_types_from_msg
+
+from replay.logs import types as T
+
+T0 = 1_700_000_000_000_000_000  # ns, 2023-11-14
+
+_DTYPES = {"float64": np.float64, "float32": np.float32, "uint8": np.uint8, "int8": np.int8,
+           "uint16": np.uint16, "int16": np.int16, "uint32": np.uint32, "int32": np.int32,
+           "uint64": np.uint64, "int64": np.int64, "bool": np.bool_, "byte": np.uint8,
+           "char": np.uint8}
+
+CUSTOM_DVL = "my_dvl_pkg/msg/Velocity"
+CUSTOM_DVL_MSG = """\
+std_msgs/Header header
+geometry_msgs/Vector3 velocity
+bool valid
+float64 altitude
+"""
+
+
+def store(ros_version: int = 2, custom: bool = True):
+    s = T.typestore(ros_version)
+    if custom:
+        s.register(get_types_from_msg(CUSTOM_DVL_MSG, CUSTOM_DVL))
+    return s
+
+
+def _default(desc):
+    kind = desc[0].name
+    if kind == "BASE":
+        t = desc[1][0]
+        return "" if t == "string" else (False if t == "bool" else 0)
+    return None
+
+
+def build(st, msgtype: str, values: dict | None):
+    """rosbags message object of `msgtype` from a partial dict."""
+    values = values or {}
+    cls = st.types[msgtype]
+    kwargs = {}
+    for name, desc in st.fielddefs[msgtype][1]:
+        kind = desc[0].name
+        v = values.get(name)
+        if kind == "NAME":
+            kwargs[name] = v if (v is not None and not isinstance(v, dict)) else \
+                build(st, desc[1], v)
+        elif kind == "BASE":
+            kwargs[name] = _default(desc) if v is None else v
+        else:  # ARRAY / SEQUENCE
+            inner, n = desc[1]
+            if inner[0].name == "NAME":
+                items = v if v is not None else [{}] * (n if kind == "ARRAY" else 0)
+                kwargs[name] = [build(st, inner[1], x) for x in items]
+            else:
+                dt = _DTYPES.get(inner[1][0])
+                if dt is None:  # string arrays
+                    kwargs[name] = list(v or [""] * (n if kind == "ARRAY" else 0))
+                else:
+                    if v is None:
+                        v = np.zeros(n if kind == "ARRAY" else 0, dt)
+                    elif isinstance(v, (bytes, bytearray)):
+                        v = np.frombuffer(bytes(v), np.uint8)
+                    kwargs[name] = np.asarray(v, dtype=dt)
+    return cls(**kwargs)
+
+
+def header(t_ns: int, frame_id: str = "base_link") -> dict:
+    return {"stamp": {"sec": t_ns // 1_000_000_000, "nanosec": t_ns % 1_000_000_000},
+            "frame_id": frame_id}
+
+
+def to_dict(obj):
+    """rosbags object -> plain dict for mcap_ros2's writer (lists, bytes for uint8 arrays)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not f.name.startswith("__")}
+    if isinstance(obj, np.ndarray):
+        return obj.tobytes() if obj.dtype == np.uint8 else obj.tolist()
+    if isinstance(obj, list):
+        return [to_dict(x) for x in obj]
+    return obj
+
+
+def write_log(path: Path, fmt: str, log: list, custom: bool = True,
+              chunk_size: int = 4096) -> Path:
+    """Write `log` as `fmt` at `path` (file or bag directory); return the path."""
+    path = Path(path)
+    ros1 = fmt in ("ros1", "mcap-ros1")
+    st = store(1 if ros1 else 2, custom)
+    msgs = []  # (t, topic, msgtype, obj)
+    for topic, msgtype, items in log:
+        for t, values in items:
+            msgs.append((t, topic, msgtype, build(st, msgtype, values)))
+    msgs.sort(key=lambda m: m[0])
+    if fmt == "mcap":
+        from mcap_ros2.writer import Writer
+        with open(path, "wb") as f:
+            w = Writer(f, chunk_size=chunk_size)
+            schemas = {}
+            for _, msgtype, _ in log:
+                if msgtype not in schemas:
+                    schemas[msgtype] = w.register_msgdef(msgtype, st.generate_msgdef(
+                        msgtype, ros_version=2)[0])
+            for t, topic, msgtype, obj in msgs:
+                w.write_message(topic, schemas[msgtype], to_dict(obj), log_time=t, publish_time=t)
+            w.finish()
+    elif fmt == "mcap-ros1":
+        from mcap.writer import Writer
+        with open(path, "wb") as f:
+            w = Writer(f, chunk_size=chunk_size)
+            w.start(profile="ros1", library="test")
+            chans = {}
+            for topic, msgtype, _ in log:
+                text = st.generate_msgdef(msgtype, ros_version=1)[0]
+                sid = w.register_schema(name=msgtype.replace("/msg/", "/"), encoding="ros1msg",
+                                        data=text.encode())
+                chans[topic] = w.register_channel(topic=topic, message_encoding="ros1",
+                                                  schema_id=sid)
+            for t, topic, msgtype, obj in msgs:
+                w.add_message(chans[topic], log_time=t, publish_time=t,
+                              data=bytes(st.serialize_ros1(obj, msgtype)))
+            w.finish()
+    elif fmt == "ros1":
+        from rosbags.rosbag1 import Writer
+        with Writer(path) as w:
+            conns = {topic: w.add_connection(topic, msgtype, typestore=st)
+                     for topic, msgtype, _ in log}
+            for t, topic, msgtype, obj in msgs:
+                w.write(conns[topic], t, st.serialize_ros1(obj, msgtype))
+    elif fmt in ("ros2", "ros2-mcap"):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        plugin = StoragePlugin.MCAP if fmt == "ros2-mcap" else StoragePlugin.SQLITE3
+        with Writer(path, version=9, storage_plugin=plugin) as w:
+            conns = {topic: w.add_connection(topic, msgtype, typestore=st)
+                     for topic, msgtype, _ in log}
+            for t, topic, msgtype, obj in msgs:
+                w.write(conns[topic], t, st.serialize_cdr(obj, msgtype))
+    else:
+        raise ValueError(fmt)
+    return path
+
+
+def quat_z(yaw: float) -> dict:
+    return {"x": 0.0, "y": 0.0, "z": float(np.sin(yaw / 2)), "w": float(np.cos(yaw / 2))}
+
+
+def basic_log(n_img: int = 4, dvl_type: str = T.DVL, heading_type: str = T.IMU,
+              image_format: str = "png", dt_img: float = 1.0) -> list:
+    """A small mission: DVL 5 Hz, heading 10 Hz, images 1 Hz (PNG of a gradient)."""
+    import cv2
+    dur = n_img * dt_img
+    dvl, head, img = [], [], []
+    for i in range(int(dur * 5)):
+        t = T0 + int(i * 0.2e9)
+        v = {"x": 0.5 + 0.01 * i, "y": 0.1, "z": -0.02}
+        if dvl_type == T.DVL:
+            dvl.append((t, {"header": header(t), "velocity": v, "velocity_covar": [-1.0] * 9,
+                            "altitude": 2.0 + 0.01 * i, "num_good_beams": 4,
+                            "beam_velocities_valid": True, "velocity_mode": 1}))
+        elif dvl_type == T.A50:
+            dvl.append((t, {"header": header(t), "velocity": v, "altitude": 2.0 + 0.01 * i,
+                            "velocity_valid": True, "fom": 0.002}))
+        elif dvl_type == T.TWIST_COV:
+            dvl.append((t, {"header": header(t), "twist": {"twist": {"linear": v},
+                                                           "covariance": [0.0] * 36}}))
+        elif dvl_type == CUSTOM_DVL:
+            dvl.append((t, {"header": header(t), "velocity": v, "valid": True,
+                            "altitude": 2.0 + 0.01 * i}))
+    for i in range(int(dur * 10)):
+        t = T0 + int(i * 0.1e9) + 50_000_000
+        yaw = 0.3 + 0.01 * i
+        if heading_type == T.IMU:
+            head.append((t, {"header": header(t), "orientation": quat_z(yaw),
+                             "orientation_covariance": [0.01] + [0.0] * 8}))
+        elif heading_type == T.FLOAT64:
+            head.append((t, {"data": float(np.degrees(yaw))}))
+    g = np.tile(np.arange(32, dtype=np.uint8) * 8, (24, 1))
+    for i in range(n_img):
+        t = T0 + int(i * dt_img * 1e9) + 30_000_000
+        ok, buf = cv2.imencode("." + image_format, (g + i).astype(np.uint8))
+        img.append((t, {"header": header(t, "camera"), "format": image_format,
+                        "data": buf.tobytes()}))
+    log = [("/dvl", dvl_type, dvl), ("/imu" if heading_type == T.IMU else "/compass_hdg",
+                                     heading_type, head),
+           ("/camera/image/compressed", T.COMPRESSED, img)]
+    return log
