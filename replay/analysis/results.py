@@ -138,11 +138,6 @@ class Analysis:
     suggestion: Suggestion | None
 
     @property
-    def node_t_ns(self) -> np.ndarray:
-        """(n,) absolute log time of each flown node, ns."""
-        return self.log.survey.to_ns(self.trajectory.t)
-
-    @property
     def warnings(self) -> list[str]:
         """The run's warnings, reader first, then each stage's, in stage order."""
         return [*self.log.survey.warnings, *self.trajectory.warnings, *self.bounds.warnings,

@@ -19,6 +19,7 @@ from crlb.replan import cross_track
 
 from ..errors import MissingDataError
 from ..logs.logfile import LogFile
+from ..logs.samples import log_time_ns
 from ..navigation import FlownTrajectory, dead_reckon
 from ..vision import (
     FeatureExtractor,
@@ -50,7 +51,7 @@ def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogDat
     with StreamingExtractor(extractor, workers=config.workers) as stream:
         def sink(index: int, t_s: float, gray: np.ndarray | None) -> None:
             stream.submit(index, gray)
-            observer.image_read(index, int(info.t0_ns + round(t_s * 1e9)), gray)
+            observer.image_read(index, int(log_time_ns(info.t0_ns, t_s)), gray)
 
         survey = log.read(config.topics, image_sink=sink,
                           progress=lambda done, total: observer.stage_progress(READ, done, total))

@@ -13,6 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def log_time_ns(t0_ns: int, t_s: np.ndarray | float) -> np.ndarray:
+    """Absolute log time (int64 ns since the Unix epoch) of times t_s in seconds since t0_ns."""
+    return (t0_ns + np.round(np.asarray(t_s, dtype=float) * 1e9)).astype(np.int64)
+
+
 @dataclass
 class DvlSeries:
     """DVL bottom-track velocities in the body frame (FLU), m/s.
@@ -112,7 +117,7 @@ class SurveyLog:
 
     def to_ns(self, t_s: np.ndarray) -> np.ndarray:
         """(k,) int64 absolute log times (ns since the Unix epoch) of times t_s (s since t0_ns)."""
-        return (self.t0_ns + np.round(np.asarray(t_s, dtype=float) * 1e9)).astype(np.int64)
+        return log_time_ns(self.t0_ns, t_s)
 
 
 @dataclass

@@ -247,22 +247,6 @@ def fits_when_named(topic: str, msgtype: str, typesdict: dict[str, Any] | None =
     return tuple(out)
 
 
-def type_rank(role: str, msgtype: str) -> int:
-    """Position of the type in the role's preference list (lower is better); structure-only last."""
-    types = ROLE_TYPES[role]
-    msgtype = normalize(msgtype)
-    return types.index(msgtype) if msgtype in types else len(types)
-
-
-def dvl_has_altitude(msgtype: str, typesdict: dict[str, Any] | None) -> bool:
-    msgtype = normalize(msgtype)
-    if msgtype in (DVL, A50):
-        return True
-    if msgtype in ROLE_TYPES["dvl"]:
-        return False
-    return bool(typesdict) and "altitude" in field_names(msgtype, typesdict)
-
-
 def dependencies(typesdict: dict[str, Any], names: Iterable[str]) -> dict[str, Any]:
     """The entries of `typesdict` for `names` and every type they nest (for registering)."""
     out: dict[str, Any] = {}

@@ -17,6 +17,7 @@ from crlb import Evaluation
 
 from ..analysis.observers import Observer
 from ..analysis.results import FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds
+from ..logs.samples import log_time_ns
 from ..navigation import FlownTrajectory
 from ..output.drawing import density_colors, ellipse_strips, std_colors
 from ..vision import ImageFeatures, Region
@@ -132,7 +133,7 @@ class Recorder(Observer):
         pos = traj.graph.positions
         self._positions = pos
         self._live = GrowingLinks(lambda links: self._links(L.MEASURED_LINKS, pos, links, L.MEASURED_RGBA))
-        t_ns = self._t0_ns + np.round(np.asarray(traj.t) * 1e9).astype(np.int64)
+        t_ns = log_time_ns(self._t0_ns, traj.t)
         idx = np.asarray(traj.image_index, dtype=np.int64)
         if not np.array_equal(idx, np.arange(len(idx))):
             self.warnings.append("some image stamps were dropped or reordered: in the recording, "
