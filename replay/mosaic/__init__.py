@@ -10,6 +10,7 @@ Modules (one job each):
 - footprints : footprint polygons of nodes (e.g. the featureless ones);
 - stage : the pure stage, frames in -> Mosaic (tiles, counts, link quality) out;
 - export : the assembled picture (reduced to a pixel cap), PNG and .pgw world file;
+- rerun_view : the mosaic in a Rerun recording, under the 2-D map layers.
 """
 from .export import MAX_PIXELS, MosaicPicture, WorldFile, assemble, world_file_path, write_picture
 from .footprints import footprint_polygons

@@ -96,6 +96,21 @@ def reduction_factor(width: int, height: int, tile_px: int, max_pixels: int) -> 
     return k
 
 
+def reduce_block(gray: np.ndarray, weight: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k x k block means of a grey + weight pair whose sides are multiples of k: grey weighted
+    by the weight (sum W C / sum W, 0 where nothing was seen), weight plain (at least 1 where
+    any pixel of the block was seen, so 'seen' survives the reduction). uint8 in and out."""
+    if k == 1:
+        return gray, weight
+    bh, bw = gray.shape[0] // k, gray.shape[1] // k
+    wf = weight.astype(np.float32).reshape(bh, k, bw, k)
+    wsum = wf.sum(axis=(1, 3))
+    csum = (gray.astype(np.float32).reshape(bh, k, bw, k) * wf).sum(axis=(1, 3))
+    g = np.divide(csum, wsum, out=np.zeros_like(csum), where=wsum > 0)
+    a = np.where(wsum > 0, np.clip(np.rint(wsum / (k * k)), 1, 255), 0)
+    return np.clip(np.rint(g), 0, 255).astype(np.uint8), a.astype(np.uint8)
+
+
 def assemble(store: TileStore, grid: MosaicGrid, bbox: tuple[int, int, int, int] | None,
              max_pixels: int = MAX_PIXELS) -> MosaicPicture | None:
     """The picture of the seen box `bbox` (global pixels, half-open), reduced to fit
@@ -120,19 +135,9 @@ def assemble(store: TileStore, grid: MosaicGrid, bbox: tuple[int, int, int, int]
         c = tile[0, gy0 - tr * t:gy1 - tr * t, gx0 - tc * t:gx1 - tc * t]
         w = tile[1, gy0 - tr * t:gy1 - tr * t, gx0 - tc * t:gx1 - tc * t]
         ox, oy = (gx0 - col0) // k, (gy0 - row0) // k
-        if k == 1:
-            gray[oy:oy + c.shape[0], ox:ox + c.shape[1]] = c
-            alpha[oy:oy + c.shape[0], ox:ox + c.shape[1]] = w
-            continue
-        bh, bw = c.shape[0] // k, c.shape[1] // k
-        wf = w.astype(np.float32).reshape(bh, k, bw, k)
-        wsum = wf.sum(axis=(1, 3))
-        csum = (c.astype(np.float32).reshape(bh, k, bw, k) * wf).sum(axis=(1, 3))
-        g = np.divide(csum, wsum, out=np.zeros_like(csum), where=wsum > 0)
-        a = wsum / (k * k)
-        gray[oy:oy + bh, ox:ox + bw] = np.clip(np.rint(g), 0, 255).astype(np.uint8)
-        # Keep "seen" visible: a block with any weight keeps alpha >= 1.
-        alpha[oy:oy + bh, ox:ox + bw] = np.where(wsum > 0, np.clip(np.rint(a), 1, 255), 0).astype(np.uint8)
+        g, a = reduce_block(c, w, k)
+        gray[oy:oy + g.shape[0], ox:ox + g.shape[1]] = g
+        alpha[oy:oy + a.shape[0], ox:ox + a.shape[1]] = a
     r = grid.resolution_m
     world = WorldFile(r * k, r * (col0 + 0.5 * k), -r * (row0 + 0.5 * k))
     return MosaicPicture(gray, alpha, world, k)
