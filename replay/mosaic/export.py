@@ -17,6 +17,7 @@ C = r (c0 + k / 2), F = -r (r0 + k / 2).
 """
 from __future__ import annotations
 
+import io
 import math
 import os
 from dataclasses import dataclass
@@ -148,17 +149,20 @@ def world_file_path(png_path: str | os.PathLike) -> Path:
     return Path(png_path).with_suffix(".pgw")
 
 
+def encode_png(gray: np.ndarray, alpha: np.ndarray) -> bytes:
+    """Grey + alpha PNG bytes. Pillow: OpenCV writes only 1-, 3- and 4-channel PNG. zlib level
+    1: about 4x faster than level 6 for files about 8 % larger on seabed texture."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.dstack([gray, alpha])).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
 def write_picture(png_path: str | os.PathLike, picture: MosaicPicture) -> tuple[Path, Path]:
     """Write the picture as a grey + alpha PNG and its .pgw world file, each atomically.
     Returns both paths. Raises replay.errors.OutputError if they cannot be written."""
-    from PIL import Image   # Pillow: OpenCV writes only 1-, 3- and 4-channel PNG (no grey + alpha)
-
     png_path = Path(png_path)
-    la = np.dstack([picture.gray, picture.alpha])
-
-    def save(tmp: Path) -> None:
-        Image.fromarray(la).save(tmp, format="PNG", compress_level=6)
-
-    write_atomic(png_path, save)
+    write_atomic(png_path, encode_png(picture.gray, picture.alpha))
     pgw = write_atomic(world_file_path(png_path), picture.world.text())
     return png_path, pgw

@@ -20,10 +20,9 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 
-from .export import reduce_block, reduction_factor
+from .export import encode_png, reduce_block, reduction_factor
 from .grid import MosaicGrid
 from .tilestore import TileStore
 
@@ -83,11 +82,8 @@ def log_mosaic(rec: Any, store: TileStore, grid: MosaicGrid, bbox: tuple[int, in
         path = f"{entity}/tile_{tc}_{tr}"
         h, w = gray.shape
         if form == "image":
-            ok, png = cv2.imencode(".png", np.dstack([gray, gray, gray, alpha])[::-1])
-            if not ok:  # pragma: no cover - OpenCV always encodes uint8 BGRA
-                raise RuntimeError("PNG encoding of a mosaic tile failed")
             rec.log(path, rr.Transform3D(translation=[x0, y0, 0.0], scale=[s, s, 1.0]),
-                    rr.EncodedImage(contents=png.tobytes(), media_type="image/png",
+                    rr.EncodedImage(contents=encode_png(gray[::-1], alpha[::-1]), media_type="image/png",
                                     draw_order=MOSAIC_DRAW_ORDER), static=True)
         elif form == "mesh":
             x1, y1 = x0 + w * s, y0 + h * s
