@@ -50,8 +50,8 @@ def main(path: str) -> None:
                           eye_controls=rrb.EyeControls3D(position=(*centre, 10.0), look_target=(*centre, 0.0),
                                                          eye_up=(0.0, 1.0, 0.0))),
     ), collapse_panels=True))
-    log_mosaic(rec, mosaic.canvas.store, mosaic.grid, mosaic.bbox, entity="world/mosaic", form="image")
-    log_mosaic(rec, mosaic.canvas.store, mosaic.grid, mosaic.bbox, entity="world3d/mosaic", form="mesh")
+    log_mosaic(rec, mosaic, entity="world/mosaic", form="image")
+    log_mosaic(rec, mosaic, entity="world3d/mosaic", form="mesh")
     colours = np.where(q.disagree[:, None], [[230, 30, 30, 255]],
                        np.where((np.isfinite(q.ncc) & ~q.uncertain)[:, None], [[40, 200, 60, 255]],
                                 [[150, 150, 150, 255]]))

@@ -55,7 +55,7 @@ def centroid(gray: np.ndarray) -> tuple[float, float]:
 def test_image_tiles_place_the_seabed() -> None:
     m, blob = blob_mosaic()
     cap = Capture()
-    n = log_mosaic(cap, m.canvas.store, m.grid, m.bbox)
+    n = log_mosaic(cap, m)
     assert n == len(cap.logged) >= 4
     found = []
     seen_area = 0.0
@@ -84,7 +84,7 @@ def test_image_tiles_place_the_seabed() -> None:
 def test_single_tile_blob_position_is_exact() -> None:
     m, blob = blob_mosaic(tile_px=1024)
     cap = Capture()
-    assert log_mosaic(cap, m.canvas.store, m.grid, m.bbox) == 1
+    assert log_mosaic(cap, m) == 1
     (tf, img), = cap.logged.values()
     bgra = cv2.imdecode(np.frombuffer(bytes(img.blob.as_arrow_array().to_pylist()[0]), np.uint8), cv2.IMREAD_UNCHANGED)
     (tx, ty, _), = tf.translation.as_arrow_array().to_pylist()
@@ -95,7 +95,7 @@ def test_single_tile_blob_position_is_exact() -> None:
 def test_mesh_tiles_place_the_seabed() -> None:
     m, blob = blob_mosaic(tile_px=1024)
     cap = Capture()
-    assert log_mosaic(cap, m.canvas.store, m.grid, m.bbox, form="mesh", z_m=-0.01) == 1
+    assert log_mosaic(cap, m, form="mesh", z_m=-0.01) == 1
     (mesh,), = cap.logged.values()
     verts = np.array(mesh.vertex_positions.as_arrow_array().to_pylist())
     tex = np.array(mesh.vertex_texcoords.as_arrow_array().to_pylist())
@@ -118,7 +118,7 @@ def test_recording_verifies(tmp_path: Path) -> None:
     path = tmp_path / "m.rrd"
     rec = rr.RecordingStream("mosaic-test")
     rec.save(str(path))
-    log_mosaic(rec, m.canvas.store, m.grid, m.bbox)
+    log_mosaic(rec, m)
     log_footprints(rec, "world/featureless_footprints",
                    footprint_polygons(np.array([[0.5, -0.4, 0.1], [np.nan, 0, 0]]), 1.0, FOV, (120, 90)))
     rec.flush()
@@ -132,6 +132,6 @@ def test_recording_verifies(tmp_path: Path) -> None:
 def test_nothing_seen_logs_nothing() -> None:
     m = build_mosaic([(0, None, (0, 0, 0), 1.0)], FOV)
     cap = Capture()
-    assert log_mosaic(cap, m.canvas.store, m.grid, m.bbox) == 0 and not cap.logged
+    assert log_mosaic(cap, m) == 0 and not cap.logged
     log_footprints(cap, "x", np.full((1, 4, 2), np.nan))
     assert not cap.logged

@@ -18,13 +18,16 @@ would exceed `max_pixels` (replay.mosaic.export.reduction_factor), keeping the r
 """
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from .export import encode_png, reduce_block, reduction_factor
 from .grid import MosaicGrid
 from .tilestore import TileStore
+
+if TYPE_CHECKING:
+    from .stage import Mosaic
 
 #: Draw order of the mosaic tiles in 2-D views: under everything the viewer draws by default.
 MOSAIC_DRAW_ORDER = -100.0
@@ -67,13 +70,14 @@ def _tiles(store: TileStore, grid: MosaicGrid, k: int):
         yield (tc, tr), x_west, y_south, s, gray[r0:r1, c0:c1], alpha[r0:r1, c0:c1]
 
 
-def log_mosaic(rec: Any, store: TileStore, grid: MosaicGrid, bbox: tuple[int, int, int, int] | None,
-               entity: str = "world/mosaic", form: Literal["image", "mesh"] = "image",
-               max_pixels: int = RECORDING_MAX_PIXELS, z_m: float = -0.01) -> int:
-    """Log the mosaic's tiles to the rerun.RecordingStream `rec` (static). Returns the number
-    of tiles logged. `store`, `grid`, `bbox` are a Mosaic's canvas.store, grid and bbox."""
+def log_mosaic(rec: Any, mosaic: "Mosaic", entity: str = "world/mosaic",
+               form: Literal["image", "mesh"] = "image", max_pixels: int = RECORDING_MAX_PIXELS,
+               z_m: float = -0.01) -> int:
+    """Log a Mosaic's tiles to the rerun.RecordingStream `rec` (static) under `entity`.
+    Returns the number of tiles logged (0 if nothing was seen)."""
     import rerun as rr
 
+    store, grid, bbox = mosaic.canvas.store, mosaic.grid, mosaic.bbox
     if bbox is None:
         return 0
     k = reduction_factor(bbox[2] - bbox[0], bbox[3] - bbox[1], grid.tile_px, max_pixels)
