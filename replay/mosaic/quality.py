@@ -139,12 +139,14 @@ class LinkQuality:
 @dataclass(frozen=True)
 class PreparedImage:
     """An image ready for scoring: (h, w, 2) float32 planes (n, d) of the local normalisation,
-    its affine (pixel -> ENU metres), footprint corners (4, 2), metres, and the acf_energy of n
+    its affine (pixel -> ENU metres) and inverse, its footprint's bounding box (x0, y0, x1, y1),
+    metres, and the acf_energy of n
     (sum of its squared autocorrelation over the lag window, see `acf_energy`)."""
 
     planes: np.ndarray
     affine: np.ndarray
-    corners: np.ndarray
+    world_to_image: np.ndarray
+    bbox: tuple[float, float, float, float]
     acf_energy: float
 
 
@@ -160,39 +162,37 @@ def prepare(image: np.ndarray, affine: np.ndarray, resolution_m: float,
     eps = 0.5 * params.min_texture_grey
     n = d / np.sqrt(box(d * d) + eps * eps)
     lag = int(math.ceil(params.normalise_sigma_m / mpp))
-    return PreparedImage(np.dstack([n, d]), a, footprint_corners(a, (img.shape[1], img.shape[0])),
+    corners = footprint_corners(a, (img.shape[1], img.shape[0]))
+    (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
+    return PreparedImage(np.dstack([n, d]), a, world_to_image(a), (float(x0), float(y0), float(x1), float(y1)),
                          acf_energy(n, lag))
 
 
-def _grid_box(corners_a: np.ndarray, corners_b: np.ndarray, res: float) -> tuple[int, int, int, int] | None:
-    """Global mosaic pixel box (c0, r0, c1, r1), half-open, of the footprints' common bbox."""
-    lo = np.maximum(corners_a.min(axis=0), corners_b.min(axis=0))
-    hi = np.minimum(corners_a.max(axis=0), corners_b.max(axis=0))
-    if np.any(hi <= lo):
+def _grid_box(a: tuple[float, float, float, float], b: tuple[float, float, float, float],
+              res: float) -> tuple[int, int, int, int] | None:
+    """Global mosaic pixel box (c0, r0, c1, r1), half-open, of pixel centres inside the
+    intersection of two footprint bounding boxes (x0, y0, x1, y1), metres."""
+    x0, y0, x1, y1 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
+    if x1 <= x0 or y1 <= y0:
         return None
-    # Pixel centres x = (c + 0.5) res, y = -(r + 0.5) res inside [lo, hi].
-    c0, c1 = math.ceil(lo[0] / res - 0.5), math.floor(hi[0] / res - 0.5) + 1
-    r0, r1 = math.ceil(-hi[1] / res - 0.5), math.floor(-lo[1] / res - 0.5) + 1
+    # Pixel centres x = (c + 0.5) res, y = -(r + 0.5) res inside [x0, x1] x [y0, y1].
+    c0, c1 = math.ceil(x0 / res - 0.5), math.floor(x1 / res - 0.5) + 1
+    r0, r1 = math.ceil(-y1 / res - 0.5), math.floor(-y0 / res - 0.5) + 1
     if c1 <= c0 or r1 <= r0:
         return None
     return c0, r0, c1, r1
 
 
 def _resample(p: PreparedImage, box: tuple[int, int, int, int], res: float) -> tuple[np.ndarray, np.ndarray]:
-    """Planes on the grid box (h, w, 2) and where they have full bilinear support (bool)."""
+    """Planes on the grid box (h, w, 2) and where they have full bilinear support (bool):
+    outside the image the warp reads NaN, so any pixel touching it is NaN."""
     c0, r0, c1, r1 = box
     # Grid pixel (col, row) -> world (res (c0 + col + 0.5), -res (r0 + row + 0.5)) -> image pixel.
     g = np.array([[res, 0.0, res * (c0 + 0.5)], [0.0, -res, -res * (r0 + 0.5)], [0.0, 0.0, 1.0]])
-    m = world_to_image(p.affine) @ g
-    w, h = c1 - c0, r1 - r0
-    out = cv2.warpAffine(p.planes, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                         borderMode=cv2.BORDER_REPLICATE)
-    col = np.arange(w, dtype=np.float64)[None, :]
-    row = np.arange(h, dtype=np.float64)[:, None]
-    u = m[0, 0] * col + m[0, 1] * row + m[0, 2]
-    v = m[1, 0] * col + m[1, 1] * row + m[1, 2]
-    ih, iw = p.planes.shape[:2]
-    return out, (u >= 0) & (u <= iw - 1) & (v >= 0) & (v <= ih - 1)
+    m = p.world_to_image @ g
+    out = cv2.warpAffine(p.planes, m, (c1 - c0, r1 - r0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=(math.nan, math.nan, math.nan, math.nan))
+    return out, ~np.isnan(out[:, :, 0])
 
 
 def acf_energy(z: np.ndarray, lag: int) -> float:
@@ -217,7 +217,7 @@ def score_prepared(pa: PreparedImage, pb: PreparedImage, resolution_m: float,
                    params: QualityParams = QualityParams()) -> LinkScore:
     """Photometric agreement of two prepared images on a common grid of `resolution_m`."""
     res = float(resolution_m)
-    box = _grid_box(pa.corners, pb.corners, res)
+    box = _grid_box(pa.bbox, pb.bbox, res)
     if box is None:
         return LinkScore(math.nan, math.nan, 0, SMALL_OVERLAP)
     ga, va = _resample(pa, box, res)
