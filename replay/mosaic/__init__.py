@@ -22,6 +22,6 @@ from .quality import LinkQuality, QualityParams
 from .stage import Frame, Mosaic, MosaicBuilder, MosaicParams, build_mosaic
 
 __all__ = ["MAX_PIXELS", "Frame", "LinkQuality", "Mosaic", "MosaicBuilder", "MosaicGrid", "MosaicParams",
-           "MosaicPicture", "QualityParams", "WorldFile", "assemble", "build_mosaic", "decode_reduced", "footprint_polygons",
-           "footprint_width_m", "image_to_world", "pixel_to_world", "reduction_for", "world_file_path",
-           "write_picture"]
+           "MosaicPicture", "QualityParams", "WorldFile", "assemble", "build_mosaic", "decode_reduced",
+           "footprint_polygons", "footprint_width_m", "image_to_world", "pixel_to_world", "reduction_for",
+           "world_file_path", "write_picture"]

@@ -293,7 +293,8 @@ class LinkQualityMeter:
                     mine = prepare(image, affine, self.resolution_m, self.params)
                 a, b = (held, mine) if other == i else (mine, held)
                 s = score_prepared(a, b, self.resolution_m, self.params)
-                self._ncc[idx], self._sig[idx], self._px[idx], self._reason[idx] = s.ncc, s.null_sigma, s.pixels, s.reason
+                self._ncc[idx], self._sig[idx] = s.ncc, s.null_sigma
+                self._px[idx], self._reason[idx] = s.pixels, s.reason
             self._done(other)
             self._pending[node] -= 1
         if image is not None and self._pending[node] > 0:
