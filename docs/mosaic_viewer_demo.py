@@ -13,7 +13,6 @@ in a Spatial3DView looking straight down, with the same layers as 3-D primitives
 """
 from __future__ import annotations
 
-import math
 import sys
 
 import numpy as np
