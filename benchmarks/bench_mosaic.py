@@ -193,9 +193,9 @@ def main() -> int:
         print(f"  cv2.imdecode full size        {per(r['full_w']):6.2f} ms/image wall  {per(r['full_c']):6.2f} CPU")
         print(f"  cv2.imdecode reduced 1/{r['k']}        {per(r['red_w']):6.2f} ms/image wall  {per(r['red_c']):6.2f} CPU")
         print(f"  decode 1/{r['k']} + mosaic            {per(r['mos_w']):6.2f} ms/image wall  {per(r['mos_c']):6.2f} CPU"
-              f"   = {r['mos_w'] / r['full_w']:.2f} x full decode, {r['mos_w'] / r['red_w']:.2f} x reduced decode")
+              f"   = {r['mos_w'] / r['full_w']:.2f} x full decode (CPU {r['mos_c'] / r['full_c']:.2f} x)")
         print(f"  decode 1/{r['k']} + mosaic + quality  {per(r['q_w']):6.2f} ms/image wall  {per(r['q_c']):6.2f} CPU"
-              f"   = {r['q_w'] / r['full_w']:.2f} x full decode")
+              f"   = {r['q_w'] / r['full_w']:.2f} x full decode (CPU {r['q_c'] / r['full_c']:.2f} x)")
         print(f"  outputs: assemble {r['pic_w']:.2f} s, PNG {r['png_w']:.2f} s ({r['png_mb']:.1f} MB, "
               f"{r['picture'][1]}x{r['picture'][0]} px, 1/{r['reduction']}), Rerun tiles {r['rr_w']:.2f} s "
               f"({r['rr_tiles']} tiles, {r['rrd_mb']:.1f} MB)")
