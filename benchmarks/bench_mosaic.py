@@ -51,7 +51,7 @@ def render_pool(path: Path) -> None:
     import cv2
     import numpy as np
 
-    from replay.seabed import Seabed, render_view
+    from replay.sim.seabed import Seabed, render_view
 
     fov = math.radians(FOV_DEG)
     block = block_poses()
@@ -175,7 +175,8 @@ def main() -> int:
     pool = Path(tmp.name) / "pool.npz"
     t = time.perf_counter()
     render_pool(pool)
-    print(f"rendered the {BLOCK}-image block in {time.perf_counter() - t:.1f} s ({pool.stat().st_size / 1e6:.0f} MB of JPEG)")
+    print(f"rendered the {BLOCK}-image block in {time.perf_counter() - t:.1f} s "
+          f"({pool.stat().st_size / 1e6:.0f} MB of JPEG)")
     for n in (int(s) for s in args.sizes.split(",")):
         load0 = os.getloadavg()
         proc = subprocess.Popen([sys.executable, __file__, "--child", str(n), "--resolution", str(args.resolution),
@@ -187,12 +188,17 @@ def main() -> int:
             return 1
         r = json.loads(out_text)
         load1 = os.getloadavg()
-        per = lambda s: 1e3 * s / n  # noqa: E731
+        def per(s: float, n: int = n) -> float:
+            return 1e3 * s / n
+
         print(f"== {n} images, 640x480 JPEG q80, mosaic {args.resolution * 100:g} cm/px, decode 1/{r['k']}, "
               f"{r['links']} links ({r['links'] / n:.1f} per image)")
-        print(f"  cv2.imdecode full size        {per(r['full_w']):6.2f} ms/image wall  {per(r['full_c']):6.2f} CPU")
-        print(f"  cv2.imdecode reduced 1/{r['k']}        {per(r['red_w']):6.2f} ms/image wall  {per(r['red_c']):6.2f} CPU")
-        print(f"  decode 1/{r['k']} + mosaic            {per(r['mos_w']):6.2f} ms/image wall  {per(r['mos_c']):6.2f} CPU"
+        print(f"  cv2.imdecode full size        {per(r['full_w']):6.2f} ms/image wall  "
+              f"{per(r['full_c']):6.2f} CPU")
+        print(f"  cv2.imdecode reduced 1/{r['k']}        {per(r['red_w']):6.2f} ms/image wall  "
+              f"{per(r['red_c']):6.2f} CPU")
+        print(f"  decode 1/{r['k']} + mosaic            {per(r['mos_w']):6.2f} ms/image wall  "
+              f"{per(r['mos_c']):6.2f} CPU"
               f"   = {r['mos_w'] / r['full_w']:.2f} x full decode (CPU {r['mos_c'] / r['full_c']:.2f} x)")
         print(f"  decode 1/{r['k']} + mosaic + quality  {per(r['q_w']):6.2f} ms/image wall  {per(r['q_c']):6.2f} CPU"
               f"   = {r['q_w'] / r['full_w']:.2f} x full decode (CPU {r['q_c'] / r['full_c']:.2f} x)")

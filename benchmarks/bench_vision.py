@@ -32,7 +32,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from crlb.sensors import SensorModel
-from replay.seabed import Seabed, render_view
+from replay.sim.seabed import Seabed, render_view
 from replay.vision import FeatureExtractor, MatchParams, measure_links
 
 PLANS = {"sim": (0.3, 0.8), "G": (0.2, 0.5), "I": (0.5, 0.6)}   # (d, h) metres

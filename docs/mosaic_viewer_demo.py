@@ -21,7 +21,7 @@ import rerun.blueprint as rrb
 
 from replay.mosaic import build_mosaic, footprint_polygons
 from replay.mosaic.rerun_view import log_footprints, log_mosaic
-from replay.simulate import MissionConfig, make_seabed, plan_mission, render_image
+from replay.sim.mission import MissionConfig, make_seabed, plan_mission, render_image
 from replay.vision.pairs import candidate_pairs
 
 
@@ -60,7 +60,7 @@ def main(path: str) -> None:
     rec.log("world/path", rr.LineStrips2D([p], colors=[(255, 200, 0)], radii=0.01), static=True)
     rec.log("world/nodes", rr.Points2D(p, radii=0.025, colors=[(0, 180, 255)]), static=True)
     log_footprints(rec, "world/featureless_footprints", polys)
-    z0 = lambda a: np.concatenate([a, np.zeros(a.shape[:-1] + (1,))], axis=-1)  # noqa: E731
+    z0 = lambda a: np.concatenate([a, np.zeros(a.shape[:-1] + (1,))], axis=-1)
     rec.log("world3d/links", rr.LineStrips3D(list(z0(segs)), colors=colours, radii=0.006), static=True)
     rec.log("world3d/path", rr.LineStrips3D([z0(p)], colors=[(255, 200, 0)], radii=0.01), static=True)
     rec.log("world3d/nodes", rr.Points3D(z0(p), radii=0.025, colors=[(0, 180, 255)]), static=True)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..outputs import write_atomic
+from ..output.files import write_atomic
 from .grid import MosaicGrid
 from .tilestore import TileStore
 
@@ -63,7 +63,7 @@ class WorldFile:
         return "".join(f"{v!r}\n" for v in (m, 0.0, 0.0, -m, self.x_top_left_m, self.y_top_left_m))
 
     @staticmethod
-    def parse(text: str) -> "WorldFile":
+    def parse(text: str) -> WorldFile:
         """Read a north-up world file (rotation terms must be 0, pixels square)."""
         a, d, b, e, c, f = (float(v) for v in text.split())
         if d != 0 or b != 0 or not math.isclose(a, -e, rel_tol=1e-9) or a <= 0:

@@ -56,8 +56,8 @@ placement that scored high by chance from a right one (thin overlaps).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable
 
 import cv2
 import numpy as np
@@ -157,7 +157,7 @@ def prepare(image: np.ndarray, affine: np.ndarray, resolution_m: float,
     a = np.asarray(affine, float)
     mpp = math.sqrt(abs(np.linalg.det(a[:, :2])))
     side = max(3, 2 * int(round(math.sqrt(12.0) * params.normalise_sigma_m / mpp / 2.0)) + 1)
-    box = lambda x: cv2.blur(x, (side, side), borderType=cv2.BORDER_REFLECT)  # noqa: E731
+    box = lambda x: cv2.blur(x, (side, side), borderType=cv2.BORDER_REFLECT)
     d = img - box(img)
     eps = 0.5 * params.min_texture_grey
     n = d / np.sqrt(box(d * d) + eps * eps)

@@ -70,7 +70,7 @@ def _tiles(store: TileStore, grid: MosaicGrid, k: int):
         yield (tc, tr), x_west, y_south, s, gray[r0:r1, c0:c1], alpha[r0:r1, c0:c1]
 
 
-def log_mosaic(rec: Any, mosaic: "Mosaic", entity: str = "world/mosaic",
+def log_mosaic(rec: Any, mosaic: Mosaic, entity: str = "world/mosaic",
                form: Literal["image", "mesh"] = "image", max_pixels: int = RECORDING_MAX_PIXELS,
                z_m: float = -0.01) -> int:
     """Log a Mosaic's tiles to the rerun.RecordingStream `rec` (static) under `entity`.

@@ -19,9 +19,10 @@ context manager) to remove its temporary directory.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -87,7 +88,7 @@ class Mosaic:
     def close(self) -> None:
         self.canvas.close()
 
-    def __enter__(self) -> "Mosaic":
+    def __enter__(self) -> Mosaic:
         return self
 
     def __exit__(self, *exc: object) -> None:

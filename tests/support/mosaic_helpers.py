@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from replay.mosaic.export import MosaicPicture
-from replay.seabed import Seabed, render_view
+from replay.sim.seabed import Seabed, render_view
 
 NOISE_SIGMA = 1.5          # replay.simulate.render_image's sensor noise, grey levels
 
@@ -45,7 +45,7 @@ def compare(pic: MosaicPicture, ref: np.ndarray, seabed: Seabed, image_mpp: floa
     - uint8 rounding of mosaic and reference, 1/sqrt(12) each;
     all white terms then reduced by the low-pass, 1 / (2 sqrt(pi) sigma_l).
     """
-    low = lambda a: cv2.GaussianBlur(np.asarray(a, np.float64), (0, 0), sigma_l)  # noqa: E731
+    low = lambda a: cv2.GaussianBlur(np.asarray(a, np.float64), (0, 0), sigma_l)
     keep = cv2.erode((pic.alpha == 255).astype(np.uint8), np.ones((2 * int(3 * sigma_l) + 3,) * 2)).astype(bool)
     ref_l = low(ref)
     diff = low(pic.gray) - ref_l

@@ -13,8 +13,8 @@ from replay.mosaic.canvas import MosaicCanvas, feather_weights
 from replay.mosaic.export import MosaicPicture, assemble
 from replay.mosaic.grid import MosaicGrid
 from replay.mosaic.placement import image_to_world
-from replay.seabed import Seabed, render_view
-from replay.simulate import MissionConfig, make_seabed, plan_mission, render_image
+from replay.sim.mission import MissionConfig, make_seabed, plan_mission, render_image
+from replay.sim.seabed import Seabed, render_view
 
 from mosaic_helpers import compare, direct_render
 
@@ -54,7 +54,8 @@ def test_mosaic_is_the_seabed(mission) -> None:
     assert measured < 2.0 * predicted, (measured, predicted)
     # No shift: phase correlation of the two (sub-pixel), and raw agreement far below the texture.
     seen = pic.alpha == 255
-    shift, _ = cv2.phaseCorrelate(np.where(seen, pic.gray, ref), ref, cv2.createHanningWindow(ref.shape[::-1], cv2.CV_64F))
+    window = cv2.createHanningWindow(ref.shape[::-1], cv2.CV_64F)
+    shift, _ = cv2.phaseCorrelate(np.where(seen, pic.gray, ref), ref, window)
     assert math.hypot(*shift) < 0.05
     assert np.sqrt(np.mean((pic.gray[seen] - ref[seen]) ** 2)) < 0.1 * ref[seen].std()
     assert seen.mean() > 0.5

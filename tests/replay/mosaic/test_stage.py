@@ -10,7 +10,7 @@ import pytest
 
 from replay.mosaic import Frame, MosaicParams, build_mosaic
 from replay.mosaic.quality import NO_IMAGE
-from replay.seabed import Seabed, render_view
+from replay.sim.seabed import Seabed, render_view
 
 from mosaic_helpers import direct_render
 

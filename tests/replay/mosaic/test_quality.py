@@ -13,8 +13,8 @@ from replay.mosaic.canvas import MosaicCanvas
 from replay.mosaic.grid import MosaicGrid
 from replay.mosaic.placement import image_to_world
 from replay.mosaic.quality import FLAT, NO_IMAGE, OK, SMALL_OVERLAP, score_link, score_links
-from replay.seabed import Seabed, render_view
-from replay.simulate import MissionConfig, make_seabed, plan_mission, render_image
+from replay.sim.mission import MissionConfig, make_seabed, plan_mission, render_image
+from replay.sim.seabed import Seabed, render_view
 from replay.vision.pairs import candidate_pairs
 
 RES = 0.015
@@ -185,4 +185,4 @@ def test_meter_holds_about_a_trackline(mission) -> None:
         meter.add(node, small, a)
     per_line = cfg.line_length / cfg.d + 1
     assert meter.peak_held <= 2.5 * per_line < cfg.nodes
-    assert not meter._held          # noqa: SLF001  (everything released at the end)
+    assert not meter._held

@@ -9,9 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from replay.mosaic.placement import (footprint_corners, footprint_width_m, image_to_world, pixel_to_world,
-                                     world_to_image)
-from replay.seabed import Seabed, render_view
+from replay.mosaic.placement import footprint_corners, footprint_width_m, image_to_world, pixel_to_world, world_to_image
+from replay.sim.seabed import Seabed, render_view
 
 FOV = math.radians(40.0)
 
