@@ -14,6 +14,8 @@ from ..logs.selection import TopicSelection
 
 DEFAULT_FOV_DEG = 40.0
 DEFAULT_WORKERS = 2
+#: Photomosaic resolution, metres per pixel (a 1.1 m footprint is ~73 px across).
+DEFAULT_MOSAIC_RESOLUTION_M = 0.015
 
 
 def _positive(name: str, value: float | None, unit: str) -> None:
@@ -44,7 +46,8 @@ class AnalysisConfig:
     conventions. featureless_threshold: absolute feature-density threshold (None: relative
     to the mission). suggest_max_std_m: also sweep (d, h) at the mission's scene depth and
     node count for the plan covering most area within this max std (m). workers: threads
-    for feature extraction and matching.
+    for feature extraction and matching. mosaic_resolution_m: metres per pixel of the seabed
+    photomosaic (None: no mosaic).
     """
 
     log: Path
@@ -53,9 +56,13 @@ class AnalysisConfig:
     featureless_threshold: float | None = None
     suggest_max_std_m: float | None = None
     workers: int = DEFAULT_WORKERS
+    mosaic_resolution_m: float | None = DEFAULT_MOSAIC_RESOLUTION_M
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log", Path(self.log))
+        m = self.mosaic_resolution_m
+        if m is not None and not (math.isfinite(m) and 0.001 <= m <= 1.0):
+            raise ConfigError("mosaic_resolution_m", f"must be between 0.001 and 1 m per pixel, got {m}")
         t = self.featureless_threshold
         if t is not None and not (math.isfinite(t) and t >= 0):
             raise ConfigError("featureless_threshold", f"must be zero or positive, got {t}")

@@ -15,6 +15,7 @@ from crlb import Evaluation, PoseGraph, Replan, SensorModel, SurveyPattern
 from crlb.design import PlanResult
 
 from ..logs.samples import LogInfo, SurveyLog
+from ..mosaic import Mosaic
 from ..navigation import FlownTrajectory
 from ..vision import ImageFeatures, MeasuredLinks, Region
 from .config import AnalysisConfig
@@ -102,6 +103,23 @@ class ReplannedBounds:
 
 
 @dataclass(frozen=True)
+class SeabedMosaic:
+    """The photomosaic: every image placed on the seabed at its node's pose (`pose_source`),
+    in tiles (`mosaic`, holding a temporary directory: close it when the sinks are done), the
+    per-link photometric agreement in `mosaic.quality`, and the footprints (n, 4, 2) of the
+    featureless nodes (ENU metres). `image_reduce`: images were decoded shrunk this many times."""
+
+    mosaic: Mosaic
+    resolution_m: float
+    image_reduce: int
+    pose_source: str
+    featureless_footprints: np.ndarray
+
+    def close(self) -> None:
+        self.mosaic.close()
+
+
+@dataclass(frozen=True)
 class Suggestion:
     """A design sweep at the mission's scene depth and node count (`--suggest-max-std`).
     Lengths metres; `best` is None when no plan of the grid meets max_std_m."""
@@ -135,6 +153,7 @@ class Analysis:
     bounds: FlownBounds
     replanned: Replanned
     replanned_bounds: ReplannedBounds
+    mosaic: SeabedMosaic | None
     suggestion: Suggestion | None
 
     @property

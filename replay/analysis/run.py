@@ -1,7 +1,7 @@
 """`survey-replay LOG` as data flow: stage after stage, each once (docs/architecture.md).
 
     read log + features -> dead reckoning -> camera -> texture -> vision links
-      -> crlb flown -> featureless + re-plan -> crlb re-planned [-> design sweep]
+      -> crlb flown -> featureless + re-plan -> crlb re-planned -> mosaic [-> design sweep]
       -> Analysis
 
 Every stage is a function of earlier results (`replay.analysis.stages`); the observer hears
@@ -34,12 +34,13 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape)
     replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)
     replanned_bounds = stage("crlb re-planned", S.bound_replanned, replanned, cam)
+    mosaic = stage(S.MOSAIC, S.build_mosaic, log, config, data, trajectory, bounds, texture, cam, stage.observer)
     suggestion = None
     if config.suggest_max_std_m is not None:
         suggestion = stage(S.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                            trajectory.graph.n_nodes, replanned, stage.observer)
     return Analysis(config, data, trajectory, cam, texture, links, bounds, replanned,
-                    replanned_bounds, suggestion)
+                    replanned_bounds, mosaic, suggestion)
 
 
 class _Stages:

@@ -32,13 +32,14 @@ from ..vision import (
 )
 from .config import AnalysisConfig
 from .observers import Observer
-from .results import Camera, FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds, Suggestion
+from .results import Camera, FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds, SeabedMosaic, Suggestion
 
 #: Scene depth when neither the command line nor the log gives one, metres.
 DEFAULT_SCENE_DEPTH_M = 1.5
 READ = "read log + features"
 MATCH = "vision links"
 SWEEP = "design sweep"
+MOSAIC = "mosaic"
 
 
 def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogData:
@@ -201,6 +202,43 @@ def _evaluate(graph, model: SensorModel, what: str, camera_mask: np.ndarray | No
     except (UnboundedNodesError, SingularInformationError) as exc:
         raise MissingDataError(f"cannot bound {what}: {exc}; the log's navigation does not tie "
                                "every node to the start (check DVL and heading coverage)") from None
+
+
+def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory: FlownTrajectory,
+                 bounds: FlownBounds, texture: NodeTexture, cam: Camera, observer: Observer) -> SeabedMosaic | None:
+    """The seabed photomosaic: the images read a second time, decoded at about the mosaic's
+    resolution, placed at the dead-reckoned node poses with the node's altitude (the scene
+    depth where unknown), blended latest on top; the measured links' photometric agreement.
+    None when the mosaic is off or no image was decoded."""
+    from ..mosaic import MosaicBuilder, MosaicParams, footprint_polygons, reduction_for
+
+    resolution = config.mosaic_resolution_m
+    shape = data.survey.image_shape
+    if resolution is None or shape is None:
+        return None
+    width = shape[1]
+    k = reduction_for(width, cam.c_thresh_m, resolution)
+    graph = bounds.graph
+    node_of = {int(img): i for i, img in enumerate(trajectory.image_index)}
+    depth = np.where(np.isfinite(trajectory.altitude) & (trajectory.altitude > 0), trajectory.altitude,
+                     cam.scene_depth_m)
+    builder = MosaicBuilder(cam.model.fov, 0.0, graph.camera_links, MosaicParams(resolution_m=resolution))
+    total = len(data.survey.image_t)
+
+    def sink(index: int, t_s: float, image: np.ndarray | None) -> None:
+        node = node_of.get(index)
+        if node is not None:
+            builder.add(node, image, graph.states[node], float(depth[node]))
+        observer.stage_progress(MOSAIC, index + 1, total)
+
+    try:
+        log.read_images(config.topics, sink, k)
+    except BaseException:
+        builder.canvas.close()
+        raise
+    f = texture.featureless
+    footprints = footprint_polygons(graph.states[f], depth[f], cam.model.fov, (shape[1], shape[0]))
+    return SeabedMosaic(builder.finish(), resolution, k, "dead reckoning", footprints)
 
 
 def suggest_plan(max_std_m: float, cam: Camera, nodes: int, replanned: Replanned,

@@ -8,11 +8,12 @@ result to the sinks.
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from ..analysis import Analysis, AnalysisConfig, CameraConfig, Observers, OutputConfig, StageTimer, run_analysis
+from ..analysis.config import DEFAULT_MOSAIC_RESOLUTION_M
 from ..analysis.observers import Observer
 from ..errors import ConfigError
 from ..logs.logfile import open_log
@@ -26,7 +27,7 @@ FLAGS = {"dvl": "--dvl", "heading": "--heading", "images": "--images", "altitude
          "ground_truth": "--ground-truth", "frame": "--frame", "heading_units": "--heading-units",
          "fov_deg": "--fov", "scene_depth_m": "--scene-depth", "featureless_threshold": "--featureless-threshold",
          "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "rrd": "--rrd",
-         "connect": "--connect"}
+         "connect": "--connect", "mosaic_resolution_m": "--mosaic-resolution"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,6 +43,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--connect", metavar="URL", help="stream live to a running Rerun viewer "
                    "(e.g. rerun+http://127.0.0.1:9876/proxy)")
     o.add_argument("--no-png", action="store_true", help="do not write the summary PNG")
+    mos = o.add_mutually_exclusive_group()
+    mos.add_argument("--no-mosaic", action="store_true",
+                     help="no photomosaic (LOG.mosaic.png / .pgw, the picture's and the recording's seabed)")
+    mos.add_argument("--mosaic-resolution", type=positive, default=DEFAULT_MOSAIC_RESOLUTION_M, metavar="M",
+                     help=f"photomosaic metres per pixel (default {DEFAULT_MOSAIC_RESOLUTION_M})")
     o.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
     t = parser.add_argument_group("topics and conventions")
     for role in ("dvl", "heading", "images", "altitude"):
@@ -73,7 +79,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
         config = AnalysisConfig(log=Path(args.log), topics=topics,
                                 camera=CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth),
                                 featureless_threshold=args.featureless_threshold,
-                                suggest_max_std_m=args.suggest_max_std, workers=args.workers)
+                                suggest_max_std_m=args.suggest_max_std, workers=args.workers,
+                                mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution)
         outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
                                connect=args.connect, png=not args.no_png, quiet=args.quiet)
     except ConfigError as exc:
@@ -103,6 +110,8 @@ class StageProgress(Observer):
             self.tasks[stage] = self.bars.task("matching images", total, "pairs")
         elif stage == S.SWEEP:
             self.tasks[stage] = self.bars.task("design sweep", total, "plans")
+        elif stage == S.MOSAIC:
+            self.tasks[stage] = self.bars.task("mosaic", total, "images")
 
     def stage_progress(self, stage: str, done: float, total: float | None = None) -> None:
         if stage in self.tasks:
@@ -136,16 +145,24 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
     with timer.timed("inspect"):
         log = open_log(config.log)                     # InputError (exit 3) if unreadable
     with log:
-        paths = OutputPaths.plan(config.log, outputs)   # OutputError (exit 5) before any work
+        # OutputError (exit 5) before any work
+        paths = OutputPaths.plan(config.log, outputs, mosaic=config.mosaic_resolution_m is not None)
         recorder = Recorder.open(paths.rrd, spawn=outputs.spawn, connect=outputs.connect,
                                  recording_name=config.log.name)
         ok = False
+        analysis: Analysis | None = None
         try:
             with ProgressBars(outputs.quiet) as bars:
                 try:
                     analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]))
                 except ConfigError as exc:
                     raise for_command_line(exc) from None
+            if analysis.mosaic is not None and paths.mosaic_png is not None:
+                from ..output.mosaic import write_mosaic
+
+                with timer.timed("write mosaic"):
+                    if write_mosaic(paths.mosaic_png, analysis.mosaic) is None:      # nothing was seen
+                        paths = replace(paths, mosaic_png=None, mosaic_pgw=None)
             with timer.timed("report"):
                 body = report_body(analysis, paths)
             recorder.report(report_markdown(body))
@@ -161,6 +178,8 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
         finally:
             with timer.timed("write rrd"):
                 recorder.close(ok=ok)
+            if analysis is not None and analysis.mosaic is not None:
+                analysis.mosaic.close()
     report = final_report(body, timer.timings, recorder.warnings)
     write_report(paths.report, report)
     return Outcome(analysis, report, paths, dict(timer.timings))

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import InputError
 from . import types as T
-from .reader import stream_survey
+from .reader import stream_images, stream_survey
 from .roles import detect_roles, require_roles, roles_for, set_topic_roles
 from .samples import LogInfo, SurveyLog, TopicInfo
 from .selection import TopicSelection
@@ -143,6 +143,19 @@ class LogFile:
         set_topic_roles(topics, roles)
         require_roles(roles, topics)
         return stream_survey(self.source, topics, roles, selection, image_sink, progress, image_reduce)
+
+
+    def read_images(self, selection: TopicSelection | None,
+                    image_sink: Callable[[int, float, np.ndarray | None], None], image_reduce: int = 1) -> int:
+        """Stream only the images again (e.g. for the mosaic), decoded shrunk `image_reduce`
+        (1, 2, 4, 8) times, to `image_sink(index, t_s, image_or_None)`; indices as in the
+        SurveyLog. Returns the number of image messages."""
+        if image_reduce not in (1, 2, 4, 8):
+            raise ValueError(f"image_reduce {image_reduce!r}: use 1, 2, 4 or 8")
+        topics = self.topics()
+        roles = roles_for(topics, selection or TopicSelection())
+        require_roles(roles, topics)
+        return stream_images(self.source, topics, roles, image_sink, image_reduce)
 
 
 def open_log(path: str | os.PathLike) -> LogFile:

@@ -270,3 +270,27 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         image_ok=image_ok, altitude=altitude_series, ground_truth=gt_series, topics=topics,
         warnings=warnings, image_shape=pipe.shape if pipe else None, image_reduce=image_reduce,
         images_decoded=pipe is not None, stats=stats)
+
+
+def stream_images(src: LogSource, topics: list[TopicInfo], roles: Roles,
+                  image_sink: Callable[[int, float, np.ndarray | None], None], image_reduce: int) -> int:
+    """Read only the image topic of `src` again, decoding each image shrunk `image_reduce` times
+    and handing it to `image_sink(index, t_s, image_or_None)` in stream order (the same
+    indices as SurveyLog.image_t; t_s from the log time). Returns the number of images."""
+    img_type = {t.name: t for t in topics}[roles.images].msgtype
+    payload_of = C.compressed_payload if img_type == T.COMPRESSED else C.raw_payload
+    pipe = _ImagePipe(image_sink, image_reduce)
+    n = 0
+    try:
+        for _, log_ns, msg in src.messages({roles.images}):
+            try:
+                payload = payload_of(msg)
+            except Exception as exc:
+                payload = ("raw", f"unreadable ({exc})", 0, 0, 0, False, np.zeros(0, np.uint8))
+            pipe.submit(n, (log_ns - src.start_ns) / 1e9, payload)
+            n += 1
+    except BaseException:
+        pipe.abort()
+        raise
+    pipe.finish()
+    return n

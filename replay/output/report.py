@@ -147,6 +147,33 @@ def _polygon_area(p: np.ndarray) -> float:
     return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
+def _mosaic(a: Analysis) -> dict | None:
+    m = a.mosaic
+    if m is None:
+        return None
+    q = m.mosaic.quality
+    block: dict[str, Any] = {
+        "resolution_m": m.resolution_m, "image_reduce": m.image_reduce, "poses": m.pose_source,
+        "images_drawn": m.mosaic.n_drawn, "images_empty": m.mosaic.n_empty,
+        "images_unplaced": m.mosaic.n_unplaced,
+        "blend": "feathered, latest on top", "world_file": "PNG world file (.pgw): metres per pixel and "
+                 "the ENU position of the top-left pixel centre, local frame of the report",
+        "featureless_footprints_m": np.round(m.featureless_footprints, 4).tolist()}
+    if q is not None:
+        flagged = np.flatnonzero(q.disagree)
+        links = a.bounds.graph.camera_links
+        block.update({
+            "link_ncc_median": json_float(q.median),
+            "links_scored": int(np.count_nonzero(np.isfinite(q.ncc))),
+            "links_disagree": int(len(flagged)), "links_uncertain": int(np.count_nonzero(q.uncertain)),
+            "disagreeing_links": [[int(i), int(j)] for i, j in links[flagged][:200]],
+            "ncc_definition": ("zero-mean normalised cross-correlation of the two images' overlap in "
+                               "the mosaic frame, after a local mean/std normalisation; a link whose "
+                               "score is below the flag threshold disagrees (a wrong pose or a false "
+                               "registration)")})
+    return block
+
+
 def report_body(a: Analysis, paths: OutputPaths) -> dict:
     """Everything the analysis decided, as the report's JSON-ready dict (no timings)."""
     flown, predicted = _flown(a)
@@ -166,6 +193,9 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
         "nodes_csv_columns": NODES_UNITS,
         "warnings": list(a.warnings),
     }
+    mosaic = _mosaic(a)
+    if mosaic is not None:
+        body["mosaic"] = mosaic
     if a.suggestion is not None:
         body["suggestion"] = a.suggestion.to_dict()
     return body

@@ -34,6 +34,20 @@ def _figure_size(span: np.ndarray) -> tuple[float, float]:
     return min(width, 16.0), float(np.clip(height, 4.0, 10.0))
 
 
+def _mosaic_background(a: Analysis, max_pixels: int = 1_000_000) -> tuple[np.ndarray, tuple] | None:
+    """(RGBA float image, imshow extent in ENU metres) of the seabed mosaic, faded so the layers
+    on top stay readable; None without a mosaic."""
+    if a.mosaic is None:
+        return None
+    pic = a.mosaic.mosaic.picture(max_pixels=max_pixels)
+    if pic is None:
+        return None
+    grey = pic.gray.astype(np.float32) / 255.0
+    rgba = np.dstack([grey, grey, grey, 0.85 * pic.alpha.astype(np.float32) / 255.0])
+    h, w = pic.gray.shape
+    return rgba, pic.world.extent(w, h)
+
+
 def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     """Write the two-panel summary PNG of an analysis atomically to `path`."""
     import matplotlib
@@ -63,8 +77,11 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=_figure_size(span), sharex=True, sharey=True,
                              layout="constrained")
     scale = b.ellipse_scale
+    background = _mosaic_background(a)
     sc = None
     for ax, panel in zip(axes, (flown, replanned)):
+        if background is not None:
+            ax.imshow(background[0], extent=background[1], interpolation="nearest", zorder=0)
         for k, region in enumerate(a.replanned.regions):
             ax.add_patch(Polygon(region.outline_m, closed=True, facecolor=(0.9, 0.2, 0.2, 0.12),
                                  edgecolor=(0.85, 0.1, 0.1), lw=1.2, ls="--",

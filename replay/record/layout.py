@@ -14,6 +14,7 @@ NODE_TIMELINE = "node"
 TIME_TIMELINE = "time"
 
 # Entities.
+WORLD = "world"
 IMAGE = "camera/image"
 KEYPOINTS = "camera/image/keypoints"
 FLOWN = "world/flown"
@@ -31,6 +32,8 @@ REPLANNED_REMOVED = f"{REPLANNED}/removed"
 REPLANNED_LINKS = f"{REPLANNED}/links/predicted"
 REPLANNED_ELLIPSES = f"{REPLANNED}/ellipses"
 FEATURELESS = "world/featureless"
+FEATURELESS_FOOTPRINTS = f"{FEATURELESS}/footprints"
+MOSAIC = "world/mosaic"
 STD_PLOTS = "plots/std"
 STD_FLOWN = f"{STD_PLOTS}/flown"
 STD_FLOWN_PREDICTED = f"{STD_PLOTS}/flown_predicted"
@@ -49,6 +52,7 @@ REPLANNED_LINK_RGBA = (255, 170, 60, 60)
 ADDED_RGBA = (255, 120, 0, 255)
 REMOVED_RGBA = (120, 120, 120, 255)
 FEATURELESS_RGBA = (230, 40, 40, 255)
+FOOTPRINT_RGBA = (230, 60, 60, 200)
 STD_FLOWN_RGB = (40, 120, 255)
 STD_PREDICTED_RGB = (150, 150, 150)
 STD_REPLANNED_RGB = (255, 140, 0)
@@ -56,19 +60,22 @@ DENSITY_RGB = (60, 170, 90)
 
 
 def blueprint() -> Any:
-    """Flown and re-planned maps stacked on the left (the featureless regions on both; the
-    flown view hides the predicted links until asked, so the measured ones stand out);
+    """Flown and re-planned maps stacked on the left, over the seabed mosaic. The maps' space is
+    the root, so that the `world` entity's transform (a mirror of y: 2-D views draw +y down)
+    applies and north is up (the featureless
+    regions on both; the flown view hides the predicted links until asked, so the measured ones
+    stand out);
     camera image, per-node std, feature density and the report on the right."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial2DView(origin="world", name="flown (ENU, m)",
-                                  contents=[f"+ /{FLOWN}/**", f"+ /{FEATURELESS}"],
+                rrb.Spatial2DView(origin="/", name="flown (ENU, m, north up)",
+                                  contents=[f"+ /{MOSAIC}/**", f"+ /{FLOWN}/**", f"+ /{FEATURELESS}/**"],
                                   overrides={FLOWN_PREDICTED_LINKS: rrb.EntityBehavior(visible=False)}),
-                rrb.Spatial2DView(origin="world", name="re-planned (ENU, m)",
-                                  contents=[f"+ /{REPLANNED}/**", f"+ /{FEATURELESS}"]),
+                rrb.Spatial2DView(origin="/", name="re-planned (ENU, m, north up)",
+                                  contents=[f"+ /{MOSAIC}/**", f"+ /{REPLANNED}/**", f"+ /{FEATURELESS}"]),
             ),
             rrb.Vertical(
                 rrb.Spatial2DView(origin="camera", name="camera image"),

@@ -16,7 +16,7 @@ import numpy as np
 from crlb import Evaluation
 
 from ..analysis.observers import Observer
-from ..analysis.results import FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds
+from ..analysis.results import FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds, SeabedMosaic
 from ..logs.samples import log_time_ns
 from ..navigation import FlownTrajectory
 from ..output.drawing import density_colors, ellipse_strips, std_colors
@@ -85,6 +85,8 @@ class Recorder(Observer):
             import rerun as rr
 
             self.rr = rr
+            # A 2-D view draws +y down (image convention); mirror the ENU world so north is up.
+            self._static(L.WORLD, rr.Transform3D(mat3x3=[[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
 
     @staticmethod
     def open(rrd_path: Path | None = None, *, spawn: bool = False, connect: str | None = None,
@@ -188,6 +190,15 @@ class Recorder(Observer):
         self.scalars(L.STD_REPLANNED, b.evaluation.std_m, "re-planned (predicted links)",
                      L.STD_REPLANNED_RGB)
 
+    def mosaic(self, m: SeabedMosaic) -> None:
+        """`world/mosaic`: the seabed under the maps (one image per tile, under every 2-D layer),
+        and the featureless nodes' footprints."""
+        from ..mosaic.rerun_view import log_footprints, log_mosaic
+
+        self.rec.reset_time()
+        log_mosaic(self.rec, m.mosaic, entity=L.MOSAIC)
+        log_footprints(self.rec, L.FEATURELESS_FOOTPRINTS, m.featureless_footprints, color=L.FOOTPRINT_RGBA)
+
     def report(self, markdown: str) -> None:
         """`report`: the run's markdown summary."""
         if self.enabled:
@@ -195,7 +206,8 @@ class Recorder(Observer):
 
     _RECORDS: Sequence[tuple[type, Callable[[Any, Any], None]]] = (
         (LogData, log_data), (FlownTrajectory, trajectory), (NodeTexture, texture),
-        (FlownBounds, flown_bounds), (Replanned, replanned), (ReplannedBounds, replanned_bounds))
+        (FlownBounds, flown_bounds), (Replanned, replanned), (ReplannedBounds, replanned_bounds),
+        (SeabedMosaic, mosaic))
 
     # ------------------------------------------------------------------ drawing
     def keypoints(self, indices: np.ndarray, t_ns: np.ndarray, features: Sequence[ImageFeatures]) -> None:

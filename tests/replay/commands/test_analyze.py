@@ -3,6 +3,7 @@ command) and on simulated ROS 1 and ROS 2 bags (80 images, 320x240)."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 import subprocess
 import sys
@@ -104,6 +105,26 @@ def verify_rrd(path: Path) -> None:
     assert "1 file verified" in text, text     # rerun exits 0 even on junk ("0 files verified")
 
 
+def check_mosaic(png: Path, rep: dict) -> None:
+    """The mosaic PNG covers the flown nodes where its world file puts them, and the report
+    scores the measured links."""
+    import cv2
+
+    img = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)          # grey + alpha
+    a, d, b, e, c, f = map(float, png.with_suffix(".pgw").read_text().split())
+    assert d == b == 0 and a == -e == pytest.approx(rep["mosaic"]["resolution_m"])
+    rows = list(csv.DictReader(io.StringIO(Path(rep["outputs"]["nodes_csv"]).read_text())))
+    xy = np.array([[float(r["x"]), float(r["y"])] for r in rows])
+    col = np.rint((xy[:, 0] - c) / a).astype(int)
+    row = np.rint((xy[:, 1] - f) / e).astype(int)
+    assert np.all((col >= 0) & (col < img.shape[1]) & (row >= 0) & (row < img.shape[0]))
+    assert img.ndim == 3 and np.all(img[row, col, -1] == 255)     # every node's centre was seen (alpha)
+    m = rep["mosaic"]
+    assert m["images_drawn"] == rep["flown"]["nodes"]
+    assert m["links_scored"] == rep["flown"]["links_measured"] and 0 < m["link_ncc_median"] <= 1
+    assert rep["outputs"]["mosaic_png"] == str(png)
+
+
 def check_replan(rep: dict) -> None:
     f, r, fp = rep["flown"], rep["replanned"], rep["flown_predicted"]
     assert r["nodes"] == f["nodes"]                                   # same node budget
@@ -120,7 +141,7 @@ def test_sample_mission_outputs_and_contract(sample_run) -> None:
     out, proc = sample_run
     names = {p.name for p in out.iterdir()}
     assert {"mission.rrd", "mission.report.json", "mission.nodes.csv", "mission.waypoints.csv",
-            "mission.png"} <= names
+            "mission.png", "mission.mosaic.png", "mission.mosaic.pgw"} <= names
     assert not [n for n in names if n.startswith(".")]               # no temp files left
     rep = _report(out / "mission.report.json")
     check_contract(rep)
@@ -128,6 +149,7 @@ def test_sample_mission_outputs_and_contract(sample_run) -> None:
     assert rep["camera"]["scene_depth_m"] == pytest.approx(1.5, abs=0.02)   # DVL altitude 1.5 m
     assert "altitude" in rep["camera"]["scene_depth_source"]
     verify_rrd(out / "mission.rrd")
+    check_mosaic(out / "mission.mosaic.png", rep)
     # terminal: summary table and output paths
     assert "flown vs re-planned" in proc.stdout and "mission.rrd" in proc.stdout
     assert "Traceback" not in proc.stderr
@@ -186,7 +208,7 @@ def test_sample_mission_csvs(sample_run) -> None:
 def test_simulated_bags(bag_run) -> None:
     d, fmt, before = bag_run
     stem = "m"
-    for suffix in (".rrd", ".report.json", ".nodes.csv", ".waypoints.csv", ".png"):
+    for suffix in (".rrd", ".report.json", ".nodes.csv", ".waypoints.csv", ".png", ".mosaic.png", ".mosaic.pgw"):
         assert (d / f"{stem}{suffix}").is_file(), suffix
     rep = _report(d / f"{stem}.report.json")
     check_contract(rep)
@@ -216,7 +238,7 @@ def test_mission_without_featureless_region_is_not_replanned(tmp_path: Path) -> 
     log = tmp_path / "plain.mcap"
     cli("simulate", log, "--nodes", 60, "--line-length", 4, "--image-size", "320x240", "--seed", 5,
         "--quiet")
-    res = analyse_log(AnalysisConfig(log=log, suggest_max_std_m=0.05),
+    res = analyse_log(AnalysisConfig(log=log, suggest_max_std_m=0.05, mosaic_resolution_m=None),
                       OutputConfig(out_dir=tmp_path / "out", quiet=True, png=False, record=False))
     rep = res.report
     # --suggest-max-std: a sweep at this mission's node count and scene depth (grid in units of z)
@@ -233,3 +255,6 @@ def test_mission_without_featureless_region_is_not_replanned(tmp_path: Path) -> 
     assert rep["replanned"]["max_std_m"] == pytest.approx(rep["flown_predicted"]["max_std_m"], rel=1e-9)
     assert rep["replanned"]["links_predicted"] == rep["flown_predicted"]["links_predicted"]
     assert rep["outputs"]["rrd"] is None and not list((tmp_path / "out").glob("*.rrd"))
+    # --no-mosaic: no mosaic files, no report block
+    assert "mosaic" not in rep and rep["outputs"]["mosaic_png"] is None
+    assert not list((tmp_path / "out").glob("*.mosaic.*"))

@@ -62,8 +62,10 @@ def test_recording_verifies_and_has_the_layout(tmp_path: Path, small_log: Path) 
                    "/world/flown/vehicle", "/world/flown/links/measured", "/world/flown/links/predicted",
                    "/world/flown/ellipses", "/world/replanned/path", "/world/replanned/nodes",
                    "/world/replanned/ellipses", "/world/featureless", "/plots/std/flown",
-                   "/plots/std/flown_predicted", "/plots/std/replanned", "/plots/feature_density", "/report"):
+                   "/plots/std/flown_predicted", "/plots/std/replanned", "/plots/feature_density", "/report",
+                   "/world/featureless/footprints"):
         assert f"- {entity} -" in out, entity
+    assert "- /world/mosaic/tile_" in out
     assert "index_name: node" in out and "index_name: time" in out
     assert [q.name for q in tmp_path.iterdir()] == ["r.rrd"]
 
