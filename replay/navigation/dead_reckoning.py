@@ -255,9 +255,15 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
 
     # --- integration grid ----------------------------------------------------------------------
     T0, T1 = tn[0], tn[-1]
-    spacing = float(np.clip(period, 1e-2, 1.0))    # extra rotation points inside gaps
     G = np.diff(s)
     is_gap = GAP_FACTOR * period < G
+    # Extra rotation points inside gaps (and before / after the valid pings), every DVL period,
+    # but never more in all than a few per message: the grid is sized by the log's content,
+    # not by its stamps (a stamp decades away must not allocate decades of points).
+    spacing = float(np.clip(period, 1e-2, 1.0))
+    span = float(G[is_gap].sum() + max(s[0] - T0, 0.0) + max(T1 - s[-1], 0.0))
+    budget = 4 * (len(s) + len(h_t) + len(tn)) + 10_000
+    spacing = max(spacing, span / budget)
     extra = [s, tn]
     if is_gap.any():
         cnt = np.ceil(G[is_gap] / spacing).astype(np.int64) - 1

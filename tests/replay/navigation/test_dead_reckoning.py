@@ -468,3 +468,25 @@ def test_many_long_gaps_listed_then_summarised():
     assert tr.stats["dvl_gaps_long"] == 12 and len(gap_msgs) == 10
     assert "... and 2 more DVL gaps" in tr.warnings
     np.testing.assert_allclose(tr.graph.states[:, 0], 0.3 * np.arange(100), atol=1e-9)
+
+
+def test_a_stamp_decades_away_does_not_size_the_grid() -> None:
+    """A DVL ping, a heading sample and an image 30 years after the rest (a corrupted clock):
+    the integration grid stays a few points per message (the old grid of one point per DVL
+    period would need 5e9 points), and the straight track before the jump is unchanged."""
+    import resource
+    import time
+
+    far = 30 * 365.25 * 86400.0
+    dvl_t = np.concatenate([pings(0.0, 20.0), [far]])
+    image_t = np.array([2.0, 6.0, 10.0, 14.0, far])
+    heading_t = np.concatenate([np.arange(-1.0, 21.0, 0.1), [far]])
+    log = make_log(dvl_t, [0.2, 0.0], lambda t: np.zeros_like(t), image_t, heading_t=heading_t)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.process_time()
+    traj = dead_reckon(log, model(), max_gap_s=1e12)
+    assert time.process_time() - t0 < 5.0
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 200_000     # KiB
+    # 0.2 m/s east between the first four images, 4 s apart: 0.8 m steps
+    np.testing.assert_allclose(np.diff(traj.graph.positions[:4, 0]), 0.8, rtol=1e-9)
+    assert np.all(np.isfinite(traj.graph.positions))
