@@ -200,12 +200,21 @@ def replan(flown: PoseGraph, featureless: np.ndarray, model: SensorModel, *,
         else:
             last_sign, last_v = 1, float(pos[-1] @ pattern.cross)
         verts = _extension_polyline(pattern, pos[-1], last_sign, last_v, d * budget)
-        ext = sample_path(verts, d, budget, offset=d)
+        try:
+            ext = sample_path(verts, d, budget, offset=d)
+        except ValueError:          # a degenerate track (no length, no direction)
+            ext = np.zeros((0, 3))
+        if not np.all(np.isfinite(ext)):
+            ext = np.zeros((0, 3))
+        if len(ext) < budget:
+            warnings.append(f"the flown track gives no direction to continue in: the {budget} saved "
+                            "node(s) are not spent")
+            ext, verts = np.zeros((0, 3)), np.zeros((0, 2))
         ext_legs = np.linalg.norm(np.diff(np.vstack([pos[-1:], ext[:, :2]]), axis=0), axis=1)
         ext_cov = rate * ext_legs[:, None, None] * np.eye(2)
         # The last kept node might not be the last flown node: the leg to the first
         # extension node starts from it and flies through the rest of the flown path.
-        if kept[-1] != n - 1:
+        if kept[-1] != n - 1 and len(ext_cov):
             ext_cov[0] = ext_cov[0] + _sums_between(leg_cov, np.array([kept[-1], n - 1]))[0]
     finite = flown.compass_sigma[np.isfinite(flown.compass_sigma)]
     sig_h = float(np.median(finite)) if len(finite) else model.sigma_h

@@ -7,6 +7,8 @@ what was read is kept and a warning says where reading stopped.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 from collections.abc import Iterator
 from typing import Any
@@ -139,15 +141,32 @@ class McapSource(LogSource):
         factories = _factories()
         decoders: dict[int, Any] = {}
 
+        def decoder(schema: Schema | None, channel: Channel) -> Any:
+            """The channel's decoder, made once; None (with a warning naming the topic) when its
+            schema record cannot be parsed: that topic's messages are skipped, the rest read."""
+            if channel.id not in decoders:
+                dec = None
+                try:
+                    # the vendored rosidl parser prints its error before raising: keep it in the warning
+                    with contextlib.redirect_stderr(io.StringIO()):
+                        for f in factories:
+                            dec = f.decoder_for(channel.message_encoding, schema)
+                            if dec is not None:
+                                break
+                except Exception as exc:      # a damaged schema record (mcap_ros2 / genpy parsers)
+                    dec = None
+                    self.warnings.append(
+                        f"{self.path}: topic {channel.topic}: its schema "
+                        f"{getattr(schema, 'name', '?')!r} cannot be parsed ({type(exc).__name__}: "
+                        f"{str(exc)[:120]}); its messages are skipped")
+                decoders[channel.id] = dec
+            return decoders[channel.id]
+
         def decode(record: tuple[Schema, Channel, Message]) -> tuple[str, int, Any]:
             schema, channel, message = record
-            dec = decoders.get(channel.id)
+            dec = decoder(schema, channel)
             if dec is None:
-                for f in factories:
-                    dec = f.decoder_for(channel.message_encoding, schema)
-                    if dec is not None:
-                        break
-                decoders[channel.id] = dec
+                raise ValueError(f"no decoder for topic {channel.topic}")
             return channel.topic, message.log_time, dec(message.data)
 
         yield from self.tolerant(it, decode, lambda n, exc: self._damage_note(self._file.tell(), n, exc))

@@ -190,3 +190,17 @@ def test_cross_track_links_by_path_distance() -> None:
     links = np.array([[0, 1], [0, 3], [0, 21], [10, 11], [5, 16]])
     # path distances: 0.3, 0.9, 6.0+0.6 (line + turn), 0.6 (the turn), 3.3
     np.testing.assert_array_equal(cross_track(s, links, 2.0), [False, False, True, False, True])
+
+
+def test_a_track_with_no_direction_is_not_extended() -> None:
+    """A vehicle that never moved (every node at one place): nothing to continue along, so the
+    saved nodes are not spent, with a warning, instead of an error."""
+    s = np.zeros((10, 3))
+    g = PoseGraph(s, np.column_stack([np.arange(9), np.arange(1, 10)]), np.tile(np.eye(2) * 1e-4, (9, 1, 1)),
+                  np.full(10, np.radians(1.0)))
+    mask = np.zeros(10, bool)
+    mask[3:6] = True
+    r = replan(g, mask, MODEL)
+    assert r.removed_nodes == 3 and r.added_nodes == 0 and r.graph.n_nodes == 7
+    assert any("not spent" in w for w in r.warnings)
+    assert np.all(np.isfinite(r.graph.odometry_cov))

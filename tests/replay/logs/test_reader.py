@@ -383,3 +383,37 @@ def test_quaternion_yaw_with_roll_and_pitch():
         q = SimpleNamespace(x=x * s, y=y * s, z=z * s, w=w * s)
         assert math.isclose(math.remainder(C.quat_yaw(q) - yaw, 2 * math.pi), 0, abs_tol=1e-9)
     assert math.isnan(C.quat_yaw(SimpleNamespace(x=0.0, y=0.0, z=0.0, w=0.0)))
+
+
+def test_a_damaged_schema_record_skips_only_its_topic(tmp_path):
+    """An MCAP whose ground-truth channel has a schema record that cannot be parsed: the other
+    topics are read, and a warning names the damaged topic (mcap_ros2's parser raised through
+    the reader before)."""
+    from mcap.writer import Writer
+
+    from log_fixtures import build, store
+
+    st = store(2, True)
+    log = basic_log(n_img=3) + [("/ground_truth/pose", T.POSE, [
+        (T0 + k * 1_000_000_000, {"header": header(T0 + k * 1_000_000_000),
+                                  "pose": {"orientation": quat_z(0.0)}}) for k in range(3)])]
+    path = tmp_path / "damaged.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        chans = {}
+        for topic, msgtype, _ in log:
+            text = st.generate_msgdef(msgtype, ros_version=2)[0]
+            if topic == "/ground_truth/pose":
+                text = "geometry_msgs/Pose[-3 pose\nint32 = = x\n"      # not a message definition
+            sid = w.register_schema(name=msgtype, encoding="ros2msg", data=text.encode())
+            chans[topic] = w.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
+        msgs = sorted((t, topic, msgtype, values) for topic, msgtype, items in log for t, values in items)
+        for t, topic, msgtype, values in msgs:
+            w.add_message(chans[topic], log_time=t, publish_time=t,
+                          data=bytes(st.serialize_cdr(build(st, msgtype, values), msgtype)))
+        w.finish()
+    s = read_survey(path, ground_truth="/ground_truth/pose")
+    assert len(s.image_t) == 3 and len(s.dvl.t) > 0 and len(s.heading.t) > 0
+    assert any("/ground_truth/pose" in w and "schema" in w for w in s.warnings), s.warnings
+    assert s.ground_truth is not None and len(s.ground_truth.t) == 0
