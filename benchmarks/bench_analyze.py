@@ -57,7 +57,7 @@ def main() -> int:
         rrd_mb = (out / f"{log.stem}.rrd").stat().st_size / 1e6
 
         # Baseline in this process: the same log read with images decoded, nothing else.
-        from replay.logs.reader import read_survey
+        from replay.logs.logfile import read_survey
 
         t = time.perf_counter()
         n_img = [0]

@@ -106,7 +106,7 @@ def run_variant(variant: str, path: str, trace: bool) -> dict:
             for _ in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
                 n += 1
     else:
-        from replay.logs.reader import read_survey
+        from replay.logs.logfile import read_survey
         shapes = []
 
         def drop(i, ts, img):  # keeps nothing
