@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from . import types as T
+from .dvl_layout import DvlLayout, covariance3, layout_values
 
 NAN3 = np.full((3, 3), np.nan)
 FRD_TO_FLU = np.array([1.0, -1.0, -1.0])
@@ -65,31 +66,31 @@ def _cov6_linear(cov: Any) -> np.ndarray:
     return NAN3 if not np.any(c) else c.copy()
 
 
-def dvl_values(msg: Any, msgtype: str, fields: tuple[str, ...] = ()) -> tuple:
+def dvl_values(msg: Any, msgtype: str, layout: DvlLayout | None = None) -> tuple:
     """Return (velocity (3,) body, cov (3,3) or NaN, lock flag or None, altitude or NaN,
-    n_good_beams or -1, mode_water).
+    good / locked beams or -1, mode_water).
 
-    `lock` is the driver's validity flag (None when the type has none). Finiteness is checked by
-    the caller. Units m/s, m^2/s^2, m.
+    Types with their own conventions are read here: marine_acoustic_msgs Dvl (`velocity_covar`
+    -1 when unknown, `beam_velocities_valid`, `num_good_beams`, water-track mode), the Twist
+    types and Odometry (6x6 twist covariance, zeros when not filled). Every other DVL (the
+    Water Linked types, a type recognised by structure, a `--dvl TOPIC:FIELD.PATH`) is read
+    through its `layout` (`replay.logs.dvl_layout`). `lock` is the driver's validity flag (None
+    when the type has none). Finiteness is checked by the caller. Units m/s, m^2/s^2, m.
     """
     alt = math.nan
     lock = None
     ngb = -1
     water = False
     cov = NAN3
-    if msgtype == T.DVL:
+    if layout is not None:
+        v, cov, lock, alt, ngb = layout_values(msg, layout)
+    elif msgtype == T.DVL:
         v = _vec(msg.velocity)
-        c = np.asarray(msg.velocity_covar, dtype=float).reshape(3, 3)
-        if not np.any(c < 0) and np.any(c):  # -1 = unknown (the message's convention)
-            cov = c.copy()
+        cov = covariance3(msg.velocity_covar)   # -1 = unknown (the message's convention)
         alt = float(msg.altitude)
         lock = bool(msg.beam_velocities_valid)
         ngb = int(msg.num_good_beams)
         water = int(msg.velocity_mode) == 2
-    elif msgtype == T.A50:
-        v = _vec(msg.velocity)
-        lock = bool(msg.velocity_valid)
-        alt = float(msg.altitude)
     elif msgtype == T.TWIST_COV:
         v = _vec(msg.twist.twist.linear)
         cov = _cov6_linear(msg.twist.covariance)
@@ -98,24 +99,9 @@ def dvl_values(msg: Any, msgtype: str, fields: tuple[str, ...] = ()) -> tuple:
     elif msgtype == T.ODOM:
         v = _vec(msg.twist.twist.linear)  # twist is in child_frame_id (body)
         cov = _cov6_linear(msg.twist.covariance)
-    else:  # accepted by structure: header + geometry_msgs/Vector3 velocity
-        v = _vec(msg.velocity)
-        for name in ("velocity_valid", "valid", "bottom_lock", "bottom_locked"):
-            if name in fields:
-                lock = bool(getattr(msg, name))
-                break
-        for name in ("velocity_covariance", "velocity_covar", "covariance"):
-            if name in fields:
-                try:
-                    c = np.asarray(getattr(msg, name), dtype=float).reshape(3, 3)
-                    if not np.any(c < 0) and np.any(c):
-                        cov = c.copy()
-                except ValueError:
-                    pass
-                break
-        if "altitude" in fields:
-            alt = float(msg.altitude)
-    if not (math.isfinite(alt) and alt > 0):  # A50 sends -1 when invalid
+    else:
+        raise ValueError(f"{msgtype}: no layout for a DVL type read by structure")
+    if not (math.isfinite(alt) and alt > 0):  # Water Linked sends -1 when invalid
         alt = math.nan
     return v, cov, lock, alt, ngb, water
 
@@ -141,6 +127,32 @@ def heading_yaw(msg: Any, msgtype: str, frame: str, heading_units: str) -> float
     else:
         raise ValueError(f"{msgtype} is not a heading type")
     return world_yaw(quat_yaw(q), frame)
+
+
+def heading_sigma(msg: Any, msgtype: str) -> float:
+    """Yaw standard deviation (rad) from the message's covariance, NaN where it gives none.
+
+    Imu: `orientation_covariance` row-major about x, y, z, so the yaw variance is element 8
+    (element 0 = -1 means no orientation, REP 145). PoseWithCovarianceStamped and Odometry:
+    the 6x6 `pose.covariance` over (x, y, z, rot x, rot y, rot z), yaw variance element 35.
+    A variance that is zero (not filled), negative, non-finite or above pi^2 (a placeholder
+    for 'unknown') gives NaN. The variance is the same in NED and ENU (the yaw only flips sign).
+    """
+    if msgtype == T.IMU:
+        cov, k = msg.orientation_covariance, 8
+    elif msgtype in (T.ODOM, T.POSE_COV):
+        cov, k = msg.pose.covariance, 35
+    else:
+        return math.nan
+    try:
+        var = float(cov[k])
+    except (IndexError, TypeError, ValueError):
+        return math.nan
+    return math.sqrt(var) if math.isfinite(var) and 0 < var <= math.pi ** 2 else math.nan
+
+
+#: Heading types whose messages can carry a yaw covariance.
+HEADING_COVARIANCE_TYPES = (T.IMU, T.ODOM, T.POSE_COV)
 
 
 def pose_values(msg: Any, msgtype: str, frame: str) -> tuple[float, float, float]:

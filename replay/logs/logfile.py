@@ -6,6 +6,7 @@ name; anything unreadable is an InputError (exit 3) naming the file.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -82,7 +83,7 @@ def _topic_infos(src: LogSource) -> list[TopicInfo]:
         rate = (t.count - 1) / dur if dur > 0 and t.count > 1 else None
         fits = T.fits(t.name, t.msgtype, t.typesdict) if t.decodable else ()
         named = T.fits_when_named(t.name, t.msgtype, t.typesdict) if t.decodable else ()
-        out.append(TopicInfo(t.name, t.msgtype, t.count, rate, None, fits, named))
+        out.append(TopicInfo(t.name, t.msgtype, t.count, rate, None, fits, named, t.typesdict))
     return out
 
 
@@ -105,8 +106,7 @@ class LogFile:
 
     def topics(self) -> list[TopicInfo]:
         """Every topic (type, count, rate, the roles it can take), roles not yet assigned."""
-        return [TopicInfo(t.name, t.msgtype, t.count, t.rate_hz, None, t.fits, t.named_fits)
-                for t in self._topics]
+        return [dataclasses.replace(t, role=None) for t in self._topics]
 
     def info(self, selection: TopicSelection | None = None) -> LogInfo:
         """Format, duration, topics (type, count, rate, role) from the summary/index; roles as
@@ -120,20 +120,24 @@ class LogFile:
                        duration_s=max(0.0, (src.end_ns - src.start_ns) / 1e9),
                        size_bytes=src.size_bytes, topics=topics, roles=roles,
                        end_ns=src.end_ns, message_count=sum(t.count for t in topics),
-                       storage=_storage(src), warnings=list(src.warnings))
+                       storage=_storage(src), warnings=[*src.warnings, *roles.warnings])
 
     def read(self, selection: TopicSelection | None = None, *,
              image_sink: Callable[[int, float, np.ndarray | None], None] | None = None,
              progress: Callable[[int, int], None] | None = None,
-             image_reduce: int = 1) -> SurveyLog:
+             image_reduce: int = 1, images: bool = True) -> SurveyLog:
         """Read the log in one streaming pass (log-time order) into a SurveyLog.
 
         DVL velocities (body FLU, m/s), headings (ENU yaw, rad), altitude (m) and ground truth
         (ENU x, y m, yaw rad) are kept as arrays. Images are decoded only if `image_sink` is
         given, to grayscale uint8, shrunk `image_reduce` (1, 2, 4, 8) times at decode, handed to
         `image_sink(index, t_s, image_or_None)` in order and dropped. `progress(done, total)` is
-        called every few hundred messages. A ConfigError names a role whose named topic is
-        absent or of the wrong type; MissingDataError (exit 4) a needed role without a topic.
+        called every few hundred messages. `images=False` reads the navigation only (no image
+        topic needed, none read: `SurveyLog.image_t` is empty). The first message of every
+        sensor_msgs/CameraInfo topic and the static transforms are kept (`camera_infos`,
+        `static_transforms`), with the first image's frame_id. A ConfigError names a role
+        whose named topic is absent or of the wrong type; MissingDataError (exit 4) a needed
+        role without a topic.
         """
         if image_reduce not in (1, 2, 4, 8):
             raise ValueError(f"image_reduce {image_reduce!r}: use 1, 2, 4 or 8")
@@ -141,7 +145,10 @@ class LogFile:
         topics = self.topics()
         roles = roles_for(topics, selection)
         set_topic_roles(topics, roles)
-        require_roles(roles, topics)
+        require_roles(roles, topics, images=images)
+        if not images:
+            roles.images = roles.camera_info = None
+            set_topic_roles(topics, roles)
         return stream_survey(self.source, topics, roles, selection, image_sink, progress, image_reduce)
 
 
@@ -159,15 +166,17 @@ def inspect_log(path: str | os.PathLike) -> LogInfo:
 def read_survey(path: str | os.PathLike, *, dvl: str | None = None, heading: str | None = None,
                 images: str | None = None, altitude: str | None = None,
                 ground_truth: str | None = None, frame: str = "enu", heading_units: str = "deg",
+                dvl_field: str | None = None,
                 image_sink: Callable[[int, float, np.ndarray | None], None] | None = None,
                 progress: Callable[[int, int], None] | None = None,
-                image_reduce: int = 1) -> SurveyLog:
+                image_reduce: int = 1, read_images: bool = True) -> SurveyLog:
     """`open_log(path).read(...)` with the topics and conventions as keywords, closing the log."""
-    selection = TopicSelection(dvl=dvl, heading=heading, images=images, altitude=altitude,
-                               ground_truth=ground_truth, frame=frame,  # type: ignore[arg-type]
+    selection = TopicSelection(dvl=dvl, dvl_field=dvl_field, heading=heading, images=images,
+                               altitude=altitude, ground_truth=ground_truth, frame=frame,  # type: ignore[arg-type]
                                heading_units=heading_units)  # type: ignore[arg-type]
     with open_log(path) as log:
-        return log.read(selection, image_sink=image_sink, progress=progress, image_reduce=image_reduce)
+        return log.read(selection, image_sink=image_sink, progress=progress, image_reduce=image_reduce,
+                        images=read_images)
 
 
 def _storage(src: LogSource) -> str | None:

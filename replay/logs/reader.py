@@ -18,6 +18,7 @@ import numpy as np
 
 from . import convert as C
 from . import types as T
+from .camera_meta import Intrinsics, StaticTransform, transforms_from_message
 from .samples import AltitudeSeries, DvlSeries, HeadingSeries, PoseSeries, Roles, SurveyLog, TopicInfo
 from .selection import TopicSelection
 from .source import LogSource
@@ -109,30 +110,33 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     `replay.logs.open.LogFile.read`, which checks the roles first)."""
     frame, heading_units = selection.frame, selection.heading_units
     by_name = {t.name: t for t in topics}
-    src_by_name = {t.name: t for t in src.topics}
     warnings: list[str] = []
     clock = _Clock(src.start_ns, warnings)
     stats = {"dvl_nonfinite": 0, "dvl_invalid": 0, "dvl_water_track": 0, "heading_missing": 0,
              "images_undecodable": 0, "altitude_invalid": 0}
 
     dvl_type = by_name[roles.dvl].msgtype
-    dvl_fields = T.field_names(dvl_type, src_by_name[roles.dvl].typesdict)
+    layout = roles.dvl_layout
     head_type = by_name[roles.heading].msgtype
-    img_type = by_name[roles.images].msgtype
+    img_type = by_name[roles.images].msgtype if roles.images else None
     alt_from_dvl = roles.altitude is not None and roles.altitude == roles.dvl
     gt_type = by_name[roles.ground_truth].msgtype if roles.ground_truth else None
 
     dv_t, dv_v, dv_c, dv_lock, dv_alt, dv_ngb, dv_water = [], [], [], [], [], [], []
-    hd_t, hd_y = [], []
+    hd_t, hd_y, hd_s = [], [], []
     al_t, al_v = [], []
     gt_t, gt_p = [], []
     im_t: list[float] = []
-    pipe = _ImagePipe(image_sink, image_reduce) if image_sink is not None else None
+    image_frame: list[str] = []
+    infos: dict[str, Intrinsics] = {}
+    transforms: list[StaticTransform] = []
+    pipe = _ImagePipe(image_sink, image_reduce) if image_sink is not None and img_type else None
     payload_of = C.compressed_payload if img_type == T.COMPRESSED else C.raw_payload
+    head_cov = head_type in C.HEADING_COVARIANCE_TYPES
 
     # topic -> handlers; one topic may serve several roles (Odometry: DVL and heading)
     def on_dvl(msg, t):
-        v, cov, lock, alt, ngb, water = C.dvl_values(msg, dvl_type, dvl_fields)
+        v, cov, lock, alt, ngb, water = C.dvl_values(msg, dvl_type, layout)
         for series, value in ((dv_t, t), (dv_v, v), (dv_c, cov), (dv_lock, lock), (dv_alt, alt),
                               (dv_ngb, ngb), (dv_water, water)):
             series.append(value)
@@ -145,11 +149,17 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
             stats[dropped] += 1
 
     def on_heading(msg, t):
+        n = len(hd_t)
         keep_finite(t, C.heading_yaw(msg, head_type, frame, heading_units), hd_t, hd_y, "heading_missing")
+        if head_cov and len(hd_t) > n:
+            hd_s.append(C.heading_sigma(msg, head_type))
 
     def on_image(msg, t):
         idx = len(im_t)
         im_t.append(t)
+        if not image_frame:
+            header = getattr(msg, "header", None)
+            image_frame.append(str(header.frame_id) if header is not None else "")
         if pipe is not None:
             try:
                 payload = payload_of(msg)
@@ -164,10 +174,33 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         gt_t.append(t)
         gt_p.append(C.pose_values(msg, gt_type, frame))
 
+    def on_camera_info(topic: str):
+        def keep_first(msg, t):
+            if topic not in infos:
+                try:
+                    infos[topic] = Intrinsics.from_message(topic, msg)
+                except (AttributeError, TypeError, ValueError):
+                    stats["camera_info_unreadable"] = stats.get("camera_info_unreadable", 0) + 1
+        return keep_first
+
+    def on_tf_static(msg, t):
+        try:
+            transforms.extend(transforms_from_message(msg))
+        except (AttributeError, TypeError, ValueError):
+            stats["tf_static_unreadable"] = stats.get("tf_static_unreadable", 0) + 1
+
     handlers: dict[str, list] = {}
     handlers.setdefault(roles.dvl, []).append(on_dvl)
     handlers.setdefault(roles.heading, []).append(on_heading)
-    handlers.setdefault(roles.images, []).append(on_image)
+    if roles.images:
+        handlers.setdefault(roles.images, []).append(on_image)
+        # The first message of every CameraInfo topic: the camera stage matches one to the
+        # images by namespace or frame_id.
+        for t in topics:
+            if t.msgtype == T.CAMERA_INFO and t.count > 0:
+                handlers.setdefault(t.name, []).append(on_camera_info(t.name))
+        if roles.tf_static:
+            handlers.setdefault(roles.tf_static, []).append(on_tf_static)
     if roles.altitude and not alt_from_dvl:
         handlers.setdefault(roles.altitude, []).append(on_range)
     if roles.ground_truth:
@@ -190,7 +223,7 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         pipe.finish()
     if progress is not None:
         progress(done, total)
-    warnings[:0] = src.warnings
+    warnings[:0] = [*src.warnings, *roles.warnings]
 
     # ---- DVL arrays, validity, frame
     k = len(dv_t)
@@ -200,17 +233,22 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     valid = finite.copy()
     lock = np.array([x if x is not None else True for x in dv_lock], dtype=bool)
     has_lock = any(x is not None for x in dv_lock)
+    native_marine = dvl_type == T.DVL and layout is None
     if has_lock:
-        if dvl_type == T.DVL and not lock.any() and k:
+        if native_marine and not lock.any() and k:
             # marine_acoustic_msgs has no lock flag; drivers that never set
             # beam_velocities_valid report derived velocities only: fall back to the beam count.
             warnings.append(f"{roles.dvl}: beam_velocities_valid is never set; validity from "
                             "num_good_beams only")
         else:
             valid &= lock
-    ngb = np.array(dv_ngb, dtype=int)
-    if dvl_type == T.DVL and (ngb > 0).any():
-        valid &= ngb >= 3  # a 3-D velocity needs three beams
+    # Good / locked beams (-1: not reported). A 3-D velocity needs three beams. Drivers that
+    # never fill num_good_beams leave it 0: then the count is not used.
+    ngb = np.array(dv_ngb, dtype=int).reshape(k)
+    known = ngb >= 0
+    if native_marine and not (ngb > 0).any():
+        known[:] = False
+    valid &= ~known | (ngb >= 3)
     water = np.array(dv_water, dtype=bool)
     valid &= ~water
     stats["dvl_nonfinite"] = int((~finite).sum())
@@ -235,7 +273,8 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     if stats["heading_missing"]:
         warnings.append(f"{roles.heading}: {stats['heading_missing']} heading messages without "
                         "an orientation, skipped")
-    heading_series = HeadingSeries(np.array(hd_t, dtype=float), np.array(hd_y, dtype=float))
+    hd_sigma = np.array(hd_s, dtype=float) if head_cov else None
+    heading_series = HeadingSeries(np.array(hd_t, dtype=float), np.array(hd_y, dtype=float), hd_sigma)
 
     altitude_series = None
     if alt_from_dvl:
@@ -260,8 +299,11 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     else:
         image_ok = np.ones(n_img, dtype=bool)
     for role, arr in (("dvl", dv_t), ("heading", hd_t), ("images", im_t)):
-        if len(arr) == 0:
+        if len(arr) == 0 and getattr(roles, role):
             warnings.append(f"{getattr(roles, role)}: no usable {role} messages were read")
+    for kind in ("camera_info_unreadable", "tf_static_unreadable"):
+        if stats.get(kind):
+            warnings.append(f"{stats[kind]} {kind.split('_unreadable')[0]} message(s) could not be read, skipped")
 
     return SurveyLog(
         path=src.path, format=src.format, t0_ns=src.start_ns,
@@ -269,4 +311,5 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         dvl=dvl_series, heading=heading_series, image_t=np.array(im_t, dtype=float),
         image_ok=image_ok, altitude=altitude_series, ground_truth=gt_series, topics=topics,
         warnings=warnings, image_shape=pipe.shape if pipe else None, image_reduce=image_reduce,
-        images_decoded=pipe is not None, stats=stats)
+        images_decoded=pipe is not None, stats=stats, camera_infos=tuple(infos.values()),
+        static_transforms=tuple(transforms), image_frame_id=image_frame[0] if image_frame else None)

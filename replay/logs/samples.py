@@ -9,8 +9,12 @@ converted when the reader is told `frame="ned"`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+
+from .camera_meta import Intrinsics, StaticTransform
+from .dvl_layout import DvlLayout
 
 
 def log_time_ns(t0_ns: int, t_s: np.ndarray | float) -> np.ndarray:
@@ -36,10 +40,16 @@ class DvlSeries:
 
 @dataclass
 class HeadingSeries:
-    """Vehicle yaw in ENU (rad, CCW from east), unwrapped or not. t: (k,) s."""
+    """Vehicle yaw in ENU (rad, CCW from east), unwrapped or not. t: (k,) s.
+
+    sigma: (k,) yaw standard deviation of each sample, rad, from the message's covariance
+    (Imu orientation_covariance, PoseWithCovariance), NaN where the message gives none;
+    None when the type carries no covariance at all.
+    """
 
     t: np.ndarray
     yaw: np.ndarray
+    sigma: np.ndarray | None = None
 
 
 @dataclass
@@ -72,11 +82,21 @@ class TopicInfo:
     # structure, e.g. a custom DVL type with header + geometry_msgs/Vector3 velocity).
     fits: tuple[str, ...] = ()
     named_fits: tuple[str, ...] = ()
+    # The parsed definitions of the type and its nested types (rosbags form), when known.
+    typesdict: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
 
 @dataclass
 class Roles:
-    """Topic chosen for each role (None when absent), and why (for the report)."""
+    """Topic chosen for each role (None when absent), and why (for the report).
+
+    dvl_layout: where the DVL topic's messages keep velocity, validity, covariance, beams and
+    altitude, for types read by structure or through a field path (None: a type read by its
+    own conventions, `replay.logs.convert.dvl_values`). camera_info / tf_static: the
+    sensor_msgs/CameraInfo beside the image topic (same namespace) and the static transforms
+    topic, when the log has them. notes: why each topic was chosen; warnings: choices the
+    analysis should not trust silently (a fused estimate as DVL).
+    """
 
     dvl: str | None = None
     heading: str | None = None
@@ -84,6 +104,10 @@ class Roles:
     altitude: str | None = None
     ground_truth: str | None = None
     notes: list[str] = field(default_factory=list)
+    dvl_layout: DvlLayout | None = None
+    camera_info: str | None = None
+    tf_static: str | None = None
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -114,6 +138,11 @@ class SurveyLog:
     image_reduce: int = 1           # images were shrunk by this factor at decode time
     images_decoded: bool = False    # False: no image_sink, image_ok is True for every image
     stats: dict[str, int] = field(default_factory=dict)  # counters behind the warnings
+    # What the log says about the camera: the first message of each CameraInfo topic, every
+    # static transform, the frame_id of the first image.
+    camera_infos: tuple[Intrinsics, ...] = ()
+    static_transforms: tuple[StaticTransform, ...] = ()
+    image_frame_id: str | None = None
 
     def to_ns(self, t_s: np.ndarray) -> np.ndarray:
         """(k,) int64 absolute log times (ns since the Unix epoch) of times t_s (s since t0_ns)."""

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from ..errors import ConfigError
+from .dvl_layout import FIELD_PATH
 
 ROLE_FIELDS = ("dvl", "heading", "images", "altitude", "ground_truth")
 
@@ -13,12 +14,15 @@ ROLE_FIELDS = ("dvl", "heading", "images", "altitude", "ground_truth")
 class TopicSelection:
     """Topics named for roles (None: detected from the message types) and conventions.
 
+    dvl_field: the field path of the velocity vector inside the DVL topic's messages
+    (`velocity.mean`; needs `dvl`), so that any type can serve (`replay.logs.dvl_layout`).
     frame: "enu" (ROS REP 103/105: world ENU, body FLU) or "ned" (world NED, body FRD,
     converted to ENU / FLU at read time). heading_units: "deg" or "rad", for plain
     std_msgs/Float64 compass headings. Validated at construction (ConfigError naming the field).
     """
 
     dvl: str | None = None
+    dvl_field: str | None = None
     heading: str | None = None
     images: str | None = None
     altitude: str | None = None
@@ -35,6 +39,13 @@ class TopicSelection:
             name = getattr(self, role)
             if name is not None and not (isinstance(name, str) and name):
                 raise ConfigError(role, f"{name!r}: a topic name is a non-empty string")
+        if self.dvl_field is not None:
+            if self.dvl is None:
+                raise ConfigError("dvl_field", f"{self.dvl_field!r}: a field path needs the DVL topic "
+                                               "(TOPIC:FIELD.PATH)")
+            if not (isinstance(self.dvl_field, str) and FIELD_PATH.match(self.dvl_field)):
+                raise ConfigError("dvl_field", f"{self.dvl}:{self.dvl_field}: the field path must be "
+                                               "dot-separated field names, e.g. /dvl:velocity.mean")
 
     def named(self) -> dict[str, str]:
         """{role: topic} of the roles named explicitly."""

@@ -2,11 +2,10 @@
 
 Type names are normalised to the ROS 2 form `pkg/msg/Name` (ROS 1 `pkg/Name` is accepted).
 Field structure comes from the message definitions stored in the log, parsed by rosbags'
-msg parser (`get_types_from_msg`); no hand-written parsing.
+msg parser (`get_types_from_msg`); no hand-written parsing. A type not in the tables below
+fits the DVL role by structure (`replay.logs.dvl_layout`).
 
-Role rule (documented in `survey-replay info` notes): a topic fits a role by its type (the tables
-below, most specific first). When several topics fit, the one with the most specific type wins,
-then the one with the most messages, then the first name in alphabetical order.
+Which topic wins a role when several fit is `replay.logs.roles`' job.
 """
 from __future__ import annotations
 
@@ -16,9 +15,12 @@ from typing import Any
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.msg import normalize_msgtype
 
+from .dvl_layout import DvlLayout, find_layout
+
 # ---- the types we know, in order of preference per role (most specific first) ----
 DVL = "marine_acoustic_msgs/msg/Dvl"
 A50 = "waterlinked_a50_ros_driver/msg/DVL"
+WL_DVL = "dvl_msgs/msg/DVL"               # Water Linked DVL (A50 / A125), ROS 2 driver
 TWIST_COV = "geometry_msgs/msg/TwistWithCovarianceStamped"
 TWIST = "geometry_msgs/msg/TwistStamped"
 ODOM = "nav_msgs/msg/Odometry"
@@ -30,9 +32,13 @@ FLOAT64 = "std_msgs/msg/Float64"
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 RANGE = "sensor_msgs/msg/Range"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+#: The DVL message types read natively (their validity, covariance and altitude conventions).
+DVL_TYPES = (DVL, WL_DVL, A50)
 
 ROLE_TYPES: dict[str, tuple[str, ...]] = {
-    "dvl": (DVL, A50, TWIST_COV, TWIST, ODOM),
+    "dvl": (DVL, WL_DVL, A50, TWIST_COV, TWIST, ODOM),
     "heading": (IMU, QUAT, POSE, ODOM, POSE_COV, FLOAT64),
     "images": (COMPRESSED, IMAGE),
     "altitude": (RANGE,),
@@ -46,8 +52,10 @@ HEADING_NAME_HINTS = ("heading", "hdg", "compass", "yaw")
 GROUND_TRUTH_HINTS = ("ground_truth", "groundtruth", "ground-truth")
 
 # ---- definitions of the marine types, for logs that do not store them (old ROS 2 bags) ----
-# marine_acoustic_msgs/msg/Dvl verbatim (ROS 2; also what `simulate` stores in its logs), and
-# waterlinked_a50_ros_driver/DVL (ROS 1) with its comments removed.
+# marine_acoustic_msgs/msg/Dvl verbatim (ROS 2; also what `simulate` stores in its logs),
+# waterlinked_a50_ros_driver/DVL (ROS 1) with its comments removed, and the Water Linked ROS 2
+# driver's dvl_msgs/msg/DVL (fields as found in a field log: `covariance` is an unbounded
+# float64 sequence, 9 values row-major when filled).
 MARINE_DVL_MSG = r"""# Message for single ground-track ping from a DVL.
 #
 # This message is modeled after WHOI's Dvl.msg from the ds_sensor_msgs
@@ -147,14 +155,38 @@ float64 nsd
 bool valid
 """
 A50_BEAM = "waterlinked_a50_ros_driver/msg/DVLBeam"
+WL_DVL_MSG = """\
+std_msgs/Header header
+float64 time
+geometry_msgs/Vector3 velocity
+float64 fom
+float64[] covariance
+float64 altitude
+DVLBeam[] beams
+bool velocity_valid
+int64 status
+string form
+"""
+WL_BEAM_MSG = """\
+int64 id
+float64 velocity
+float64 distance
+float64 rssi
+float64 nsd
+bool valid
+"""
+WL_BEAM = "dvl_msgs/msg/DVLBeam"
 
 
 def marine_types() -> dict[str, Any]:
-    """rosbags Typesdict of the marine DVL types (marine_acoustic_msgs Dvl, Water Linked A50)."""
+    """rosbags Typesdict of the marine DVL types (marine_acoustic_msgs Dvl, Water Linked A50
+    ROS 1 and dvl_msgs ROS 2)."""
     typs: dict[str, Any] = {}
     typs.update(get_types_from_msg(MARINE_DVL_MSG, DVL))
     typs.update(get_types_from_msg(A50_BEAM_MSG, A50_BEAM))
     typs.update(get_types_from_msg(A50_DVL_MSG, A50))
+    typs.update(get_types_from_msg(WL_BEAM_MSG, WL_BEAM))
+    typs.update(get_types_from_msg(WL_DVL_MSG, WL_DVL))
     return typs
 
 
@@ -185,30 +217,19 @@ def parse_definition(msgtype: str, text: str) -> dict[str, Any]:
         return {}
 
 
-def _field(typesdict: dict[str, Any], msgtype: str, name: str):
-    entry = typesdict.get(msgtype)
-    if not entry:
-        return None
-    for fname, desc in entry[1]:
-        if fname == name:
-            return desc
-    return None
+def dvl_layout(msgtype: str, typesdict: dict[str, Any] | None) -> DvlLayout | None:
+    """Where a DVL message keeps its parts (`replay.logs.dvl_layout`): by structure, from the
+    log's definitions, or from the built-in marine definitions for the native DVL types."""
+    msgtype = normalize(msgtype)
+    found = find_layout(msgtype, typesdict) if typesdict else None
+    if found is None and msgtype in (WL_DVL, A50):
+        found = find_layout(msgtype, marine_types())
+    return found
 
 
-def _is_name(desc, *targets: str) -> bool:
-    # rosbags field descriptor: (Nodetype.NAME, 'pkg/msg/Type') for nested messages
-    return bool(desc) and getattr(desc[0], "name", "") == "NAME" and normalize(desc[1]) in targets
-
-
-def has_dvl_structure(msgtype: str, typesdict: dict[str, Any]) -> bool:
-    """True when the type has a std_msgs Header `header` and a geometry_msgs/Vector3 `velocity`."""
-    return (_is_name(_field(typesdict, msgtype, "header"), "std_msgs/msg/Header")
-            and _is_name(_field(typesdict, msgtype, "velocity"), "geometry_msgs/msg/Vector3"))
-
-
-def field_names(msgtype: str, typesdict: dict[str, Any]) -> tuple[str, ...]:
-    entry = typesdict.get(msgtype)
-    return tuple(f for f, _ in entry[1]) if entry else ()
+def has_dvl_structure(msgtype: str, typesdict: dict[str, Any] | None) -> bool:
+    """True when a type not in the tables is a DVL by structure (header + Vector3 velocity)."""
+    return normalize(msgtype) not in ROLE_TYPES["dvl"] and dvl_layout(msgtype, typesdict) is not None
 
 
 def is_ground_truth_name(topic: str) -> bool:
@@ -222,7 +243,7 @@ def fits(topic: str, msgtype: str, typesdict: dict[str, Any] | None = None) -> t
     gt = is_ground_truth_name(topic)
     out = []
     for role in ROLES:
-        if msgtype not in ROLE_TYPES[role]:
+        if msgtype not in ROLE_TYPES[role] and not (role == "dvl" and has_dvl_structure(msgtype, typesdict)):
             continue
         if role == "ground_truth" and not gt:
             continue
@@ -239,11 +260,12 @@ def fits_when_named(topic: str, msgtype: str, typesdict: dict[str, Any] | None =
     """Roles a topic can take when the user names it (type or structure)."""
     msgtype = normalize(msgtype)
     out = [r for r in ROLES if msgtype in ROLE_TYPES[r]]
-    if "dvl" not in out and typesdict and has_dvl_structure(msgtype, typesdict):
+    if "dvl" not in out and has_dvl_structure(msgtype, typesdict):
         out.insert(0, "dvl")
-    if "altitude" not in out and (msgtype in (DVL, A50) or (
-            typesdict and "altitude" in field_names(msgtype, typesdict) and "dvl" in out)):
-        out.append("altitude")
+    if "altitude" not in out and "dvl" in out:
+        layout = dvl_layout(msgtype, typesdict)
+        if msgtype == DVL or (layout is not None and layout.altitude is not None):
+            out.append("altitude")
     return tuple(out)
 
 

@@ -34,10 +34,31 @@ float64 altitude
 """
 
 
+# A team-written DVL message whose velocity is nested one level down (`velocity.mean`), as seen
+# in a real pool-test MCAP (package `msgs`): msgs/DVLData and the types it nests, fields only.
+TEAM_DVL = "msgs/msg/DVLData"
+TEAM_DVL_MSGS = {
+    "msgs/msg/DVLTarget": "uint8 type\nfloat32 range_mean\n",
+    "msgs/msg/DVLVelocity": "uint8 reference\ngeometry_msgs/Vector3 mean\nfloat32[] covariance\n",
+    "msgs/msg/DVLBeam": "uint8 id\nDVLVelocity velocity\nfloat32 range_mean\nbool locked\n",
+    TEAM_DVL: "std_msgs/Header header\nuint8 type\nDVLTarget target\nDVLVelocity velocity\nDVLBeam[] beams\n",
+}
+# A vendor ensemble that keeps its bottom-track velocity under its own names (no `velocity`
+# field at the top): found only with --dvl TOPIC:bottom_track.velocity.
+VENDOR_DVL = "vendor_msgs/msg/Ensemble"
+VENDOR_DVL_MSGS = {
+    "vendor_msgs/msg/BottomTrack": "geometry_msgs/Vector3 velocity\nbool valid\nfloat64[9] velocity_covariance\n",
+    VENDOR_DVL: "std_msgs/Header header\nuint32 ensemble\nBottomTrack bottom_track\nfloat64 altitude\n",
+}
+
+
 def store(ros_version: int = 2, custom: bool = True):
     s = T.typestore(ros_version)
     if custom:
         s.register(get_types_from_msg(CUSTOM_DVL_MSG, CUSTOM_DVL))
+        for defs in (TEAM_DVL_MSGS, VENDOR_DVL_MSGS):
+            for name, text in defs.items():
+                s.register(get_types_from_msg(text, name))
     return s
 
 
@@ -182,6 +203,13 @@ def basic_log(n_img: int = 4, dvl_type: str = T.DVL, heading_type: str = T.IMU,
         elif dvl_type == CUSTOM_DVL:
             dvl.append((t, {"header": header(t), "velocity": v, "valid": True,
                             "altitude": 2.0 + 0.01 * i}))
+        elif dvl_type == T.WL_DVL:
+            dvl.append((t, {"header": header(t), "velocity": v, "altitude": 2.0 + 0.01 * i,
+                            "velocity_valid": True, "fom": 0.002, "covariance": [],
+                            "beams": [{"id": b, "valid": True} for b in range(4)]}))
+        elif dvl_type == TEAM_DVL:
+            dvl.append((t, {"header": header(t), "velocity": {"mean": v, "covariance": []},
+                            "beams": [{"id": b, "locked": True} for b in range(4)]}))
     for i in range(int(dur * 10)):
         t = T0 + int(i * 0.1e9) + 50_000_000
         yaw = 0.3 + 0.01 * i

@@ -109,21 +109,21 @@ def test_marine_dvl_beams_and_covariance(tmp_path):
 
 
 def test_custom_dvl_type_by_structure(tmp_path):
-    """my_dvl_pkg/msg/Velocity exists only in the log; accepted when --dvl names it."""
+    """my_dvl_pkg/msg/Velocity exists only in the log: a header and a Vector3 `velocity`, so it
+    is detected by structure (and read the same when --dvl names it)."""
     log = basic_log(n_img=2, dvl_type=CUSTOM_DVL)
     log[0][2][4][1]["valid"] = False
     for fmt in ("mcap", "ros1", "ros2"):
         p = _write(tmp_path, fmt, log)
         info = inspect_log(p)
         t = {x.name: x for x in info.topics}["/dvl"]
-        assert t.msgtype == CUSTOM_DVL and "dvl" in t.named_fits and "dvl" not in t.fits
-        with pytest.raises(MissingDataError, match=r"/dvl \(my_dvl_pkg/msg/Velocity\)"):
-            read_survey(p)
-        s = read_survey(p, dvl="/dvl")
-        np.testing.assert_allclose(s.dvl.velocity[:3, 0], [0.5, 0.51, 0.52])
-        assert s.dvl.valid[4] == False and s.dvl.valid[:4].all()  # noqa: E712
-        assert s.roles.altitude == "/dvl"  # the custom type has an altitude field
-        np.testing.assert_allclose(s.dvl.altitude[:2], [2.0, 2.01])
+        assert t.msgtype == CUSTOM_DVL and "dvl" in t.named_fits and "dvl" in t.fits
+        assert info.roles.dvl == "/dvl" and "header + Vector3 at velocity" in info.roles.notes[0]
+        for s in (read_survey(p), read_survey(p, dvl="/dvl")):
+            np.testing.assert_allclose(s.dvl.velocity[:3, 0], [0.5, 0.51, 0.52])
+            assert s.dvl.valid[4] == False and s.dvl.valid[:4].all()  # noqa: E712
+            assert s.roles.altitude == "/dvl"  # the custom type has an altitude field
+            np.testing.assert_allclose(s.dvl.altitude[:2], [2.0, 2.01])
 
 
 def test_ned_conversion(tmp_path):
