@@ -1,7 +1,9 @@
 """`survey-replay info LOG [--json]`: format, size, duration, topics (type, count, rate, role).
 
 Like `mcap info` / `ros2 bag info`, read from the log's summary or index (no decoding). Rates are
-messages per second over the log's duration. Exit codes (docs/exit-codes.md): 3 unreadable input.
+messages per second over the log's duration. The roles an analysis needs but the log lacks are
+listed with what to do; like `mcap info`, every readable log exits 0 (only the analysis exits 4).
+Exit codes (docs/exit-codes.md): 3 unreadable input.
 """
 from __future__ import annotations
 
@@ -9,9 +11,8 @@ import argparse
 import json
 from datetime import datetime, timezone
 
-from ..errors import MissingDataError
 from ..logs.logfile import inspect_log
-from ..logs.roles import ROLE_FLAGS, listing, missing_roles
+from ..logs.roles import MISSING_HINT, missing_roles
 from ..logs.samples import LogInfo
 
 
@@ -47,7 +48,11 @@ def info_dict(info: LogInfo) -> dict:
                     "role": t.role, "fits": list(t.fits), "fits_when_named": list(t.named_fits)}
                    for t in info.topics],
         "roles": {"dvl": r.dvl, "heading": r.heading, "images": r.images,
-                  "altitude": r.altitude, "ground_truth": r.ground_truth},
+                  "altitude": r.altitude, "ground_truth": r.ground_truth,
+                  "camera_info": r.camera_info, "tf_static": r.tf_static},
+        "dvl_velocity_field": r.dvl_layout.velocity_path if r.dvl_layout else None,
+        "missing_roles": missing_roles(r),
+        "missing_hints": {m: MISSING_HINT[m] for m in missing_roles(r)},
         "notes": list(r.notes),
         "warnings": list(info.warnings),
     }
@@ -57,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     info = inspect_log(args.log)
     if args.json:
         print(json.dumps(info_dict(info), indent=2))
-        return _check_roles(info)
+        return 0
     from rich.console import Console
     from rich.table import Table
 
@@ -86,17 +91,10 @@ def run(args: argparse.Namespace) -> int:
                       f"{t.rate_hz:.2f}" if t.rate_hz is not None else "-", t.role or "")
     con.print(table)
     for note in info.roles.notes:
-        con.print(f"note: {note}")
+        con.print(f"note: {note}", markup=False, highlight=False)
     for w in info.warnings:
-        con.print(f"[yellow]warning:[/] {w}")
-    return _check_roles(info)
-
-
-def _check_roles(info: LogInfo) -> int:
-    """Exit 4 (after printing) when the log lacks a DVL, heading or image topic."""
-    missing = missing_roles(info.roles)
-    if missing:
-        raise MissingDataError(
-            f"{info.path}: no {' / '.join(missing)} topic detected; topics: {listing(info.topics)}; "
-            "name them with " + ", ".join(ROLE_FLAGS[m] for m in missing) + " when analysing")
+        con.print(f"[yellow]warning:[/] {w}", markup=False, highlight=False)
+    for m in missing_roles(info.roles):
+        con.print(f"missing: no {m} topic detected; an analysis needs {MISSING_HINT[m]}",
+                  markup=False, highlight=False)
     return 0

@@ -58,7 +58,8 @@ def test_json(logs, kind):
     assert j["schema"] == "survey-replay/info/1"
     assert j["format"] == {"mcap": "mcap", "ros1": "ros1", "ros2": "ros2"}[kind]
     assert j["roles"] == {"dvl": "/dvl", "heading": "/imu", "images": "/camera/image/compressed",
-                          "altitude": "/dvl", "ground_truth": None}
+                          "altitude": "/dvl", "ground_truth": None, "camera_info": None, "tf_static": None}
+    assert j["missing_roles"] == [] and j["missing_hints"] == {}
     topics = {t["name"]: t for t in j["topics"]}
     # counts as written: 5 s of DVL at 5 Hz, heading at 10 Hz, 5 images, 3 odometry
     assert [topics[n]["count"] for n in ("/dvl", "/imu", "/camera/image/compressed", "/odom")] \
@@ -88,13 +89,25 @@ def test_bad_inputs(logs, tmp_path):
     data = logs["ros1"].read_bytes()
     (d / "cut.bag").write_bytes(data[: len(data) // 2])
     _one_line_error(_info(d / "cut.bag"), 3, "cut.bag", "reindex")
-    # a log without DVL: info prints what it has, then exits 4 listing the topics
-    log = basic_log(n_img=1)[1:]
-    p = write_log(d / "nodvl.mcap", "mcap", log)
+
+
+
+@pytest.mark.parametrize("drop,missing", [("/dvl", ["dvl"]), ("/camera/image/compressed", ["images"]),
+                                          ("both", ["dvl", "images"])])
+def test_missing_roles_exit_0(tmp_path, drop, missing):
+    """`info` describes every readable log and exits 0; it says which roles an analysis would
+    lack, and what to do (like `mcap info`, only the analysis exits 4)."""
+    gone = {"/dvl", "/camera/image/compressed"} if drop == "both" else {drop}
+    p = write_log(tmp_path / "part.mcap", "mcap", [t for t in basic_log(n_img=2) if t[0] not in gone])
     r = _info(p)
-    _one_line_error(r, 4, "no dvl topic", "/imu (sensor_msgs/msg/Imu)",
-                    "/camera/image/compressed (sensor_msgs/msg/CompressedImage)")
+    assert r.returncode == 0 and r.stderr == "", r.stderr
     assert "/imu" in r.stdout
+    for m in missing:
+        assert f"missing: no {m} topic detected" in r.stdout
+    if "images" in missing:
+        assert "--node-period S" in r.stdout
+    j = json.loads(_info(p, "--json").stdout)
+    assert j["missing_roles"] == missing and set(j["missing_hints"]) == set(missing)
 
 
 def test_truncated_mcap_warns(logs, tmp_path):
