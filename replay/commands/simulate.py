@@ -64,6 +64,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c = parser.add_argument_group("camera and seabed")
     c.add_argument("--scene-depth", type=float, default=1.5, help="altitude above the seabed, m [1.5]")
     c.add_argument("--fov", type=float, default=40.0, help="horizontal field of view across the width, deg [40]")
+    c.add_argument("--camera-yaw", type=float, default=0.0, metavar="DEG",
+                   help="camera mount: rotation of image +u from body forward, deg CCW [0]")
+    c.add_argument("--camera-info", action="store_true",
+                   help="also write sensor_msgs/CameraInfo on /camera/camera_info (pinhole K of --fov)")
+    c.add_argument("--tf-static", action="store_true",
+                   help="also write the camera mount on /tf_static (base_link -> camera_link -> "
+                   "camera_optical_frame; images stamped in the optical frame)")
     c.add_argument("--image-size", default="640x480", metavar="WxH", help="image size, px [640x480]")
     c.add_argument("--jpeg-quality", type=int, default=80, help="JPEG quality 1..100 [80]")
     c.add_argument("--featureless", action="append", default=[], metavar="X0,Y0,X1,Y1",
@@ -79,7 +86,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 #: MissionConfig field -> the flag that sets it (for error messages).
 FLAGS = {"nodes": "--nodes", "d": "--d", "h": "--h", "line_length": "--line-length", "speed": "--speed",
-         "scene_depth": "--scene-depth", "fov_deg": "--fov", "image_size": "--image-size",
+         "scene_depth": "--scene-depth", "fov_deg": "--fov", "camera_yaw_deg": "--camera-yaw",
+         "image_size": "--image-size",
          "featureless": "--featureless", "current": "--current", "heading_wander_deg": "--heading-wander",
          "sigma_v": "--sigma-v", "sigma_h_deg": "--sigma-h", "dvl_rate": "--dvl-rate",
          "heading_rate": "--heading-rate", "jpeg_quality": "--jpeg-quality", "seed": "--seed",
@@ -103,7 +111,8 @@ def _mission_config(args: argparse.Namespace) -> MissionConfig:
 
     return MissionConfig(
         nodes=args.nodes, d=args.d, h=args.h, line_length=args.line_length, speed=args.speed,
-        scene_depth=args.scene_depth, fov_deg=args.fov, image_size=_image_size(args.image_size),
+        scene_depth=args.scene_depth, fov_deg=args.fov, camera_yaw_deg=args.camera_yaw,
+        camera_info=args.camera_info, tf_static=args.tf_static, image_size=_image_size(args.image_size),
         featureless=tuple(_floats("--featureless", f, 4) for f in args.featureless),  # type: ignore[misc]
         current=_floats("--current", args.current, 2),  # type: ignore[arg-type]
         heading_wander_deg=args.heading_wander, sigma_v=args.sigma_v, sigma_h_deg=args.sigma_h,
@@ -113,7 +122,6 @@ def _mission_config(args: argparse.Namespace) -> MissionConfig:
 
 def run(args: argparse.Namespace) -> int:
     from ..output.progress import ProgressBars
-    from ..sim.messages import TOPICS
     from ..sim.writers import write_mission
 
     cfg = config_from_args(args)
@@ -128,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         lines = [f"wrote {summary.path} ({summary.format}, {summary.bytes / 1e6:.2f} MB, "
                  f"{summary.duration_s:.1f} s of mission)"]
-        for kind, (topic, msgtype) in TOPICS.items():
+        for kind, (topic, msgtype) in summary.topics.items():
             lines.append(f"  {topic:<30} {msgtype:<34} {summary.counts[kind]:>6}")
         lines.append(f"  C_thresh {cfg.c_thresh:.4f} m, seabed raster {summary.seabed_resolution_m * 1000:.2f} mm/cell")
         print("\n".join(lines))

@@ -191,12 +191,15 @@ def marine_types() -> dict[str, Any]:
 
 
 def typestore(ros_version: int = 2):
-    """A rosbags typestore (ROS 2 Humble or ROS 1 Noetic) plus the marine DVL types.
+    """A rosbags typestore (ROS 2 Humble or ROS 1 Noetic) plus the marine DVL types (and
+    tf2_msgs/TFMessage where the store lacks it).
 
     Used for types a log does not define, and by tests and `simulate` to write logs.
     """
     store = get_typestore(Stores.ROS2_HUMBLE if ros_version == 2 else Stores.ROS1_NOETIC)
     store.register(marine_types())
+    if TF_MESSAGE not in store.types:    # rosbags' Noetic store lacks tf2_msgs
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_MESSAGE))
     return store
 
 

@@ -5,7 +5,12 @@ Topics (ROS 2 type names):
   /imu/data                    sensor_msgs/msg/Imu                 ENU yaw quaternion (+ yaw rate)
   /camera/image_raw/compressed sensor_msgs/msg/CompressedImage     JPEG mono8, one per node
   /ground_truth/pose           geometry_msgs/msg/PoseStamped       true pose at each image stamp
-Header stamps equal the log time of every message.
+and when asked (MissionConfig.camera_info / tf_static):
+  /camera/camera_info          sensor_msgs/msg/CameraInfo          pinhole K of the FOV, one per image
+  /tf_static                   tf2_msgs/msg/TFMessage              base_link -> camera_link (the mount
+                                                                   yaw) -> camera_optical_frame
+Header stamps equal the log time of every message. With /tf_static the images are stamped in
+the optical frame `camera_optical_frame` (REP 103: z out of the lens, x along image +u).
 """
 from __future__ import annotations
 
@@ -17,12 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from .mission import MissionPlan
+from .mission import MissionConfig, MissionPlan
 
 DVL_TYPE = "marine_acoustic_msgs/msg/Dvl"
 IMU_TYPE = "sensor_msgs/msg/Imu"
 IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 
 TOPICS: dict[str, tuple[str, str]] = {   # kind -> (topic, ROS 2 type)
     "dvl": ("/dvl/data", DVL_TYPE),
@@ -30,8 +37,35 @@ TOPICS: dict[str, tuple[str, str]] = {   # kind -> (topic, ROS 2 type)
     "image": ("/camera/image_raw/compressed", IMAGE_TYPE),
     "truth": ("/ground_truth/pose", POSE_TYPE),
 }
-FRAME_IDS = {"dvl": "dvl_link", "imu": "imu_link", "image": "camera_link", "truth": "map"}
+OPTIONAL_TOPICS: dict[str, tuple[str, str]] = {
+    "camera_info": ("/camera/camera_info", CAMERA_INFO_TYPE),
+    "tf_static": ("/tf_static", TF_TYPE),
+}
+FRAME_IDS = {"dvl": "dvl_link", "imu": "imu_link", "image": "camera_link", "truth": "map",
+             "camera_info": "camera_link", "tf_static": "base_link"}
+OPTICAL_FRAME = "camera_optical_frame"
+#: Where the camera sits on the vehicle (base_link -> camera_link translation, m).
+CAMERA_LEVER_M = (0.25, 0.0, -0.15)
 JANUS_DEG = 30.0   # DVL beam angle from vertical
+
+
+def topics_for(plan: MissionPlan) -> dict[str, tuple[str, str]]:
+    """The topics a mission writes: TOPICS, plus CameraInfo and /tf_static when asked."""
+    cfg = plan.config
+    out = dict(TOPICS)
+    if cfg.camera_info:
+        out["camera_info"] = OPTIONAL_TOPICS["camera_info"]
+    if cfg.tf_static:
+        out["tf_static"] = OPTIONAL_TOPICS["tf_static"]
+    return out
+
+
+def pinhole_k(cfg: MissionConfig) -> tuple[float, float, float, float]:
+    """(f_x, f_y, c_x, c_y) px of the simulated camera: the FOV across the width,
+    f = W / (2 tan(FOV / 2)), square pixels, principal point at the image centre."""
+    w, h = cfg.image_size
+    f = w / (2.0 * math.tan(cfg.fov / 2.0))
+    return f, f, (w - 1) / 2.0, (h - 1) / 2.0
 
 
 @dataclass(order=True)
@@ -48,8 +82,12 @@ def iter_events(plan: MissionPlan) -> Iterator[Event]:
         for i, v in enumerate(plan.to_ns(t).tolist()):
             yield Event(v, rank, i, kind)
 
-    return heapq.merge(*(stream(rank, kind, t) for rank, (kind, t) in enumerate(
-        (("dvl", plan.dvl_t), ("imu", plan.imu_t), ("truth", plan.img_t), ("image", plan.img_t)))))
+    streams = [("dvl", plan.dvl_t), ("imu", plan.imu_t), ("truth", plan.img_t), ("image", plan.img_t)]
+    if plan.config.camera_info:
+        streams.append(("camera_info", plan.img_t))
+    if plan.config.tf_static:
+        streams.append(("tf_static", np.array([plan.t_first])))
+    return heapq.merge(*(stream(rank, kind, t) for rank, (kind, t) in enumerate(streams)))
 
 
 class MessageFactory:
@@ -66,7 +104,10 @@ class MessageFactory:
         self.Point = T["geometry_msgs/msg/Point"]
         self.Pose = T["geometry_msgs/msg/Pose"]
         self.with_seq = "seq" in self.Header.__dataclass_fields__
-        self.seq = {k: 0 for k in TOPICS}
+        self.seq = {k: 0 for k in (*TOPICS, *OPTIONAL_TOPICS)}
+        self.frames = dict(FRAME_IDS)
+        if plan.config.tf_static:
+            self.frames["image"] = self.frames["camera_info"] = OPTICAL_FRAME
         a = math.radians(JANUS_DEG)
         az = np.radians([45.0, 135.0, 225.0, 315.0])
         self.beams = np.column_stack([np.sin(a) * np.cos(az), np.sin(a) * np.sin(az), np.full(4, np.cos(a))])
@@ -74,9 +115,9 @@ class MessageFactory:
     def header(self, kind: str, t_ns: int) -> Any:
         stamp = self.Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
         if self.with_seq:
-            h = self.Header(seq=self.seq[kind], stamp=stamp, frame_id=FRAME_IDS[kind])
+            h = self.Header(seq=self.seq[kind], stamp=stamp, frame_id=self.frames[kind])
         else:
-            h = self.Header(stamp=stamp, frame_id=FRAME_IDS[kind])
+            h = self.Header(stamp=stamp, frame_id=self.frames[kind])
         self.seq[kind] += 1
         return h
 
@@ -122,4 +163,46 @@ class MessageFactory:
         if ev.kind == "image":
             assert jpeg is not None
             return T[IMAGE_TYPE](header=hdr, format="jpeg", data=np.frombuffer(jpeg, np.uint8).copy())
+        if ev.kind == "camera_info":
+            return self.camera_info(hdr)
+        if ev.kind == "tf_static":
+            return self.tf_static(ev.t_ns)
         raise ValueError(ev.kind)  # pragma: no cover
+
+    def camera_info(self, hdr: Any) -> Any:
+        """sensor_msgs/CameraInfo of the simulated pinhole camera (no distortion)."""
+        cfg = self.plan.config
+        w, h = cfg.image_size
+        fx, fy, cx, cy = pinhole_k(cfg)
+        k = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], np.float64)
+        r = np.eye(3).ravel()
+        p = np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], np.float64)
+        roi = self.ts.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
+                                                                 do_rectify=False)
+        names = ("D", "K", "R", "P") if self.with_seq else ("d", "k", "r", "p")   # ROS 1 / ROS 2 names
+        arrays = dict(zip(names, (np.zeros(5, np.float64), k, r, p)))
+        return self.ts.types[CAMERA_INFO_TYPE](header=hdr, height=h, width=w, distortion_model="plumb_bob",
+                                               binning_x=0, binning_y=0, roi=roi, **arrays)
+
+    def tf_static(self, t_ns: int) -> Any:
+        """The camera mount as two static transforms: base_link -> camera_link (the lever arm and
+        the mount yaw about z) -> camera_optical_frame (rotated pi about x: x along image +u,
+        y along +v, z down out of the lens, REP 103)."""
+        T = self.ts.types
+        tr = lambda x, y, z: self.Vector3(x=float(x), y=float(y), z=float(z))
+
+        def stamped(parent: str, child: str, xyz: tuple, q: Any) -> Any:
+            return T["geometry_msgs/msg/TransformStamped"](
+                header=self.header_for(parent, t_ns), child_frame_id=child,
+                transform=T["geometry_msgs/msg/Transform"](translation=tr(*xyz), rotation=q))
+
+        flip = self.Quaternion(x=1.0, y=0.0, z=0.0, w=0.0)
+        return T[TF_TYPE](transforms=[
+            stamped("base_link", "camera_link", CAMERA_LEVER_M, self.quat(self.plan.config.camera_yaw)),
+            stamped("camera_link", OPTICAL_FRAME, (0.0, 0.0, 0.0), flip)])
+
+    def header_for(self, frame_id: str, t_ns: int) -> Any:
+        stamp = self.Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+        if self.with_seq:
+            return self.Header(seq=0, stamp=stamp, frame_id=frame_id)
+        return self.Header(stamp=stamp, frame_id=frame_id)

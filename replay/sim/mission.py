@@ -43,6 +43,9 @@ class MissionConfig:
     nodes: image count; d: along-path image spacing (m, turn legs included); h: trackline
     spacing (m); line_length: trackline length L (m); speed: ground speed (m/s);
     scene_depth: altitude (m); fov_deg: horizontal FOV across the image width (deg);
+    camera_yaw_deg: the camera mount, rotation of image +u from body forward (deg, CCW about
+    body +z; 0: +u forward, +v starboard, docs/camera.md); camera_info / tf_static: also
+    write a sensor_msgs/CameraInfo per image and the mount on /tf_static;
     image_size: (width, height) px; featureless: ENU rectangles (x0, y0, x1, y1) m;
     current: water current (east, north) m/s; heading_wander_deg: amplitude of the slow
     yaw wander around the crab-corrected course; sigma_v: DVL noise per axis (m/s);
@@ -57,6 +60,9 @@ class MissionConfig:
     speed: float = 0.2
     scene_depth: float = 1.5
     fov_deg: float = 40.0
+    camera_yaw_deg: float = 0.0
+    camera_info: bool = False
+    tf_static: bool = False
     image_size: tuple[int, int] = (640, 480)
     featureless: tuple[tuple[float, float, float, float], ...] = ()
     current: tuple[float, float] = (0.02, 0.01)
@@ -85,6 +91,8 @@ class MissionConfig:
                 raise bad(name, value, "need a number >= 0")
         if not 0 < self.fov_deg < 180:
             raise bad("fov_deg", self.fov_deg, "need degrees in (0, 180)")
+        if not math.isfinite(self.camera_yaw_deg):
+            raise bad("camera_yaw_deg", self.camera_yaw_deg, "need a finite angle in degrees")
         w, h = self.image_size
         if not (16 <= w <= 8192 and 16 <= h <= 8192):
             raise bad("image_size", f"{w}x{h}", "need WxH with each side in 16..8192 px")
@@ -108,6 +116,11 @@ class MissionConfig:
     def fov(self) -> float:
         """Field of view, rad."""
         return math.radians(self.fov_deg)
+
+    @property
+    def camera_yaw(self) -> float:
+        """Camera mount yaw, rad."""
+        return math.radians(self.camera_yaw_deg)
 
     @property
     def c_thresh(self) -> float:
@@ -251,12 +264,13 @@ def make_seabed(plan: MissionPlan) -> Seabed:
 
 
 def render_image(plan: MissionPlan, seabed: Seabed, i: int) -> np.ndarray:
-    """Image i (uint8 grey), with sensor noise seeded by (seed, i): identical in every format."""
+    """Image i (uint8 grey), with sensor noise seeded by (seed, i): identical in every format.
+    The camera is mounted at cfg.camera_yaw (image +u = body forward rotated by it)."""
     cfg = plan.config
     x, y, yaw = plan.img_pose[i]
     rng = np.random.default_rng([cfg.seed, 7, i])
     return render_view(seabed, x, y, yaw, cfg.scene_depth, cfg.fov, cfg.image_size[0], cfg.image_size[1],
-                       noise_sigma=1.5, rng=rng)
+                       noise_sigma=1.5, rng=rng, camera_yaw=cfg.camera_yaw)
 
 
 def encode_jpeg(img: np.ndarray, quality: int) -> bytes:

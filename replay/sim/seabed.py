@@ -249,21 +249,25 @@ def metres_per_pixel(altitude: float, fov_rad: float, width: int) -> float:
 
 
 def pixel_to_body(u: np.ndarray, v: np.ndarray, altitude: float, fov_rad: float,
-                  width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """Body-frame (FLU) seabed offsets (x forward, y left), metres, of image pixels (u, v)."""
+                  width: int, height: int, camera_yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Body-frame (FLU) seabed offsets (x forward, y left), metres, of image pixels (u, v) of a
+    camera mounted at yaw `camera_yaw` (rad): R(camera_yaw) (u - cu, -(v - cv)) mpp."""
     mpp = metres_per_pixel(altitude, fov_rad, width)
-    bx = (np.asarray(u, float) - (width - 1) / 2.0) * mpp
-    by = -(np.asarray(v, float) - (height - 1) / 2.0) * mpp
-    return bx, by
+    cu = (np.asarray(u, float) - (width - 1) / 2.0) * mpp
+    cv_ = -(np.asarray(v, float) - (height - 1) / 2.0) * mpp
+    c, s = math.cos(camera_yaw), math.sin(camera_yaw)
+    return c * cu - s * cv_, s * cu + c * cv_
 
 
 def render_view(seabed: Seabed, x: float, y: float, yaw: float, altitude: float, fov_rad: float,
                 width: int = 640, height: int = 480, noise_sigma: float = 1.5,
-                rng: np.random.Generator | None = None) -> np.ndarray:
+                rng: np.random.Generator | None = None, camera_yaw: float = 0.0) -> np.ndarray:
     """Render the downward camera image at vehicle pose (x, y, yaw) (ENU m, rad CCW from east).
 
-    Returns uint8 grey (height, width): +u along body forward, +v along body starboard,
-    width spanning C_thresh = 2 altitude tan(fov/2). `noise_sigma` grey levels of Gaussian
+    Returns uint8 grey (height, width): +u along body forward rotated by `camera_yaw` (rad,
+    the mount; CCW about body +z), +v along body starboard rotated by it, width spanning
+    C_thresh = 2 altitude tan(fov/2). A mounted camera sees what a camera at yaw
+    yaw + camera_yaw with the default mount sees. `noise_sigma` grey levels of Gaussian
     sensor noise are added when `rng` is given (none otherwise), so renders are reproducible.
     """
     if width <= 0 or height <= 0:
@@ -274,9 +278,9 @@ def render_view(seabed: Seabed, x: float, y: float, yaw: float, altitude: float,
     mpp = metres_per_pixel(altitude, fov_rad, width)
     res = seabed.resolution_m
     x0, y0 = seabed.bounds[0], seabed.bounds[1]
-    c, s = math.cos(yaw), math.sin(yaw)
+    c, s = math.cos(yaw + camera_yaw), math.sin(yaw + camera_yaw)
     cu, cv_ = (width - 1) / 2.0, (height - 1) / 2.0
-    # body: bx = (u - cu) mpp, by = -(v - cv) mpp; world = (x, y) + R(yaw) (bx, by)
+    # camera axes: (u - cu) mpp, -(v - cv) mpp; world = (x, y) + R(yaw + camera_yaw) (those)
     m = np.array([[c * mpp, s * mpp, x - c * mpp * cu - s * mpp * cv_],
                   [s * mpp, -c * mpp, y - s * mpp * cu + c * mpp * cv_]])
     m[:, 2] -= (x0, y0)

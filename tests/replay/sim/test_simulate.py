@@ -316,3 +316,59 @@ def test_negative_coordinates_parse(tmp_path) -> None:
     cfg = config_from_args(args)
     assert cfg.featureless == ((-3.0, -1.5, 2.0, 4.0), (1.0, 1.0, 2.0, 2.0))
     assert cfg.current == (-0.02, 0.01)
+
+
+def test_mounted_camera_images_camera_info_and_tf_static(tmp_path) -> None:
+    """--camera-yaw 90: image +u is body port, +v body forward, so moving forward by bx moves the
+    content by -bx / mpp in v and a move to port by by moves it -by / mpp in u (docs/camera.md
+    with the mount: the camera's displacement in (u, -v) axes is R(-psi) (bx, by) = (by, -bx)).
+    --camera-info writes the pinhole K of the FOV; --tf-static the mount, read back by the
+    libraries themselves."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from scipy.spatial.transform import Rotation
+
+    out = tmp_path / "mounted.mcap"
+    argv = ["--nodes", "16", "--d", str(D), "--line-length", str(L), "--speed", str(SPEED), "--scene-depth", str(Z),
+            "--image-size", f"{W}x{HPX}", "--jpeg-quality", "90", "--seed", "2", "--camera-yaw", "90",
+            "--camera-info", "--tf-static", "--quiet"]
+    assert cli_main(["simulate", str(out), *argv]) == 0
+    msgs: dict[str, list] = {}
+    with open(out, "rb") as f:
+        for _, ch, _, dec in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            msgs.setdefault(ch.topic, []).append(dec)
+    info = msgs["/camera/camera_info"]
+    assert len(info) == 16 and info[0].header.frame_id == "camera_optical_frame"
+    f_px = W / (2 * math.tan(math.radians(FOV / 2)))
+    np.testing.assert_allclose(info[0].k, [f_px, 0, (W - 1) / 2, 0, f_px, (HPX - 1) / 2, 0, 0, 1])
+    assert (info[0].width, info[0].height, info[0].distortion_model) == (W, HPX, "plumb_bob")
+    (tf,) = msgs["/tf_static"]
+    chain = {(t.header.frame_id, t.child_frame_id): t.transform.rotation for t in tf.transforms}
+    assert set(chain) == {("base_link", "camera_link"), ("camera_link", "camera_optical_frame")}
+    q = [Rotation.from_quat([r.x, r.y, r.z, r.w]) for r in chain.values()]
+    u_axis = (q[0] * q[1]).apply([1.0, 0.0, 0.0])            # image +u in base_link
+    np.testing.assert_allclose(u_axis, [0.0, 1.0, 0.0], atol=1e-12)
+    assert msgs["/camera/image_raw/compressed"][0].header.frame_id == "camera_optical_frame"
+    imgs = [cv2.imdecode(np.frombuffer(bytes(m.data), np.uint8), cv2.IMREAD_UNCHANGED)
+            for m in msgs["/camera/image_raw/compressed"]]
+    gt = [(m.pose.position.x, m.pose.position.y, _yaw(m.pose.orientation)) for m in msgs["/ground_truth/pose"]]
+    mpp = metres_per_pixel(Z, math.radians(FOV), W)
+    win = cv2.createHanningWindow((W, HPX), cv2.CV_32F)
+    checked = 0
+    for i in range(10):          # the first trackline: 3 m along +x at 0.25 m per image
+        (x0, y0, yaw0), (x1, y1, _) = gt[i], gt[i + 1]
+        if abs(y1 - y0) > 1e-9:
+            continue
+        c, s = math.cos(yaw0), math.sin(yaw0)
+        bx, by = c * (x1 - x0) + s * (y1 - y0), -s * (x1 - x0) + c * (y1 - y0)
+        (du, dv), resp = cv2.phaseCorrelate(imgs[i].astype(np.float32), imgs[i + 1].astype(np.float32), win)
+        assert resp > 0.1
+        assert du == pytest.approx(-by / mpp, abs=1.5) and dv == pytest.approx(-bx / mpp, abs=1.5)
+        checked += 1
+    assert checked >= 6
+
+
+def test_camera_yaw_must_be_finite(tmp_path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "replay.cli", "simulate", str(tmp_path / "x.mcap"), "--camera-yaw",
+                           "nan"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert proc.returncode == 2 and "--camera-yaw" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
