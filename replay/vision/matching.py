@@ -1,14 +1,27 @@
 """Pairwise registration of ORB features and measured camera links.
 
-Geometry (camera convention, docs/camera.md): image +u = body forward (+x), image +v =
-body starboard (-y), so pixel coordinates are body coordinates reflected in the u axis.
-A fitted similarity `A` maps pixels of image b (node j) to pixels of image a (node i).
-If node j is yawed by dtheta = theta_j - theta_i (CCW positive) relative to node i, the
-rotation of `A` in (u, v) pixels is -dtheta, hence rel_heading = -atan2(A10, A00).
-The centre of image b lands at A c_b in image a; its body-frame offset from a's centre is
-(du, -dv). The footprint of the paper is the circle of diameter = image width centred on
-the image centre, so gamma = |A c_b - c_a| / D with D the mean of the two diameters in a's
-pixels (W_a and s * W_b: equal at equal altitude), and overlap = crlb.overlap_ratio(gamma).
+Geometry (camera convention, docs/camera.md). The camera looks down and is mounted at a yaw
+psi (`camera_yaw`, rad, counter-clockwise about body +z): image +u lies along body forward
+rotated by psi, image +v along body starboard rotated by psi (psi = 0: +u forward, +v
+starboard). With F = diag(1, -1) (the reflection of the v axis), R(a) the 2-D rotation by a
+and m metres per pixel, a pixel p of node i's image, centre c, sees the seabed point
+
+    w = X_i + R(theta_i) R(psi) F (p - c) m = X_i + R(theta_i + psi) F (p - c) m.
+
+A point seen in images a (node i) and b (node j) then satisfies (F F = I, F R(a) F = R(-a))
+
+    p_a - c_a = R(-dtheta) (p_b - c_b) + F R(-psi) R(-theta_i) (X_j - X_i) / m,
+
+with dtheta = theta_j - theta_i. So a fitted similarity `A` (pixels of b -> pixels of a) has
+the rotation -dtheta whatever the mount: rel_heading = -atan2(A10, A00). The centre of b
+lands at A c_b in a, and the body-frame offset of node j from node i (metres, FLU, in i's
+frame: R(-theta_i) (X_j - X_i)) is R(psi) F (A c_b - c_a) m = R(psi) (du, -dv) m. In
+footprint diameters it is R(psi) (du, -dv) / D. The footprint of the paper is the circle of
+diameter = image width centred on the image centre, so gamma = |A c_b - c_a| / D (a rotation
+keeps lengths) with D the mean of the two diameters in a's pixels (W_a and s * W_b: equal at
+equal altitude), and overlap = crlb.overlap_ratio(gamma). The guided search
+(`overlap_subsets`) runs the same relation forwards: the dead-reckoned body offset predicts
+the pixel translation c_a + F R(-psi) offset / m - R(-dtheta) c_b.
 """
 from __future__ import annotations
 
@@ -147,13 +160,21 @@ def _octave_matches(da: np.ndarray, oa: np.ndarray, db: np.ndarray, ob: np.ndarr
     return np.concatenate(qs), np.concatenate(ts)
 
 
+def _mount(camera_yaw: float) -> np.ndarray:
+    """R(psi): image axes (u, -v) -> body axes (x forward, y left)."""
+    c, s = math.cos(camera_yaw), math.sin(camera_yaw)
+    return np.array([[c, -s], [s, c]])
+
+
 def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchParams(),
-             subset_a: np.ndarray | None = None, subset_b: np.ndarray | None = None) -> PairMatch | None:
+             subset_a: np.ndarray | None = None, subset_b: np.ndarray | None = None,
+             camera_yaw: float = 0.0) -> PairMatch | None:
     """Register b onto a without acceptance thresholds (min_inliers / min_overlap).
 
     subset_a / subset_b : optional keypoint indices to match (e.g. those that can lie in
-    the predicted overlap). None when there are too few matches, RANSAC finds no model,
-    or the scale is implausible.
+    the predicted overlap). camera_yaw : the mount yaw psi, rad (module docstring): the
+    offset is returned in the body frame, R(psi) (du, -dv) / D. None when there are too few
+    matches, RANSAC finds no model, or the scale is implausible.
     """
     ia = np.arange(fa.n) if subset_a is None else np.asarray(subset_a, np.int64)
     ib = np.arange(fb.n) if subset_b is None else np.asarray(subset_b, np.int64)
@@ -206,7 +227,7 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
     rot_sigma = max(float(resid), params.keypoint_sigma_px) / spread if spread > 0 else math.inf
     diameter = 0.5 * (fa.size[0] + scale * fb.size[0])
     du, dv = centre_b_in_a - ca
-    offset = np.array([du, -dv]) / diameter
+    offset = _mount(camera_yaw) @ np.array([du, -dv]) / diameter
     gamma = float(np.hypot(*offset))
     return PairMatch(matches=int(len(q)), inliers=int(np.count_nonzero(inl)), transform=transform,
                      scale=float(scale), rel_heading=float(wrap_angle(-phi)), offset=offset, gamma=gamma,
@@ -220,21 +241,24 @@ def is_link(m: PairMatch | None, params: MatchParams = MatchParams()) -> bool:
 
 
 def match_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchParams(),
-               subset_a: np.ndarray | None = None, subset_b: np.ndarray | None = None) -> PairMatch | None:
+               subset_a: np.ndarray | None = None, subset_b: np.ndarray | None = None,
+               camera_yaw: float = 0.0) -> PairMatch | None:
     """Register b (node j) onto a (node i): Hamming kNN + ratio test, RANSAC similarity
     (or homography). The PairMatch if it is a link (>= min_inliers, overlap >= min_overlap),
-    else None."""
-    m = fit_pair(fa, fb, params, subset_a, subset_b)
+    else None. camera_yaw: the mount yaw, rad (see fit_pair)."""
+    m = fit_pair(fa, fb, params, subset_a, subset_b, camera_yaw)
     return m if is_link(m, params) else None
 
 
 def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, state_b: np.ndarray,
                     footprint_m: float, margin_m: float,
-                    heading_tol: float = math.radians(5.0)) -> tuple[np.ndarray, np.ndarray]:
+                    heading_tol: float = math.radians(5.0), camera_yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Keypoints of a and of b that can lie in the two images' common area, given the
     dead-reckoned states [x, y, theta] (ENU m, rad) of both nodes, the footprint width
-    footprint_m (= C_thresh) and the position uncertainty margin_m. Guided matching: only
-    these can match, and brute-force cost falls with the product of the subset sizes.
+    footprint_m (= C_thresh), the position uncertainty margin_m and the mount yaw camera_yaw
+    (rad): the predicted translation from b's pixels to a's is c_a + F R(-psi) offset / m -
+    R(-dtheta) c_b (module docstring). Guided matching: only these can match, and brute-force
+    cost falls with the product of the subset sizes.
     """
     (wa, ha), (wb, hb) = fa.size, fb.size
     mpp = footprint_m / wa                       # metres per working pixel of a
@@ -243,7 +267,8 @@ def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, s
     rot = (wa / wb) * np.array([[c, -s], [s, c]])   # b px -> a px (each width is one footprint)
     ca, cb = _centre(fa.size), _centre(fb.size)
     body = world_to_body(np.asarray(state_b[:2], float) - state_a[:2], state_a[2]) / mpp   # a px
-    t = ca + np.array([body[0], -body[1]]) - rot @ cb
+    cam = _mount(camera_yaw).T @ body                   # (u, -v) axes of the image
+    t = ca + np.array([cam[0], -cam[1]]) - rot @ cb
     tol = margin_m / mpp + 0.5 * math.hypot(wa, ha) * math.sin(heading_tol)
 
     def inside(p: np.ndarray, w: float, h: float, tl: float) -> np.ndarray:
@@ -313,6 +338,15 @@ class MeasuredLinks:
         """A copy of `graph` whose camera links are these measured ones."""
         return graph.with_camera_links(self.links, self.sigma)
 
+    @staticmethod
+    def empty() -> MeasuredLinks:
+        """No links, no candidates (nothing was matched: a log without images)."""
+        z, i2 = np.zeros(0), np.zeros((0, 2), np.int64)
+        return MeasuredLinks(links=i2, inliers=np.zeros(0, np.int64), matches=np.zeros(0, np.int64),
+                             overlap=z, gamma=z, rel_heading=z, bearing_body=z, offset_m=np.zeros((0, 2)),
+                             scale=z, sigma=z, rotation_sigma=z, candidates=i2,
+                             candidate_inliers=np.zeros(0, np.int64), margin_m=0.0, radius_m=0.0)
+
 
 def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, model: SensorModel,
                   margin_m: float | None = None, min_inliers: int | None = None,
@@ -321,7 +355,8 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
                   progress: Callable[[int, int], None] | None = None,
                   drift_var: np.ndarray | None = None, drift_k: float = 3.0,
                   max_margin_m: float | None = None,
-                  on_links: Callable[[np.ndarray], None] | None = None) -> MeasuredLinks:
+                  on_links: Callable[[np.ndarray], None] | None = None,
+                  camera_yaw: float = 0.0) -> MeasuredLinks:
     """Measured camera links of a mission.
 
     features : per node (same order as positions).
@@ -345,6 +380,9 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         minutes of odometry apart and drift further than consecutive images.
     on_links : called with the (k, 2) links of each chunk of pairs as soon as it is matched
         (in candidate order), for live display.
+    camera_yaw : the camera's mount yaw psi, rad: image +u is body forward rotated by psi
+        (module docstring). It turns the guided search's predicted pixel translation and the
+        measured offsets into body-frame offsets; rel_heading does not depend on it.
     """
     if min_inliers is not None:
         params = MatchParams(**{**params.__dict__, "min_inliers": int(min_inliers)})
@@ -390,15 +428,15 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         m_ij = margin if margin_of is None else margin_of[(i, j)]
         gate = 2.0 * m_ij + 0.1 * foot
         if states is not None and np.all(np.isfinite(states[[i, j]])):
-            sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij)
+            sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij, camera_yaw=camera_yaw)
             pred = world_to_body(states[j, :2] - states[i, :2], states[i, 2])    # body frame of i, m
             if np.hypot(*pred) < params.cap_max_gamma * foot:
                 sa, sb = strongest(fa, sa, params.max_pair_keypoints), strongest(fb, sb, params.max_pair_keypoints)
-            m = fit_pair(fa, fb, params, sa, sb)
+            m = fit_pair(fa, fb, params, sa, sb, camera_yaw)
             if m is not None and np.hypot(*(m.offset * foot - pred)) > gate:
                 return None
             return m
-        return fit_pair(fa, fb, params)
+        return fit_pair(fa, fb, params, camera_yaw=camera_yaw)
 
     def chunk(rows: np.ndarray) -> list[tuple[int, PairMatch | None]]:
         # Keep a PairMatch only for links: memory stays O(links), not O(candidates).
