@@ -14,6 +14,9 @@ from ..logs.selection import TopicSelection
 
 DEFAULT_FOV_DEG = 40.0
 DEFAULT_WORKERS = 2
+#: A navigation-only analysis makes at most this many nodes (a typo in the period should
+#: not build a graph of millions of nodes).
+MAX_NAVIGATION_NODES = 200_000
 
 
 def _positive(name: str, value: float | None, unit: str) -> None:
@@ -23,17 +26,50 @@ def _positive(name: str, value: float | None, unit: str) -> None:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """The camera: horizontal field of view across the image width (degrees) and the scene
-    depth (altitude / stand-off, metres; None: the median altitude of the nodes, else a
-    default)."""
+    """The camera, where the log does not say or is overruled.
 
-    fov_deg: float = DEFAULT_FOV_DEG
+    fov_deg: horizontal field of view across the image width, degrees (None: from the
+    sensor_msgs/CameraInfo of the image topic, else DEFAULT_FOV_DEG). scene_depth_m: altitude
+    / stand-off, metres (None: the median altitude of the nodes, else a default).
+    mount_yaw_deg: rotation of image +u from body forward, degrees counter-clockwise about
+    body +z (None: from /tf_static, else 0: +u forward, +v starboard; docs/camera.md).
+    """
+
+    fov_deg: float | None = None
     scene_depth_m: float | None = None
+    mount_yaw_deg: float | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.fov_deg) and 0 < self.fov_deg < 180):
+        if self.fov_deg is not None and not (math.isfinite(self.fov_deg) and 0 < self.fov_deg < 180):
             raise ConfigError("fov_deg", f"must be between 0 and 180 degrees, got {self.fov_deg}")
         _positive("scene_depth_m", self.scene_depth_m, "m")
+        if self.mount_yaw_deg is not None and not math.isfinite(self.mount_yaw_deg):
+            raise ConfigError("mount_yaw_deg", f"must be a finite angle in degrees, got {self.mount_yaw_deg}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sensor-model values set by the user (None: from the log where its messages say, else
+    the model's default; crlb.sensors.SensorModel, docs/model.md).
+
+    sigma_v_mps: DVL velocity noise per axis, m/s (replaces the messages' covariance).
+    sigma_h_deg: compass noise, degrees (replaces the heading messages' yaw covariance).
+    camera_sigma0_deg: camera noise at full footprint separation (gamma = 1), degrees.
+    gamma_exponent: exponent k of the camera noise law sigma_0 gamma^k.
+    """
+
+    sigma_v_mps: float | None = None
+    sigma_h_deg: float | None = None
+    camera_sigma0_deg: float | None = None
+    gamma_exponent: float | None = None
+
+    def __post_init__(self) -> None:
+        _positive("sigma_v_mps", self.sigma_v_mps, "m/s")
+        _positive("sigma_h_deg", self.sigma_h_deg, "deg")
+        _positive("camera_sigma0_deg", self.camera_sigma0_deg, "deg")
+        k = self.gamma_exponent
+        if k is not None and not (math.isfinite(k) and k >= 0):
+            raise ConfigError("gamma_exponent", f"must be zero or positive, got {k}")
 
 
 @dataclass(frozen=True)
@@ -41,18 +77,22 @@ class AnalysisConfig:
     """Everything that decides the numbers of one analysis.
 
     log: the survey log (.mcap, ROS 1 .bag, ROS 2 bag directory). topics: roles and
-    conventions. featureless_threshold: absolute feature-density threshold (None: relative
+    conventions. camera, model: what the log does not say or the user overrules.
+    featureless_threshold: absolute feature-density threshold (None: relative
     to the mission). suggest_max_std_m: also sweep (d, h) at the mission's scene depth and
     node count for the plan covering most area within this max std (m). workers: threads
-    for feature extraction and matching.
+    for feature extraction and matching. node_period_s: analyse the navigation alone, with
+    a node every this many seconds and no images (None: a node per image).
     """
 
     log: Path
     topics: TopicSelection = field(default_factory=TopicSelection)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
     featureless_threshold: float | None = None
     suggest_max_std_m: float | None = None
     workers: int = DEFAULT_WORKERS
+    node_period_s: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log", Path(self.log))
@@ -62,6 +102,12 @@ class AnalysisConfig:
         _positive("suggest_max_std_m", self.suggest_max_std_m, "m")
         if int(self.workers) != self.workers or self.workers < 1:
             raise ConfigError("workers", f"must be at least 1, got {self.workers}")
+        _positive("node_period_s", self.node_period_s, "s")
+
+    @property
+    def navigation_only(self) -> bool:
+        """No images: nodes every `node_period_s` seconds."""
+        return self.node_period_s is not None
 
 
 @dataclass(frozen=True)

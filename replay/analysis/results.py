@@ -6,7 +6,9 @@ gives absolute log time), standard deviations metres, areas m^2.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -23,26 +25,43 @@ from .config import AnalysisConfig
 @dataclass(frozen=True)
 class LogData:
     """The read stage: the log's summary, its sensor streams, and each image's features
-    (in image-message order, `survey.image_t`)."""
+    (in image-message order, `survey.image_t`; none in a navigation-only analysis)."""
 
     info: LogInfo
     survey: SurveyLog
     features: tuple[ImageFeatures, ...]
+    navigation_only: bool = False
+    warnings: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
 class Camera:
-    """The camera model of the mission: the sensor model with its field of view and scene
-    depth (m), and where the depth came from. C_thresh = 2 z tan(FOV / 2), metres."""
+    """The camera and sensor model of the mission, and where each value came from.
+
+    model: the sensor model (noise, FOV, scene depth). fov_deg: horizontal field of view
+    across the image width. scene_depth_m: altitude / stand-off, m. mount_yaw_deg: rotation
+    of image +u from body forward, counter-clockwise about body +z (docs/camera.md).
+    *_source and model_sources (sigma_v, sigma_h, sigma_c0, gamma_exponent): the option, the
+    log's message or the default each value came from. C_thresh = 2 z tan(FOV / 2), metres.
+    """
 
     model: SensorModel
     fov_deg: float
     scene_depth_m: float
     scene_depth_source: str
+    fov_source: str = "default"
+    mount_yaw_deg: float = 0.0
+    mount_yaw_source: str = "default"
+    model_sources: Mapping[str, str] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     @property
     def c_thresh_m(self) -> float:
         return self.model.c_thresh
+
+    @property
+    def mount_yaw_rad(self) -> float:
+        return math.radians(self.mount_yaw_deg)
 
 
 @dataclass(frozen=True)
@@ -138,7 +157,12 @@ class Analysis:
     suggestion: Suggestion | None
 
     @property
+    def navigation_only(self) -> bool:
+        """No images were measured: nodes every `config.node_period_s` seconds."""
+        return self.log.navigation_only
+
+    @property
     def warnings(self) -> list[str]:
         """The run's warnings, reader first, then each stage's, in stage order."""
-        return [*self.log.survey.warnings, *self.trajectory.warnings, *self.bounds.warnings,
-                *self.replanned.replan.warnings]
+        return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
+                *self.camera.warnings, *self.bounds.warnings, *self.replanned.replan.warnings]

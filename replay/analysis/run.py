@@ -4,6 +4,10 @@
       -> crlb flown -> featureless + re-plan -> crlb re-planned [-> design sweep]
       -> Analysis
 
+A navigation-only analysis (`AnalysisConfig.node_period_s`) goes through the same stages:
+no image is read, nodes are every node_period_s seconds, texture and vision measure nothing,
+and the flown bounds are the dead-reckoning one and the one with every predicted link.
+
 Every stage is a function of earlier results (`replay.analysis.stages`); the observer hears
 each stage start and finish (with its result) and the events streamed inside the read and
 matching stages. Writing files, recording and printing happen in sinks, after (or, through
@@ -28,10 +32,11 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     stage = _Stages(observer or Observer())
     data = stage(S.READ, S.read_log, log, config, stage.observer)
     trajectory = stage("dead reckoning", S.dead_reckoning, data, config)
-    cam = stage("camera", S.camera, trajectory, config)
+    cam = stage("camera", S.camera, data, trajectory, config)
     texture = stage("texture", S.node_texture, data, trajectory, config)
     links = stage(S.MATCH, S.match_images, texture, trajectory, cam, config, stage.observer)
-    bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape)
+    bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape,
+                   data.navigation_only)
     replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)
     replanned_bounds = stage("crlb re-planned", S.bound_replanned, replanned, cam)
     suggestion = None

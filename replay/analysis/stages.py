@@ -17,12 +17,13 @@ from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.metrics import Evaluation
 from crlb.replan import cross_track
 
-from ..errors import MissingDataError
+from ..errors import ConfigError, MissingDataError
 from ..logs.logfile import LogFile
-from ..logs.samples import log_time_ns
+from ..logs.samples import SurveyLog, log_time_ns
 from ..navigation import FlownTrajectory, dead_reckon
 from ..vision import (
     FeatureExtractor,
+    ImageFeatures,
     MeasuredLinks,
     StreamingExtractor,
     cumulative_drift_variance,
@@ -30,12 +31,11 @@ from ..vision import (
     featureless_regions,
     measure_links,
 )
-from .config import AnalysisConfig
+from .config import MAX_NAVIGATION_NODES, AnalysisConfig
+from .model_sources import camera_info, field_of_view, model_from_config, mount_yaw, noise_sources, scene_depth
 from .observers import Observer
 from .results import Camera, FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds, Suggestion
 
-#: Scene depth when neither the command line nor the log gives one, metres.
-DEFAULT_SCENE_DEPTH_M = 1.5
 READ = "read log + features"
 MATCH = "vision links"
 SWEEP = "design sweep"
@@ -43,57 +43,103 @@ SWEEP = "design sweep"
 
 def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogData:
     """Stream the log once: sensor series, and ORB features of every image as it is decoded.
+    A navigation-only analysis (`config.node_period_s`) reads no image.
 
     Observers get `image_read` for every image and `stage_progress` in messages.
     """
     info = log.info(config.topics)
+    progress = lambda done, total: observer.stage_progress(READ, done, total)
+    if config.navigation_only:
+        survey = log.read(config.topics, progress=progress, images=False)
+        notes = ()
+        if info.roles.images is not None:
+            notes = (f"{info.roles.images}: the log has images, but --node-period analyses the navigation "
+                     "alone: no image was read",)
+        return LogData(info, survey, (), navigation_only=True, warnings=notes)
     extractor = FeatureExtractor()
     with StreamingExtractor(extractor, workers=config.workers) as stream:
         def sink(index: int, t_s: float, gray: np.ndarray | None) -> None:
             stream.submit(index, gray)
             observer.image_read(index, int(log_time_ns(info.t0_ns, t_s)), gray)
 
-        survey = log.read(config.topics, image_sink=sink,
-                          progress=lambda done, total: observer.stage_progress(READ, done, total))
+        survey = log.read(config.topics, image_sink=sink, progress=progress)
         features = stream.results(len(survey.image_t))
     return LogData(info, survey, tuple(features))
 
 
+def navigation_node_times(survey: SurveyLog, period_s: float) -> np.ndarray:
+    """Node times (s since the log start) every `period_s` seconds over the span that has both
+    a valid DVL velocity and a heading; MissingDataError when there is none, ConfigError
+    (`node_period_s`) when the period would make more than MAX_NAVIGATION_NODES nodes."""
+    dvl_t = np.asarray(survey.dvl.t, dtype=float)[np.asarray(survey.dvl.valid, dtype=bool)]
+    h_t = np.asarray(survey.heading.t, dtype=float)
+    dvl_t, h_t = dvl_t[np.isfinite(dvl_t)], h_t[np.isfinite(h_t)]
+    if not len(dvl_t) or not len(h_t):
+        what = "valid DVL velocity" if not len(dvl_t) else "heading"
+        raise MissingDataError(f"{survey.path}: no {what} to put navigation nodes on")
+    start, end = max(dvl_t.min(), h_t.min()), min(dvl_t.max(), h_t.max())
+    if not end > start:
+        raise MissingDataError(f"{survey.path}: the DVL ({dvl_t.min():.1f}-{dvl_t.max():.1f} s) and the heading "
+                               f"({h_t.min():.1f}-{h_t.max():.1f} s) do not overlap in time")
+    n = int(math.floor((end - start) / period_s * (1 + 1e-12))) + 1
+    if n > MAX_NAVIGATION_NODES:
+        raise ConfigError("node_period_s", f"{period_s:g} s puts {n} nodes on the {end - start:.1f} s of "
+                                           f"navigation (limit {MAX_NAVIGATION_NODES}): use a longer period")
+    return start + period_s * np.arange(n)
+
+
 def dead_reckoning(data: LogData, config: AnalysisConfig) -> FlownTrajectory:
-    """The flown pose graph (nodes at the image stamps) under the default noise model;
-    MissingDataError (exit 4) if it has fewer than 3 nodes."""
-    trajectory = dead_reckon(data.survey, base_model(config))
+    """The flown pose graph: nodes at the image stamps, or every `node_period_s` seconds in a
+    navigation-only analysis. The configured sigma_v / sigma_h replace the messages'
+    covariances. MissingDataError (exit 4) if it has fewer than 3 nodes."""
+    node_t = navigation_node_times(data.survey, config.node_period_s) if config.node_period_s else None
+    trajectory = dead_reckon(data.survey, base_model(config),
+                             use_message_covariance=config.model.sigma_v_mps is None,
+                             use_heading_sigma=config.model.sigma_h_deg is None, node_t=node_t)
     n = trajectory.graph.n_nodes
     if n < 3:
-        raise MissingDataError(f"{config.log}: only {n} node(s) (images with navigation); "
-                               "the analysis needs at least 3")
+        what = "navigation nodes" if node_t is not None else "images with navigation"
+        raise MissingDataError(f"{config.log}: only {n} node(s) ({what}); the analysis needs at least 3")
     return trajectory
 
 
 def base_model(config: AnalysisConfig) -> SensorModel:
-    """The sensor model before the scene depth is known: defaults plus the camera's FOV."""
-    return SensorModel(fov=math.radians(config.camera.fov_deg))
+    """The sensor model before the log's camera is known: defaults, the configured noise and
+    the configured FOV (if any)."""
+    return model_from_config(config.model, config.camera.fov_deg)
 
 
-def camera(trajectory: FlownTrajectory, config: AnalysisConfig) -> Camera:
-    """The camera model: scene depth from the configuration, else the median altitude of the
-    nodes, else DEFAULT_SCENE_DEPTH_M; C_thresh follows."""
-    z, source = _scene_depth(config.camera.scene_depth_m, trajectory.altitude)
-    return Camera(base_model(config).with_(scene_depth=z), config.camera.fov_deg, z, source)
-
-
-def _scene_depth(configured_m: float | None, node_altitude: np.ndarray) -> tuple[float, str]:
-    if configured_m is not None:
-        return float(configured_m), "option --scene-depth"
-    a = np.asarray(node_altitude, dtype=float)
-    a = a[np.isfinite(a) & (a > 0)]
-    if len(a):
-        return float(np.median(a)), f"median altitude at {len(a)} node(s) (DVL / altitude topic)"
-    return DEFAULT_SCENE_DEPTH_M, f"default {DEFAULT_SCENE_DEPTH_M} m (no altitude in the log)"
+def camera(data: LogData, trajectory: FlownTrajectory, config: AnalysisConfig) -> Camera:
+    """The camera and sensor model, each value with its source (`replay.analysis.model_sources`):
+    FOV from the configuration, else the image topic's CameraInfo, else 40 deg; the mount yaw
+    from the configuration, else /tf_static, else 0; the scene depth from the configuration,
+    else the median altitude of the nodes, else DEFAULT_SCENE_DEPTH_M (C_thresh follows);
+    sigma_h the median of the nodes' compass sigma (the heading messages' covariance where
+    filled)."""
+    survey = data.survey
+    info, how = camera_info(survey, data.info.roles.images)
+    fov_deg, fov_source, w_fov = field_of_view(config.camera.fov_deg, survey, info, how)
+    if data.navigation_only and config.camera.mount_yaw_deg is None:
+        yaw_deg, yaw_source, w_yaw = 0.0, "not used (no images measured)", []
+    else:
+        yaw_deg, yaw_source, w_yaw = mount_yaw(config.camera.mount_yaw_deg, survey, info)
+    z, z_source = scene_depth(config.camera.scene_depth_m, trajectory.altitude)
+    model = base_model(config).with_(fov=math.radians(fov_deg), scene_depth=z)
+    compass = trajectory.graph.compass_sigma
+    if trajectory.stats.get("heading_sigma_nodes", 0) and np.all(np.isfinite(compass)):
+        model = model.with_(sigma_h=float(np.median(compass)))
+    sources = noise_sources(config.model, trajectory, survey, model)
+    return Camera(model, fov_deg, z, z_source, fov_source, yaw_deg, yaw_source, sources,
+                  tuple(w_fov + w_yaw))
 
 
 def node_texture(data: LogData, trajectory: FlownTrajectory, config: AnalysisConfig) -> NodeTexture:
-    """Each node's features and density; featureless nodes by the configured threshold."""
+    """Each node's features and density; featureless nodes by the configured threshold. In a
+    navigation-only analysis no node has an image: density NaN, none featureless."""
+    n = trajectory.graph.n_nodes
+    if data.navigation_only:
+        return NodeTexture(tuple(ImageFeatures.empty() for _ in range(n)), np.full(n, np.nan),
+                           np.zeros(n, dtype=bool), math.nan, "none: no images (navigation-only analysis)")
     features = tuple(data.features[i] for i in trajectory.image_index)
     density = np.array([f.density for f in features], dtype=float)
     mask, threshold = featureless_nodes(density, config.featureless_threshold,
@@ -105,22 +151,27 @@ def node_texture(data: LogData, trajectory: FlownTrajectory, config: AnalysisCon
 
 def match_images(texture: NodeTexture, trajectory: FlownTrajectory, cam: Camera,
                  config: AnalysisConfig, observer: Observer) -> MeasuredLinks:
-    """Measured camera links among the nodes' images. The search margin of each pair grows
+    """Measured camera links among the nodes' images, with the camera's mount yaw (image +u is
+    body forward rotated by it; `replay.vision.matching`). The search margin of each pair grows
     with the odometry variance flown between its two images (neighbouring tracklines of a
-    long survey are minutes of drift apart)."""
+    long survey are minutes of drift apart). A navigation-only analysis measures nothing."""
+    if config.navigation_only:
+        return MeasuredLinks.empty()
     graph = trajectory.graph
     drift = (cumulative_drift_variance(graph.odometry_cov)
              if len(graph.odometry_cov) == graph.n_nodes - 1 else None)
     return measure_links(list(texture.features), graph.states, cam.model, workers=config.workers,
                          progress=lambda done, total: observer.stage_progress(MATCH, done, total),
-                         drift_var=drift, on_links=observer.links_matched)
+                         drift_var=drift, on_links=observer.links_matched, camera_yaw=cam.mount_yaw_rad)
 
 
 def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
-                image_shape: tuple[int, int] | None = None) -> FlownBounds:
+                image_shape: tuple[int, int] | None = None, navigation_only: bool = False) -> FlownBounds:
     """CRLB of the flown trajectory with its measured links and with every predicted link,
     and the cross-track diagnostic (are the links across tracklines really measured?).
-    image_shape: (height, width) of the decoded images, px, for the diagnostic's note."""
+    image_shape: (height, width) of the decoded images, px, for the diagnostic's note.
+    navigation_only: no images were measured, so the first bound is the dead-reckoning one
+    (odometry and compass alone) and the diagnostic does not apply."""
     base = trajectory.graph
     pos = base.positions
     ok = separated(pos, links.links)
@@ -134,7 +185,7 @@ def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
     predicted = _evaluate(predicted_graph, cam.model, "the flown pose graph")
     x_meas = int(cross_track(pos, flown.camera_links, 2 * cam.c_thresh_m).sum())
     x_pred = int(cross_track(pos, predicted_graph.camera_links, 2 * cam.c_thresh_m).sum())
-    if x_pred >= 10 and x_meas < 0.05 * x_pred:
+    if not navigation_only and x_pred >= 10 and x_meas < 0.05 * x_pred:
         warnings.append(f"only {x_meas} of {x_pred} predicted cross-track links were measured: "
                         "adjacent tracklines overlap less than the circular-footprint model assumes"
                         f"{_aspect_note(image_shape, cam)}; the flown bound is much larger than the "
@@ -146,12 +197,17 @@ def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
 
 
 def _aspect_note(shape: tuple[int, int] | None, cam: Camera) -> str:
-    """Why a 4:3 image sees less across track than the circular footprint model assumes."""
+    """Why a 4:3 image sees less across track than the circular footprint model assumes: the
+    FOV spans the image width, which lies at the mount yaw psi from body forward, so across
+    track (body y) the image spans (W |sin psi| + H |cos psi|) / W footprint widths."""
     if not shape:
         return ""
-    ratio = shape[0] / shape[1]
-    return (f" (images are {shape[1]}x{shape[0]} px: across-track they span only "
-            f"{ratio:.2f} C_thresh = {cam.c_thresh_m * ratio:.3f} m)")
+    psi = cam.mount_yaw_rad
+    ratio = (shape[1] * abs(math.sin(psi)) + shape[0] * abs(math.cos(psi))) / shape[1]
+    if ratio >= 0.99:
+        return ""
+    return (f" (images are {shape[1]}x{shape[0]} px at a mount yaw of {cam.mount_yaw_deg:g} deg: across-track "
+            f"they span only {ratio:.2f} C_thresh = {cam.c_thresh_m * ratio:.3f} m)")
 
 
 def visibility_scale(std_m: np.ndarray, spacing_m: float) -> float:

@@ -12,21 +12,40 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..analysis import Analysis, AnalysisConfig, CameraConfig, Observers, OutputConfig, StageTimer, run_analysis
+from ..analysis import (
+    Analysis,
+    AnalysisConfig,
+    CameraConfig,
+    ModelConfig,
+    Observers,
+    OutputConfig,
+    StageTimer,
+    run_analysis,
+)
 from ..analysis.observers import Observer
 from ..errors import ConfigError
 from ..logs.logfile import open_log
 from ..logs.selection import TopicSelection
 from ..output.paths import OutputPaths
 from ..output.progress import ProgressBars
-from .argtypes import fov_deg, integer_at_least, non_negative, positive
+from .argtypes import (
+    MODEL_FLAGS,
+    add_model_options,
+    angle_deg,
+    fov_deg,
+    integer_at_least,
+    non_negative,
+    positive,
+    topic_field,
+)
 
 #: Configuration field -> the flag that sets it (for error messages).
-FLAGS = {"dvl": "--dvl", "heading": "--heading", "images": "--images", "altitude": "--altitude",
-         "ground_truth": "--ground-truth", "frame": "--frame", "heading_units": "--heading-units",
-         "fov_deg": "--fov", "scene_depth_m": "--scene-depth", "featureless_threshold": "--featureless-threshold",
-         "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "rrd": "--rrd",
-         "connect": "--connect"}
+FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images": "--images",
+         "altitude": "--altitude", "ground_truth": "--ground-truth", "frame": "--frame",
+         "heading_units": "--heading-units", "fov_deg": "--fov", "scene_depth_m": "--scene-depth",
+         "mount_yaw_deg": "--camera-yaw", "featureless_threshold": "--featureless-threshold",
+         "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "node_period_s": "--node-period",
+         "rrd": "--rrd", "connect": "--connect", **MODEL_FLAGS}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,17 +63,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--no-png", action="store_true", help="do not write the summary PNG")
     o.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
     t = parser.add_argument_group("topics and conventions")
-    for role in ("dvl", "heading", "images", "altitude"):
+    t.add_argument("--dvl", metavar="TOPIC[:FIELD.PATH]", type=topic_field,
+                   help="topic to use as DVL (default: detected), optionally with the field path of its "
+                   "velocity vector, e.g. /dvl:velocity.mean (any message type)")
+    for role in ("heading", "images", "altitude"):
         t.add_argument(f"--{role}", metavar="TOPIC", help=f"topic to use as {role} (default: detected)")
     t.add_argument("--frame", choices=("enu", "ned"), default="enu",
                    help="world/body convention of the log (default enu: ROS REP 103)")
     t.add_argument("--heading-units", choices=("deg", "rad"), default="deg",
                    help="units of a plain Float64 heading topic (default deg)")
-    m = parser.add_argument_group("model")
-    m.add_argument("--fov", type=fov_deg, default=40.0, metavar="DEG",
-                   help="camera horizontal field of view, degrees (default 40)")
+    m = parser.add_argument_group("camera and model")
+    m.add_argument("--fov", type=fov_deg, default=None, metavar="DEG",
+                   help="camera horizontal field of view across the image width, degrees (default: from "
+                   "the image topic's sensor_msgs/CameraInfo, else 40)")
+    m.add_argument("--camera-yaw", type=angle_deg, default=None, metavar="DEG",
+                   help="camera mount: rotation of image +u from body forward, degrees counter-clockwise "
+                   "(default: from /tf_static base_link -> the images' frame_id, else 0)")
     m.add_argument("--scene-depth", type=positive, metavar="M",
                    help="altitude / stand-off, metres (default: median DVL altitude, else 1.5)")
+    add_model_options(m, from_log=True)
     m.add_argument("--featureless-threshold", type=non_negative, metavar="DENSITY",
                    help="absolute feature-density threshold (default: relative to the mission)")
     m.add_argument("--suggest-max-std", type=positive, metavar="M",
@@ -62,18 +89,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "the plan covering most area within M metres max std")
     m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
                    help="feature-extraction threads (default 2)")
+    m.add_argument("--node-period", type=positive, metavar="S",
+                   help="analyse the navigation alone (no images): a node every S seconds; the "
+                   "dead-reckoning bound and the bound every predicted camera link would give")
 
 
 def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputConfig]:
     """The analysis and output configurations of the command line (a bad value: UsageError
     naming its flag)."""
+    dvl, dvl_field = args.dvl if args.dvl is not None else (None, None)
     try:
-        topics = TopicSelection(dvl=args.dvl, heading=args.heading, images=args.images,
+        topics = TopicSelection(dvl=dvl, dvl_field=dvl_field, heading=args.heading, images=args.images,
                                 altitude=args.altitude, frame=args.frame, heading_units=args.heading_units)
-        config = AnalysisConfig(log=Path(args.log), topics=topics,
-                                camera=CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth),
+        camera = CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth, mount_yaw_deg=args.camera_yaw)
+        model = ModelConfig(sigma_v_mps=args.sigma_v_mps, sigma_h_deg=args.sigma_h_deg,
+                            camera_sigma0_deg=args.camera_sigma0_deg, gamma_exponent=args.gamma_exponent)
+        config = AnalysisConfig(log=Path(args.log), topics=topics, camera=camera, model=model,
                                 featureless_threshold=args.featureless_threshold,
-                                suggest_max_std_m=args.suggest_max_std, workers=args.workers)
+                                suggest_max_std_m=args.suggest_max_std, workers=args.workers,
+                                node_period_s=args.node_period)
         outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
                                connect=args.connect, png=not args.no_png, quiet=args.quiet)
     except ConfigError as exc:
@@ -99,12 +133,14 @@ class StageProgress(Observer):
 
         if stage == S.READ:
             self.tasks[stage] = self.bars.task("reading log", total, "images", rate_count=lambda: self.images)
-        elif stage == S.MATCH:
-            self.tasks[stage] = self.bars.task("matching images", total, "pairs")
-        elif stage == S.SWEEP:
-            self.tasks[stage] = self.bars.task("design sweep", total, "plans")
 
     def stage_progress(self, stage: str, done: float, total: float | None = None) -> None:
+        from ..analysis import stages as S
+
+        # Matching and sweeping get their bar when work starts (a log without images matches nothing).
+        if stage not in self.tasks and stage in (S.MATCH, S.SWEEP):
+            self.tasks[stage] = (self.bars.task("matching images", total, "pairs") if stage == S.MATCH
+                                 else self.bars.task("design sweep", total, "plans"))
         if stage in self.tasks:
             self.tasks[stage](done, total)
 

@@ -1,10 +1,12 @@
 """argparse value types shared by the sub-commands: each raises ArgumentTypeError with
-a short reason, which argparse prints after the option's name (exit 2)."""
+a short reason, which argparse prints after the option's name (exit 2). And the sensor-model
+options shared by `survey-replay LOG` and `design`, declared once (`MODEL_OPTIONS`)."""
 from __future__ import annotations
 
 import argparse
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 
 def number(text: str, what: str = "value") -> float:
@@ -54,3 +56,74 @@ def integer_at_least(low: int, what: str = "value") -> Callable[[str], int]:
         return n
     parse.__name__ = f"integer_at_least_{low}"
     return parse
+
+
+def angle_deg(text: str) -> float:
+    """A finite angle in degrees."""
+    return number(text, "angle")
+
+
+def topic_field(text: str) -> tuple[str, str | None]:
+    """TOPIC or TOPIC:FIELD.PATH (ROS names hold no ':'), as (topic, field path or None)."""
+    topic, sep, path = text.partition(":")
+    if not topic:
+        raise argparse.ArgumentTypeError(f"{text!r}: give TOPIC or TOPIC:FIELD.PATH (e.g. /dvl:velocity.mean)")
+    if sep and not path:
+        raise argparse.ArgumentTypeError(f"{text!r}: the field path after ':' is empty "
+                                         "(e.g. /dvl:velocity.mean)")
+    return topic, (path if sep else None)
+
+
+# ---------------------------------------------------------------- the sensor-model options
+@dataclass(frozen=True)
+class ModelOption:
+    """A sensor-model option: its flag (and older aliases), the configuration field it sets
+    (argparse `dest`, `replay.analysis.config.ModelConfig`), its value type, and the model's
+    default in the option's units."""
+
+    flag: str
+    field: str
+    parse: Callable[[str], float]
+    metavar: str
+    help: str
+    default: float
+    from_log: str = ""                     # where an analysis takes it from when not given
+    aliases: tuple[str, ...] = ()
+
+
+def _model_options() -> tuple[ModelOption, ...]:
+    from crlb.sensors import DEG, SensorModel
+
+    m = SensorModel()
+    return (
+        ModelOption("--sigma-v", "sigma_v_mps", positive, "M/S", "DVL velocity noise per axis, m/s",
+                    m.sigma_v, "the DVL messages' velocity covariance where filled"),
+        ModelOption("--sigma-h", "sigma_h_deg", positive, "DEG", "compass (heading) noise, degrees",
+                    round(m.sigma_h / DEG, 12), "the heading messages' yaw covariance where filled"),
+        ModelOption("--camera-sigma0", "camera_sigma0_deg", positive, "DEG",
+                    "camera noise at full footprint separation (gamma = 1), degrees",
+                    round(m.sigma_c0 / DEG, 12), aliases=("--sigma-c0",)),
+        ModelOption("--gamma-exponent", "gamma_exponent", non_negative, "K",
+                    "exponent of the camera noise law sigma0 * gamma^K", m.gamma_exponent),
+    )
+
+
+MODEL_OPTIONS = _model_options()
+#: Model configuration field -> its flag (for error messages).
+MODEL_FLAGS = {o.field: o.flag for o in MODEL_OPTIONS}
+
+
+def add_model_options(group: argparse._ArgumentGroup, *, from_log: bool) -> None:
+    """Add --sigma-v, --sigma-h, --camera-sigma0 and --gamma-exponent to a parser group.
+
+    from_log: an analysis of a log (the default None means: from the log where it says, else
+    the model's default); otherwise (design) the default is the model's value.
+    """
+    for o in MODEL_OPTIONS:
+        if from_log:
+            where = f"{o.from_log}, else {o.default:g}" if o.from_log else f"{o.default:g}"
+            group.add_argument(o.flag, *o.aliases, dest=o.field, type=o.parse, default=None, metavar=o.metavar,
+                               help=f"{o.help} (default: {where})")
+        else:
+            group.add_argument(o.flag, *o.aliases, dest=o.field, type=o.parse, default=o.default,
+                               metavar=o.metavar, help=f"{o.help} (default {o.default:g})")

@@ -21,7 +21,7 @@ from crlb.design import SweepResult, best_plan, pareto_front, plan_at, process_m
 from crlb.sensors import DEG, SensorModel
 
 from ..errors import UsageError
-from .argtypes import fov_deg, integer_at_least, non_negative, number, positive
+from .argtypes import add_model_options, fov_deg, integer_at_least, number, positive
 
 SCHEMA = "survey-replay/design/1"
 MAX_CELLS = 20_000      # a typo in STEP should not start a day-long sweep
@@ -97,18 +97,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="lengths (--d, --h, --line-length, --width, --max-std, --mark) are in units of "
                         "the scene depth, as in the paper's Fig. 5/6; the picture is drawn normalised")
     s = parser.add_argument_group("sensor model (docs/model.md)")
-    s.add_argument("--sigma-v", type=positive, default=0.012, metavar="M/S",
-                   help="DVL velocity noise, m/s (default 0.012)")
+    add_model_options(s, from_log=False)     # --sigma-v, --sigma-h, --camera-sigma0, --gamma-exponent
     s.add_argument("--dvl-period", type=positive, default=1.0, metavar="S",
                    help="period of independent DVL pings, s (default 1)")
     s.add_argument("--speed", type=positive, default=0.2, metavar="M/S",
                    help="survey speed, m/s (default 0.2)")
-    s.add_argument("--sigma-h", type=positive, default=1.0, metavar="DEG",
-                   help="compass noise, degrees (default 1)")
-    s.add_argument("--sigma-c0", type=positive, default=1.0, metavar="DEG",
-                   help="camera noise at full footprint separation, degrees (default 1)")
-    s.add_argument("--gamma-exponent", type=non_negative, default=5.0, metavar="K",
-                   help="camera noise law sigma_c0 * gamma^K (default 5)")
     s.add_argument("--sigma-floor", type=positive, default=0.01, metavar="DEG",
                    help="floor on the camera noise, degrees (default 0.01)")
     s.add_argument("--anchor-information", type=positive, default=1e6, metavar="W",
@@ -128,9 +121,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # ----------------------------------------------------------------------------- running
 def _model(args: argparse.Namespace) -> SensorModel:
     try:
-        return SensorModel(sigma_v=args.sigma_v, dvl_period=args.dvl_period, speed=args.speed,
-                           sigma_h=args.sigma_h * DEG, fov=args.fov * DEG, scene_depth=args.scene_depth,
-                           sigma_c0=args.sigma_c0 * DEG, gamma_exponent=args.gamma_exponent,
+        return SensorModel(sigma_v=args.sigma_v_mps, dvl_period=args.dvl_period, speed=args.speed,
+                           sigma_h=args.sigma_h_deg * DEG, fov=args.fov * DEG, scene_depth=args.scene_depth,
+                           sigma_c0=args.camera_sigma0_deg * DEG, gamma_exponent=args.gamma_exponent,
                            sigma_floor=args.sigma_floor * DEG,
                            anchor_information=args.anchor_information, camera_frame=args.camera_frame)
     except ValueError as exc:

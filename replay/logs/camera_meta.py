@@ -111,7 +111,14 @@ class Intrinsics:
         elif model == "equidistant" and d.size >= 4:
             x = cv2.fisheye.undistortPoints(edges, K, d[:4]).reshape(-1, 2)[:, 0]
         elif model in ("plumb_bob", "rational_polynomial") and d.size in (4, 5, 8, 12, 14):
-            x = cv2.undistortPoints(edges, K, d).reshape(-1, 2)[:, 0]
+            # iterated to convergence (by default OpenCV stops after 5 iterations); OpenCV 4 names
+            # that variant undistortPointsIter, OpenCV 5 gives undistortPoints the criteria
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+            if hasattr(cv2, "undistortPointsIter"):
+                pts = cv2.undistortPointsIter(edges, K, d, None, None, crit)
+            else:
+                pts = cv2.undistortPoints(edges, K, d, R=None, P=None, criteria=crit)
+            x = pts.reshape(-1, 2)[:, 0]
         else:
             x = (edges[:, 0, 0] - K[0, 2]) / K[0, 0]
         return 2.0 * math.atan(float(x[1] - x[0]) / 2.0)

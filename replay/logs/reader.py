@@ -194,13 +194,13 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     handlers.setdefault(roles.heading, []).append(on_heading)
     if roles.images:
         handlers.setdefault(roles.images, []).append(on_image)
-        # The first message of every CameraInfo topic: the camera stage matches one to the
-        # images by namespace or frame_id.
-        for t in topics:
-            if t.msgtype == T.CAMERA_INFO and t.count > 0:
-                handlers.setdefault(t.name, []).append(on_camera_info(t.name))
-        if roles.tf_static:
-            handlers.setdefault(roles.tf_static, []).append(on_tf_static)
+    # The first message of every CameraInfo topic (the camera stage matches one to the images
+    # by namespace or frame_id) and the static transforms (the camera mount).
+    for t in topics:
+        if t.msgtype == T.CAMERA_INFO and t.count > 0:
+            handlers.setdefault(t.name, []).append(on_camera_info(t.name))
+    if roles.tf_static:
+        handlers.setdefault(roles.tf_static, []).append(on_tf_static)
     if roles.altitude and not alt_from_dvl:
         handlers.setdefault(roles.altitude, []).append(on_range)
     if roles.ground_truth:

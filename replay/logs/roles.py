@@ -121,8 +121,8 @@ def _choose_dvl(cands: list[TopicInfo], roles: Roles) -> None:
                 and _namespace(t.name) == _namespace(best.name))
         others.append(f"{t.name} ({t.msgtype}: {_dvl_reason(t)}"
                       + ("; same namespace: likely its republish" if same else "") + ")")
-    why = f"over {', '.join(others)}" if others else "the only candidate"
-    roles.notes.append(f"dvl: chose {best.name} ({best.msgtype}, {best.count} msgs: {_dvl_reason(best)}) "
+    why = f" over {', '.join(others)}" if others else ", the only candidate"
+    roles.notes.append(f"dvl: chose {best.name} ({best.msgtype}, {best.count} msgs: {_dvl_reason(best)})"
                        f"{why}; name another with --dvl TOPIC or --dvl TOPIC:FIELD.PATH")
 
 
@@ -190,7 +190,7 @@ def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str |
                 f"{', '.join(t.name for t in cands)}: most specific type, then most messages, "
                 "then name; name another with " + ROLE_FLAGS[role])
         else:
-            roles.notes.append(f"{role}: chose {best.name} ({best.msgtype}, {best.count} msgs): the "
+            roles.notes.append(f"{role}: chose {best.name} ({best.msgtype}, {best.count} msgs), the "
                                "only candidate")
     if roles.dvl is not None:
         d = by_name[roles.dvl]

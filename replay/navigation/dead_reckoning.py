@@ -12,6 +12,8 @@ Method
   fired and the vehicle flew through, so dropping them would merge two legs
   and hide a camera problem; the vision stage gives them zero features (they
   then count as featureless) and `FlownTrajectory.image_ok` says which they are.
+  A navigation-only analysis gives the node times instead (`node_t`): those
+  nodes have no image (`image_index` -1).
   Node 0 is at (0, 0) with its own heading; the world frame is ENU.
 * Integrand: world velocity w(t) = R(yaw(t)) v_body[:2](t). Pitch and roll are
   ignored (planar model): at 5 deg of pitch the horizontal speed is 0.4 % short.
@@ -76,7 +78,8 @@ class FlownTrajectory:
     graph : nodes at image stamps, odometry edges (i, i+1) with covariances (m^2),
         compass sigma per node (rad); no camera links yet.
     t : (n,) node times, s since the log start.
-    image_index : (n,) index of each node's image in `SurveyLog.image_t` (stream order).
+    image_index : (n,) index of each node's image in `SurveyLog.image_t` (stream order), -1
+        for nodes without an image (navigation-only analysis).
     altitude : (n,) m above the seabed at each node, NaN where unknown.
     image_ok : (n,) bool, the node's image was decoded (False: zero features downstream).
     warnings : human-readable problems found, with times in s since the log start.
@@ -131,7 +134,8 @@ def _usable_cov(cov: np.ndarray) -> np.ndarray:
 
 def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
                 heading_tolerance_s: float = 1.0, gap_velocity_walk: float = 0.01,
-                use_message_covariance: bool = True) -> FlownTrajectory:
+                use_message_covariance: bool = True, use_heading_sigma: bool = True,
+                node_t: np.ndarray | None = None) -> FlownTrajectory:
     """Dead-reckon `log` into the flown pose graph.
 
     Parameters
@@ -145,10 +149,16 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     gap_velocity_walk : random-walk intensity of the true velocity during a gap,
         (m/s)/sqrt(s); sets the covariance inflation over gaps (see module doc).
     use_message_covariance : use the DVL messages' covariance where usable.
+    use_heading_sigma : take each node's compass sigma from the heading series' per-sample
+        sigma (the messages' yaw covariance) where it is known, else model.sigma_h.
+    node_t : node times, s since the log start, instead of the image stamps (a
+        navigation-only analysis: the nodes have no image).
 
     Returns a FlownTrajectory. `stats` keys: nodes, images, dropped_images,
     undecodable_nodes, dvl_samples, dvl_invalid, dvl_period_s, dvl_gaps,
-    dvl_gaps_long, dvl_gap_time_s, dvl_message_cov_used, heading_samples,
+    dvl_gaps_long, dvl_gap_time_s, dvl_message_cov_used, dvl_message_sigma_mps (median
+    per-axis std of the message covariances used, NaN if none), heading_samples,
+    heading_sigma_nodes (nodes whose compass sigma came from the heading series),
     heading_gaps_long, backwards_time, duplicate_stamps (totals) and per stream
     backwards_time_{dvl,heading,images}, duplicate_stamps_{dvl,heading,images}.
 
@@ -173,7 +183,10 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     h_t_in = np.asarray(log.heading.t, dtype=float)
     h_yaw_in = np.asarray(log.heading.yaw, dtype=float)
     h_idx, h_back, h_dup, h_nan = _clean_stamps(h_t_in, secondary=np.isfinite(h_yaw_in))
-    img_t_in = np.asarray(log.image_t, dtype=float)
+    with_images = node_t is None
+    img_t_in = np.asarray(log.image_t if with_images else node_t, dtype=float)
+    if not with_images:
+        img_name = "the navigation nodes"
     i_idx, i_back, i_dup, i_nan = _clean_stamps(img_t_in)
     for name, back, dup, nan in ((dvl_name, d_back, d_dup, d_nan), (hdg_name, h_back, h_dup, h_nan),
                                  (img_name, i_back, i_dup, i_nan)):
@@ -218,6 +231,8 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
         cov_all = np.zeros((len(k_idx), 3, 3))
         msg_ok = np.zeros(len(k_idx), dtype=bool)
     stats["dvl_message_cov_used"] = int(np.count_nonzero(msg_ok))
+    stats["dvl_message_sigma_mps"] = (float(np.median(np.sqrt(0.5 * (cov_all[msg_ok, 0, 0] + cov_all[msg_ok, 1, 1]))))
+                                      if msg_ok.any() else float("nan"))
     C = np.empty((len(k_idx), 2, 2))
     C[:] = np.eye(2) * (model.sigma_v ** 2 * model.dvl_period / period)
     C[msg_ok] = cov_all[msg_ok, :2, :2]
@@ -245,13 +260,19 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     stats["nodes"] = int(n)
     stats["dropped_images"] = int(n_images - n)
     if n < 2:
+        what = (f"{n_images} message(s) on {img_name}" if with_images else f"{n_images} node time(s) given")
         raise MissingDataError(
-            f"{log.path}: only {n} node(s) with heading and DVL coverage ({n_images} message(s) on "
-            f"{img_name}, DVL valid {s[0]:.1f}-{s[-1]:.1f} s, heading {h_t[0]:.1f}-{h_t[-1]:.1f} s); "
-            "need at least 2 images during the survey")
-    ok_in = np.asarray(log.image_ok, dtype=bool)
-    node_ok = ok_in[node_img] if len(ok_in) == n_images else np.ones(n, dtype=bool)
-    stats["undecodable_nodes"] = int(np.count_nonzero(~node_ok))
+            f"{log.path}: only {n} node(s) with heading and DVL coverage ({what}, "
+            f"DVL valid {s[0]:.1f}-{s[-1]:.1f} s, heading {h_t[0]:.1f}-{h_t[-1]:.1f} s); "
+            + ("need at least 2 images during the survey" if with_images else "use a shorter node period"))
+    if with_images:
+        ok_in = np.asarray(log.image_ok, dtype=bool)
+        node_ok = ok_in[node_img] if len(ok_in) == n_images else np.ones(n, dtype=bool)
+        stats["undecodable_nodes"] = int(np.count_nonzero(~node_ok))
+    else:
+        node_ok = np.zeros(n, dtype=bool)
+        stats["undecodable_nodes"] = 0
+        stats["images"] = stats["dropped_images"] = 0
 
     # --- integration grid ----------------------------------------------------------------------
     T0, T1 = tn[0], tn[-1]
@@ -366,16 +387,19 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     theta = wrap_angle(yaw_n)
     states = np.column_stack([positions, theta])
     compass = np.full(n, model.sigma_h)
-    h_sigma = getattr(log.heading, "sigma", None)  # optional per-sample yaw std (rad), e.g. from Imu covariance
-    if h_sigma is not None:
+    h_sigma = log.heading.sigma if use_heading_sigma else None   # per-sample yaw std (rad)
+    stats["heading_sigma_nodes"] = 0
+    if h_sigma is not None and len(h_sigma) == len(h_t_in):
         hs = np.asarray(h_sigma, dtype=float)[h_idx]
         near = _nearest(h_t, tn)
         ok = np.isfinite(hs[near]) & (hs[near] > 0)
         compass[ok] = hs[near][ok]
+        stats["heading_sigma_nodes"] = int(np.count_nonzero(ok))
     edges = np.column_stack([np.arange(m), np.arange(1, n)])
     graph = PoseGraph(states, edges, cov, compass)
     altitude = _node_altitude(log, d_idx, tn, max_gap_s)
-    return FlownTrajectory(graph=graph, t=tn, image_index=node_img.astype(np.int64), altitude=altitude,
+    image_index = node_img.astype(np.int64) if with_images else np.full(n, -1, np.int64)
+    return FlownTrajectory(graph=graph, t=tn, image_index=image_index, altitude=altitude,
                            warnings=warnings, stats=stats, image_ok=node_ok)
 
 

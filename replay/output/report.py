@@ -29,11 +29,17 @@ SCHEMA = "survey-replay/report/1"
 #: The contract keys of docs/report.md (tests check every one is present).
 GRAPH_KEYS = ("nodes", "links_predicted", "links_measured", "max_std_m", "mean_std_m",
               "max_det_std_m", "area_m2", "path_length_m")
-TOP_KEYS = ("schema", "input", "camera", "model", "flown", "replanned", "featureless",
+TOP_KEYS = ("schema", "input", "analysis", "camera", "model", "flown", "replanned", "featureless",
             "outputs", "warnings")
 AREA_DEFINITION = (FOOTPRINT_AREA_DEFINITION + "; flown: every node; re-planned: the kept "
                    "and added camera nodes")
 CROSS_TRACK_DEFINITION = "links between nodes more than 2 C_thresh apart along the path"
+NAVIGATION_ONLY_NOTE = ("No images were measured (navigation-only analysis, a node every {period:g} s): "
+                        "`flown` is the dead-reckoning bound (DVL odometry and compass alone, no camera "
+                        "link), `flown_predicted` the bound with every camera link the model predicts for "
+                        "this track, that is what a camera with the stated field of view and scene depth "
+                        "would have given. Nothing was featureless or removed, so `replanned` is the "
+                        "flown track with predicted links.")
 
 
 def json_float(x: Any) -> float | None:
@@ -94,7 +100,19 @@ def _input(a: Analysis) -> dict:
             "frame_applied": ("NED input converted to ENU" if topics.frame == "ned"
                               else "ENU (ROS REP 103), as recorded"),
             "heading_units": topics.heading_units, "images": int(len(s.image_t)),
+            "dvl_velocity_field": roles.dvl_layout.velocity_path if roles.dvl_layout else None,
+            "camera_info": roles.camera_info, "tf_static": roles.tf_static,
             "role_notes": list(roles.notes)}
+
+
+def _analysis(a: Analysis) -> dict:
+    """What kind of analysis ran: with images, or the navigation alone."""
+    if a.navigation_only:
+        period = float(a.config.node_period_s or 0.0)
+        return {"mode": "navigation-only", "node_period_s": period, "images_measured": False,
+                "note": NAVIGATION_ONLY_NOTE.format(period=period)}
+    return {"mode": "images", "node_period_s": None, "images_measured": True,
+            "note": "a node per image; `flown` uses the camera links measured between the images"}
 
 
 def _flown(a: Analysis) -> tuple[dict, dict]:
@@ -102,9 +120,11 @@ def _flown(a: Analysis) -> tuple[dict, dict]:
     length = path_length(b.graph.positions)
     n_pred = len(b.predicted_graph.camera_links)
     inliers = a.links.inliers
+    nav = a.navigation_only
     flown = _evaluation_block(
-        b.measured, nodes=n, links_predicted=n_pred, links_measured=len(b.graph.camera_links),
-        path_length_m=length, camera_links="measured",
+        b.measured, nodes=n, links_predicted=n_pred, links_measured=None if nav else len(b.graph.camera_links),
+        path_length_m=length,
+        camera_links="none: no images measured (the dead-reckoning bound)" if nav else "measured",
         measured_inliers_median=float(np.median(inliers)) if len(inliers) else None,
         links_measured_cross_track=b.cross_track_measured,
         links_predicted_cross_track=b.cross_track_predicted,
@@ -151,12 +171,17 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
     """Everything the analysis decided, as the report's JSON-ready dict (no timings)."""
     flown, predicted = _flown(a)
     c = a.camera
+    sig_h = np.degrees(a.trajectory.graph.compass_sigma)
     body = {
         "schema": SCHEMA,
         "input": _input(a),
-        "camera": {"fov_deg": float(c.fov_deg), "scene_depth_m": float(c.scene_depth_m),
-                   "scene_depth_source": c.scene_depth_source, "c_thresh_m": float(c.c_thresh_m)},
-        "model": {**model_dict(c.model), "area_definition": AREA_DEFINITION,
+        "analysis": _analysis(a),
+        "camera": {"fov_deg": float(c.fov_deg), "fov_source": c.fov_source,
+                   "scene_depth_m": float(c.scene_depth_m), "scene_depth_source": c.scene_depth_source,
+                   "c_thresh_m": float(c.c_thresh_m), "mount_yaw_deg": float(c.mount_yaw_deg),
+                   "mount_yaw_source": c.mount_yaw_source},
+        "model": {**model_dict(c.model), "sigma_h_nodes_deg": [json_float(sig_h.min()), json_float(sig_h.max())],
+                  "sources": dict(c.model_sources), "area_definition": AREA_DEFINITION,
                   "ellipse_scale": a.bounds.ellipse_scale},
         "flown": flown,
         "flown_predicted": predicted,

@@ -46,8 +46,11 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
 
     b, rp = a.bounds, a.replanned.replan
     ev_rp = a.replanned_bounds.evaluation
-    flown = _Panel("flown (measured links)", b.graph.positions, b.measured.cov, b.measured.std_m)
-    replanned = _Panel("re-planned (predicted links)", rp.graph.positions, ev_rp.cov, ev_rp.std_m)
+    nav = a.navigation_only
+    flown = _Panel("flown, dead reckoning (no images)" if nav else "flown (measured links)",
+                   b.graph.positions, b.measured.cov, b.measured.std_m)
+    replanned = _Panel("flown with every predicted link (a camera's bound)" if nav else
+                       "re-planned (predicted links)", rp.graph.positions, ev_rp.cov, ev_rp.std_m)
     allxy = np.vstack([flown.xy, replanned.xy])
     lo, hi = allxy.min(axis=0), allxy.max(axis=0)
     pad = 0.05 * max(hi - lo) + 0.2
@@ -115,7 +118,8 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
                fontsize=8, frameon=False, markerscale=1.5)
     cb = fig.colorbar(sc, ax=list(axes), shrink=0.85, pad=0.01)
     cb.set_label("CRLB std per node (m, 1-sigma semi-major axis)")
-    title = (f"{Path(a.config.log).name}: CRLB, flown vs re-planned "
+    what = "navigation only, without vs with a camera" if nav else "flown vs re-planned"
+    title = (f"{Path(a.config.log).name}: CRLB, {what} "
              f"(C_thresh {a.camera.c_thresh_m:.3f} m, ellipses x{scale:g})")
     fig.suptitle("\n".join(textwrap.wrap(title, width=int(width_in * 9))), fontsize=11)
     try:

@@ -22,8 +22,9 @@ def _fmt(v: Any, unit: str = "", scale: float = 1.0, digits: int = 4) -> str:
 def summary_rows(report: Report) -> list[tuple[str, str, str]]:
     """(quantity, flown, re-planned) rows of the side-by-side summary."""
     f, r = report["flown"], report["replanned"]
+    nav = report.get("analysis", {}).get("mode") == "navigation-only"
     rows = [
-        ("CRLB computed with", "measured links", "predicted links"),
+        ("CRLB computed with", "dead reckoning" if nav else "measured links", "predicted links"),
         ("nodes", _fmt(f["nodes"]), _fmt(r["nodes"])),
         ("  removed / added", "", f"-{r['removed_nodes']} / +{r['added_nodes']}"),
         ("camera links measured", _fmt(f["links_measured"]), "-"),
@@ -35,19 +36,29 @@ def summary_rows(report: Report) -> list[tuple[str, str, str]]:
         ("path length (m)", _fmt(f["path_length_m"], digits=5), _fmt(r["path_length_m"], digits=5)),
     ]
     fp = report.get("flown_predicted")
-    if fp:
+    if fp and not nav:
         rows.insert(6, ("  max std if all predicted links", _fmt(fp["max_std_m"]), ""))
     return rows
+
+
+def _columns(report: Report) -> tuple[str, str, str]:
+    """(title, first column, second column): flown vs re-planned, or, without images, the flown
+    track without a camera vs with every predicted link (nothing is re-planned)."""
+    if report.get("analysis", {}).get("mode") == "navigation-only":
+        return ("navigation only: the flown track without a camera vs with every predicted link (CRLB, 1-sigma)",
+                "no camera", "every predicted link")
+    return "flown vs re-planned (CRLB, 1-sigma)", "flown", "re-planned"
 
 
 def summary_table(report: Report) -> Any:  # -> rich.table.Table
     """A rich Table: flown (measured links) vs re-planned (predicted links)."""
     from rich.table import Table
 
-    t = Table(title="flown vs re-planned (CRLB, 1-sigma)", title_justify="left")
+    title, first, second = _columns(report)
+    t = Table(title=title, title_justify="left")
     t.add_column("")
-    t.add_column("flown", justify="right")
-    t.add_column("re-planned", justify="right")
+    t.add_column(first, justify="right")
+    t.add_column(second, justify="right")
     for row in summary_rows(report):
         t.add_row(*row)
     return t
@@ -55,7 +66,8 @@ def summary_table(report: Report) -> Any:  # -> rich.table.Table
 
 def summary_markdown(report: Report) -> str:
     """The same summary as a markdown table (for the recording and the README)."""
-    lines = ["| | flown | re-planned |", "| --- | ---: | ---: |"]
+    _, first, second = _columns(report)
+    lines = [f"| | {first} | {second} |", "| --- | ---: | ---: |"]
     lines += [f"| {a.strip()} | {b} | {c} |" for a, b, c in summary_rows(report)]
     return "\n".join(lines)
 
@@ -71,10 +83,15 @@ def _suggestion_line(sug: Mapping[str, Any]) -> str | None:
 def report_markdown(report: Report) -> str:
     """The run's summary as a markdown document (the recording's `report` entity)."""
     c, f = report["camera"], report["featureless"]
+    analysis = report.get("analysis", {})
     lines = [f"# survey-replay: {Path(report['input']['path']).name}", "",
-             summary_markdown(report), "",
-             f"- camera: FOV {c['fov_deg']:g} deg, scene depth {c['scene_depth_m']:.3g} m "
-             f"({c['scene_depth_source']}), C_thresh {c['c_thresh_m']:.4g} m",
+             summary_markdown(report), ""]
+    if analysis.get("mode") == "navigation-only":
+        lines += [f"**{analysis['note']}**", ""]
+    lines += [f"- camera: FOV {c['fov_deg']:g} deg ({c.get('fov_source', '')}), scene depth "
+              f"{c['scene_depth_m']:.3g} m ({c['scene_depth_source']}), C_thresh {c['c_thresh_m']:.4g} m, "
+              f"mount yaw {c.get('mount_yaw_deg', 0.0):g} deg ({c.get('mount_yaw_source', '')})",
+              *[f"- {k}: {v}" for k, v in report["model"].get("sources", {}).items()],
              f"- featureless: {f['nodes']} node(s) ({100 * f['fraction']:.1f} %), "
              f"{len(f['regions'])} region(s); {report['replanned']['removed_nodes']} removed, "
              f"{report['replanned']['added_nodes']} added",
@@ -94,9 +111,21 @@ def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
     timings, warnings and output paths (a rich Console)."""
     console.print(summary_table(report))
     c = report["camera"]
+    analysis = report.get("analysis", {})
+    if analysis.get("mode") == "navigation-only":
+        console.print(analysis["note"], markup=False, highlight=False, soft_wrap=True)
+        console.print(f"dead-reckoning bound (no camera): max std {_fmt(report['flown']['max_std_m'])} m; "
+                      f"with every predicted camera link: max std "
+                      f"{_fmt(report['flown_predicted']['max_std_m'])} m", markup=False, highlight=False,
+                      soft_wrap=True)
     console.print(f"scene depth {c['scene_depth_m']:.3g} m ({c['scene_depth_source']}), "
-                  f"C_thresh {c['c_thresh_m']:.4g} m; featureless nodes {report['featureless']['nodes']} "
-                  f"in {len(report['featureless']['regions'])} region(s)")
+                  f"C_thresh {c['c_thresh_m']:.4g} m; FOV {c['fov_deg']:.4g} deg ({c.get('fov_source', '')}); "
+                  f"mount yaw {c.get('mount_yaw_deg', 0.0):.4g} deg ({c.get('mount_yaw_source', '')}); "
+                  f"featureless nodes {report['featureless']['nodes']} "
+                  f"in {len(report['featureless']['regions'])} region(s)", markup=False, highlight=False,
+                  soft_wrap=True)
+    for k, v in report["model"].get("sources", {}).items():
+        console.print(f"  {k}: {v}", markup=False, highlight=False, soft_wrap=True)
     sug = report.get("suggestion")
     if sug is not None:
         b = sug["best"]

@@ -135,7 +135,7 @@ class Recorder(Observer):
         self._live = GrowingLinks(lambda links: self._links(L.MEASURED_LINKS, pos, links, L.MEASURED_RGBA))
         t_ns = log_time_ns(self._t0_ns, traj.t)
         idx = np.asarray(traj.image_index, dtype=np.int64)
-        if not np.array_equal(idx, np.arange(len(idx))):
+        if np.all(idx >= 0) and not np.array_equal(idx, np.arange(len(idx))):
             self.warnings.append("some image stamps were dropped or reordered: in the recording, "
                                  "camera/image is indexed by the image's position in the log on the "
                                  "`node` timeline (use the `time` timeline to match it to a node)")

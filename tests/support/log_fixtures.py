@@ -11,10 +11,12 @@ rosbags dataclasses from (partial) dicts, missing fields filled with zeros, then
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
 from rosbags.typesys import get_types_from_msg
+from scipy.spatial.transform import Rotation
 
 from replay.logs import types as T
 
@@ -228,3 +230,104 @@ def basic_log(n_img: int = 4, dvl_type: str = T.DVL, heading_type: str = T.IMU,
                                      heading_type, head),
            ("/camera/image/compressed", T.COMPRESSED, img)]
     return log
+
+
+DAY_NS = 86_400 * 1_000_000_000
+
+
+def imu_messages(n: int, dt_s: float, zero_stamps: bool = False, yaw_sigma_deg: float | None = None) -> list:
+    """sensor_msgs/Imu at 1 / dt_s Hz (20 ms after the log start), yaw 0.2 + 0.001 k; stamps all
+    zero if asked (an IMU on an acoustic modem); yaw variance in element 8 when given."""
+    out = []
+    var = math.radians(yaw_sigma_deg) ** 2 if yaw_sigma_deg else 0.0
+    for k in range(n):
+        t = T0 + int(k * dt_s * 1e9) + 20_000_000
+        out.append((t, {"header": header(0 if zero_stamps else t),
+                        "orientation": quat_z(0.2 + 0.001 * k),
+                        "orientation_covariance": [var * 0.5, 0, 0, 0, var * 0.5, 0, 0, 0, var]}))
+    return out
+
+
+def image_messages(n: int, dt_s: float) -> list:
+    """Empty CompressedImage messages (not decoded by these tests), frame camera_optical_frame."""
+    return [(T0 + int(k * dt_s * 1e9) + 30_000_000, {"header": header(T0 + int(k * dt_s * 1e9) + 30_000_000,
+                                                                      "camera_optical_frame"),
+                                                      "format": "jpeg", "data": b""}) for k in range(n)]
+
+
+def water_linked_log() -> list:
+    """The Water Linked A50 on a ROS 2 vehicle: dvl_msgs/DVL at 5.5 Hz whose header stamps run 6
+    days behind the log (its clock was never set), 2.3 m altitude; the same driver's
+    TwistWithCovarianceStamped republish on /dvl/velocity; an IMU on an acoustic modem at 10 Hz
+    whose stamps are all zero (yaw sigma 2 deg in its covariance)."""
+    dvl, twist = [], []
+    dt = 1 / 5.5
+    for k in range(33):                                  # 6 s
+        t = T0 + int(k * dt * 1e9)
+        v = {"x": 0.4, "y": 0.05 * (k % 3), "z": 0.0}
+        beams = [{"id": b, "valid": True, "distance": 2.66} for b in range(4)]
+        cov: list[float] = []
+        valid = True
+        if k == 3:
+            valid = False                                # lost lock
+        if k == 4:
+            beams[0]["valid"] = beams[1]["valid"] = False  # two beams: no 3-D velocity
+        if k == 5:
+            beams = []                                   # no beam report: not counted
+        if k == 6:
+            cov = [1e-4, 1e-5, 0, 1e-5, 2e-4, 0, 0, 0, 3e-4]   # a negative-free full covariance
+        if k == 7:
+            cov = [0.0] * 9                              # zeros: not filled
+        if k == 8:
+            cov = [4e-4, -1e-4, 0, -1e-4, 4e-4, 0, 0, 0, 4e-4]  # negative off-diagonal is fine
+        dvl.append((t, {"header": header(t - 6 * DAY_NS, "dvl_link"), "time": 0.0, "velocity": v,
+                        "fom": 0.002, "covariance": cov, "altitude": 2.3 if k != 9 else -1.0,
+                        "beams": beams, "velocity_valid": valid, "status": 0, "form": "json_v3"}))
+        twist.append((t + 1_000_000, {"header": header(t + 1_000_000, "dvl_link"),
+                                      "twist": {"twist": {"linear": v}, "covariance": [0.0] * 36}}))
+    return [("/dvl/data", T.WL_DVL, dvl), ("/dvl/velocity", T.TWIST_COV, twist),
+            ("/modem/imu", T.IMU, imu_messages(60, 0.1, zero_stamps=True, yaw_sigma_deg=2.0)),
+            ("/camera/image/compressed", T.COMPRESSED, image_messages(5, 1.0))]
+
+
+#: camera_link -> optical frame of a downward camera: x along image +u, y along +v, z down.
+OPTICAL = Rotation.from_euler("x", math.pi)
+
+
+def camera_log(fx: float = 16.0, psi_deg: float = 90.0) -> list:
+    """basic_log (32x24 images in frame 'cam_optical') plus a CameraInfo of f_x = 16 px (a 90 deg
+    lens at 32 px) and the mount on /tf_static."""
+    log = basic_log(n_img=3)
+    for _t, v in log[2][2]:
+        v["header"]["frame_id"] = "cam_optical"
+    info = [(T0 + k * 1_000_000_000, {"header": header(T0 + k * 1_000_000_000, "cam_optical"), "height": 24,
+                                      "width": 32, "distortion_model": "plumb_bob", "d": [0.0] * 5,
+                                      "k": [fx, 0, 15.5, 0, fx, 11.5, 0, 0, 1], "r": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                                      "p": [fx, 0, 15.5, 0, 0, fx, 11.5, 0, 0, 0, 1, 0]}) for k in range(3)]
+    mount = Rotation.from_euler("z", math.radians(psi_deg)) * OPTICAL
+
+    def tf(parent: str, child: str, r: Rotation) -> dict:
+        x, y, z, w = (float(v) for v in r.as_quat())
+        return {"header": header(T0, parent), "child_frame_id": child,
+                "transform": {"translation": {"x": 0.1, "y": 0.0, "z": -0.1},
+                              "rotation": {"x": x, "y": y, "z": z, "w": w}}}
+
+    tfs = [(T0, {"transforms": [tf("base_link", "cam_optical", mount)]})]
+    return log + [("/camera/camera_info", T.CAMERA_INFO, info), ("/tf_static", T.TF_MESSAGE, tfs)]
+
+
+def navigation_log(duration_s: float = 60.0, speed: float = 0.5, yaw: float = 0.3) -> list:
+    """A DVL + IMU log without a camera: a straight line at `speed` m/s (body x) and constant
+    ENU `yaw`. marine_acoustic_msgs/Dvl at 5 Hz from 0.5 s after the log start (covariance
+    unknown: -1), 2.0 m altitude; Imu at 10 Hz from 20 ms (no yaw covariance)."""
+    dvl = []
+    for k in range(int(round(duration_s * 5))):
+        t = T0 + 500_000_000 + k * 200_000_000
+        dvl.append((t, {"header": header(t, "dvl_link"), "velocity": {"x": speed, "y": 0.0, "z": 0.0},
+                        "velocity_covar": [-1.0] * 9, "altitude": 2.0, "num_good_beams": 4,
+                        "beam_velocities_valid": True, "velocity_mode": 1}))
+    imu = []
+    for k in range(int(round((duration_s + 1) * 10))):
+        t = T0 + 20_000_000 + k * 100_000_000
+        imu.append((t, {"header": header(t, "imu_link"), "orientation": quat_z(yaw)}))
+    return [("/dvl/data", T.DVL, dvl), ("/imu/data", T.IMU, imu)]

@@ -103,3 +103,35 @@ def test_out_inside_a_ros2_bag_is_refused(tmp_path: Path) -> None:
     before = sorted(p.name for p in bag.iterdir())
     assert_clean_error(run(bag, "--out", bag), 5, "input")
     assert sorted(p.name for p in bag.iterdir()) == before
+
+
+def _main_exit(capsys, *argv: str) -> tuple[int, str]:
+    """Run the command line in-process: (exit code, stderr)."""
+    from replay.cli import main
+
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:                   # argparse's own exit
+        code = int(exc.code or 0)
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [
+    ("--sigma-v", "-1"), ("--sigma-v", "abc"), ("--sigma-h", "0"), ("--camera-sigma0", "inf"),
+    ("--gamma-exponent", "-2"), ("--camera-yaw", "nan"), ("--camera-yaw", "north"), ("--node-period", "0"),
+    ("--node-period", "-5"), ("--dvl", "/dvl/data:"), ("--dvl", ":velocity"), ("--dvl", "/dvl/data:velocity..x"),
+])
+def test_bad_values_of_the_new_options(capsys, args: tuple[str, str]) -> None:
+    code, err = _main_exit(capsys, SAMPLE, *args, "--no-rrd", "--no-png", "--quiet")
+    assert code == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and args[0] in lines[0] and "Traceback" not in err
+
+
+def test_dvl_field_path_that_the_type_lacks(tmp_path: Path) -> None:
+    p = run(SAMPLE, "--dvl", "/dvl/data:velocity.mean", "--out", tmp_path, "--no-rrd", "--no-png", "--quiet")
+    assert_clean_error(p, 2, "--dvl /dvl/data:velocity.mean", "has no field 'mean'",
+                       "x/y/z fields of marine_acoustic_msgs/msg/Dvl: velocity")
+    assert not any(tmp_path.iterdir())
+    p = run(SAMPLE, "--dvl", "/nope:velocity", "--out", tmp_path, "--no-rrd", "--no-png", "--quiet")
+    assert_clean_error(p, 2, "--dvl /nope: no such topic")

@@ -101,3 +101,26 @@ def test_unwritable_output_exits_5(tmp_path):
             "--json", str(blocker / "x.json"))
     assert p.returncode == 5, p.stderr
     assert "Traceback" not in p.stderr and str(blocker) in p.stderr
+
+
+@pytest.mark.parametrize("args", [("--sigma-v", "0"), ("--sigma-h", "-1"), ("--camera-sigma0", "x"),
+                                  ("--sigma-c0", "0"), ("--gamma-exponent", "-1")])
+def test_bad_model_values_exit_2_naming_the_option(args):
+    p = run(*SMALL, *args)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and args[0] in lines[0], p.stderr
+
+
+def test_model_options_shared_with_the_analysis(tmp_path):
+    """--camera-sigma0 (and its older name --sigma-c0), --gamma-exponent, --sigma-v, --sigma-h: the
+    same declarations as `survey-replay LOG`; the JSON's model holds the values given."""
+    js = tmp_path / "m.json"
+    p = run(*SMALL, "--camera-sigma0", "2", "--gamma-exponent", "3", "--sigma-v", "0.02", "--sigma-h", "0.5",
+            "--json", str(js))
+    assert p.returncode == 0, p.stderr
+    m = json.loads(js.read_text())["model"]
+    assert (m["sigma_c0_deg"], m["gamma_exponent"], m["sigma_v_mps"], m["sigma_h_deg"]) == (2.0, 3.0, 0.02, 0.5)
+    js2 = tmp_path / "alias.json"
+    assert run(*SMALL, "--sigma-c0", "2", "--json", str(js2)).returncode == 0
+    assert json.loads(js2.read_text())["model"]["sigma_c0_deg"] == 2.0

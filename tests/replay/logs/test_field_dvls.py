@@ -16,62 +16,19 @@ from replay.logs.logfile import inspect_log, read_survey
 from replay.logs.roles import detect_roles
 from replay.logs.samples import TopicInfo
 
-from log_fixtures import T0, TEAM_DVL, VENDOR_DVL, header, quat_z, write_log
+from log_fixtures import (
+    T0,
+    TEAM_DVL,
+    VENDOR_DVL,
+    header,
+    image_messages,
+    imu_messages,
+    quat_z,
+    water_linked_log,
+    write_log,
+)
 
-DAY_NS = 86_400 * 1_000_000_000
 FORMATS = {"mcap": "log.mcap", "ros2": "bag_sqlite", "ros2-mcap": "bag_mcap"}
-
-
-def _imu(n: int, dt_s: float, zero_stamps: bool = False, yaw_sigma_deg: float | None = None) -> list:
-    out = []
-    var = math.radians(yaw_sigma_deg) ** 2 if yaw_sigma_deg else 0.0
-    for k in range(n):
-        t = T0 + int(k * dt_s * 1e9) + 20_000_000
-        out.append((t, {"header": header(0 if zero_stamps else t),
-                        "orientation": quat_z(0.2 + 0.001 * k),
-                        "orientation_covariance": [var * 0.5, 0, 0, 0, var * 0.5, 0, 0, 0, var]}))
-    return out
-
-
-def _images(n: int, dt_s: float) -> list:
-    return [(T0 + int(k * dt_s * 1e9) + 30_000_000, {"header": header(T0 + int(k * dt_s * 1e9) + 30_000_000,
-                                                                      "camera_optical_frame"),
-                                                      "format": "jpeg", "data": b""}) for k in range(n)]
-
-
-def water_linked_log() -> list:
-    """The Water Linked A50 on a ROS 2 vehicle: dvl_msgs/DVL at 5.5 Hz whose header stamps run 6
-    days behind the log (its clock was never set), 2.3 m altitude; the same driver's
-    TwistWithCovarianceStamped republish on /dvl/velocity; an IMU on an acoustic modem at 10 Hz
-    whose stamps are all zero (yaw sigma 2 deg in its covariance)."""
-    dvl, twist = [], []
-    dt = 1 / 5.5
-    for k in range(33):                                  # 6 s
-        t = T0 + int(k * dt * 1e9)
-        v = {"x": 0.4, "y": 0.05 * (k % 3), "z": 0.0}
-        beams = [{"id": b, "valid": True, "distance": 2.66} for b in range(4)]
-        cov: list[float] = []
-        valid = True
-        if k == 3:
-            valid = False                                # lost lock
-        if k == 4:
-            beams[0]["valid"] = beams[1]["valid"] = False  # two beams: no 3-D velocity
-        if k == 5:
-            beams = []                                   # no beam report: not counted
-        if k == 6:
-            cov = [1e-4, 1e-5, 0, 1e-5, 2e-4, 0, 0, 0, 3e-4]   # a negative-free full covariance
-        if k == 7:
-            cov = [0.0] * 9                              # zeros: not filled
-        if k == 8:
-            cov = [4e-4, -1e-4, 0, -1e-4, 4e-4, 0, 0, 0, 4e-4]  # negative off-diagonal is fine
-        dvl.append((t, {"header": header(t - 6 * DAY_NS, "dvl_link"), "time": 0.0, "velocity": v,
-                        "fom": 0.002, "covariance": cov, "altitude": 2.3 if k != 9 else -1.0,
-                        "beams": beams, "velocity_valid": valid, "status": 0, "form": "json_v3"}))
-        twist.append((t + 1_000_000, {"header": header(t + 1_000_000, "dvl_link"),
-                                      "twist": {"twist": {"linear": v}, "covariance": [0.0] * 36}}))
-    return [("/dvl/data", T.WL_DVL, dvl), ("/dvl/velocity", T.TWIST_COV, twist),
-            ("/modem/imu", T.IMU, _imu(60, 0.1, zero_stamps=True, yaw_sigma_deg=2.0)),
-            ("/camera/image/compressed", T.COMPRESSED, _images(5, 1.0))]
 
 
 @pytest.mark.parametrize("fmt", list(FORMATS))
@@ -137,8 +94,8 @@ def team_dvl_log(with_dvl: bool = True) -> list:
         odo.append((t, {"header": header(t, "odom"), "child_frame_id": "base_link",
                         "pose": {"pose": {"orientation": quat_z(0.1)}},
                         "twist": {"twist": {"linear": {"x": 0.31, "y": 0.0, "z": 0.0}}}}))
-    log = [("/odometry/filtered", T.ODOM, odo), ("/imu", T.IMU, _imu(50, 0.1)),
-           ("/camera/image/compressed", T.COMPRESSED, _images(5, 1.0))]
+    log = [("/odometry/filtered", T.ODOM, odo), ("/imu", T.IMU, imu_messages(50, 0.1)),
+           ("/camera/image/compressed", T.COMPRESSED, image_messages(5, 1.0))]
     return ([("/dvl", TEAM_DVL, dvl)] if with_dvl else []) + log
 
 
@@ -181,8 +138,8 @@ def vendor_log() -> list:
         ens.append((t, {"header": header(t), "ensemble": k, "altitude": 3.1,
                         "bottom_track": {"velocity": {"x": 0.25, "y": 0.0, "z": 0.0}, "valid": k != 2,
                                          "velocity_covariance": [1e-4, 0, 0, 0, 1e-4, 0, 0, 0, 1e-4]}}))
-    return [("/rdi/ensemble", VENDOR_DVL, ens), ("/imu", T.IMU, _imu(30, 0.1)),
-            ("/camera/image/compressed", T.COMPRESSED, _images(3, 1.0))]
+    return [("/rdi/ensemble", VENDOR_DVL, ens), ("/imu", T.IMU, imu_messages(30, 0.1)),
+            ("/camera/image/compressed", T.COMPRESSED, image_messages(3, 1.0))]
 
 
 def test_field_path_reads_any_type(tmp_path):
@@ -223,7 +180,7 @@ def test_dvl_rank_rules():
     assert pick(_t("/a/twist", T.TWIST_COV, 900), _t("/b/twist", T.TWIST_COV, 901)) == "/b/twist"
     assert pick(_t("/v1", T.TWIST, 5), _t("/v2", T.TWIST_COV, 5)) == "/v2"
     only = detect_roles([_t("/dvl/data", T.WL_DVL, 10)])
-    assert only.notes[0].startswith("dvl: chose /dvl/data (dvl_msgs/msg/DVL, 10 msgs: a DVL message type) "
+    assert only.notes[0].startswith("dvl: chose /dvl/data (dvl_msgs/msg/DVL, 10 msgs: a DVL message type), "
                                     "the only candidate")
     assert only.altitude == "/dvl/data" and only.dvl_layout is not None
     assert only.dvl_layout.beams == (("beams",), "valid")

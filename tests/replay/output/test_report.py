@@ -19,7 +19,7 @@ from replay.output import report as rep
 def _minimal(**over) -> dict:
     blk = rep.graph_block(nodes=3, links_predicted=2, links_measured=1, std_m=np.array([0.1, 0.2, 0.3]),
                           det_std_m=np.array([0.05, 0.1, np.nan]), area_m2=1.5, path_length_m=2.0)
-    r = {"schema": rep.SCHEMA, "input": {}, "camera": {}, "model": {}, "flown": blk,
+    r = {"schema": rep.SCHEMA, "input": {}, "analysis": {}, "camera": {}, "model": {}, "flown": blk,
          "replanned": {**blk, "removed_nodes": 0, "added_nodes": 0}, "featureless": {},
          "outputs": {}, "warnings": []}
     r.update(over)
