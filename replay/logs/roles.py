@@ -83,11 +83,11 @@ def _dvl_group(t: TopicInfo) -> tuple[int, str]:
     if t.msgtype in T.DVL_TYPES:
         return 0, "a DVL message type"
     if t.msgtype == T.TWIST_COV:
-        return 2, "a velocity with covariance (a driver's republish?)"
+        return 2, "a velocity with covariance"
     if t.msgtype == T.TWIST:
         return 3, "a velocity without covariance"
     if t.msgtype == T.ODOM:
-        return 5, "nav_msgs/Odometry: a fused estimate, used only without a raw DVL"
+        return 5, "a fused estimate, used only without a raw DVL"
     layout = T.dvl_layout(t.msgtype, t.typesdict)
     at = layout.velocity_path if layout else "velocity"
     if _says_dvl(t):
@@ -120,7 +120,7 @@ def _choose_dvl(cands: list[TopicInfo], roles: Roles) -> None:
         same = (best.msgtype in T.DVL_TYPES and t.msgtype in (T.TWIST_COV, T.TWIST)
                 and _namespace(t.name) == _namespace(best.name))
         others.append(f"{t.name} ({t.msgtype}: {_dvl_reason(t)}"
-                      + ("; same namespace: likely its republish" if same else "") + ")")
+                      + ("; same namespace: likely the DVL's republish" if same else "") + ")")
     why = f" over {', '.join(others)}" if others else ", the only candidate"
     roles.notes.append(f"dvl: chose {best.name} ({best.msgtype}, {best.count} msgs: {_dvl_reason(best)})"
                        f"{why}; name another with --dvl TOPIC or --dvl TOPIC:FIELD.PATH")
