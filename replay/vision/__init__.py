@@ -15,7 +15,8 @@ Typical use by the main job::
                                   valid=[f.ok for f in feats])
     regions = featureless_regions(states, mask, link_radius_m=model.c_thresh)
 
-Conventions (docs/camera.md): image +u = body forward, +v = body starboard; the footprint
+Conventions (docs/camera.md): image +u = body forward, +v = body starboard, both rotated by
+the camera's mount yaw (`camera_yaw`, rad; offsets are returned in the body frame); the footprint
 is the circle of diameter C_thresh (= image width) centred on the image centre
 ((W-1)/2, (H-1)/2). Keypoints are in working pixels (after the single downscale to
 `working_width`), so one footprint diameter = the working width in pixels.
@@ -43,7 +44,7 @@ match_pair(fa, fb, params=MatchParams()) -> PairMatch | None (None unless it is 
     offset (body frame of i, footprint diameters), gamma = |offset|,
     overlap = crlb.overlap_ratio(gamma), rotation_sigma (rad), bearing_body.
 measure_links(features, positions_or_states, model, margin_m=None, min_inliers=None,
-    params=MatchParams(), headings=None, guided=True, workers=2, progress=None):
+    params=MatchParams(), headings=None, guided=True, workers=2, progress=None, camera_yaw=0.0):
     candidates within C_thresh + margin; with headings (states (n, 3)) matching is guided by
     the dead-reckoned relative pose (only keypoints that can be in the common area; the 500
     strongest for high-overlap pairs) and fits far from the prior are rejected. Matching is
