@@ -143,13 +143,10 @@ def noise_sources(config: ModelConfig, trajectory: FlownTrajectory, survey: Surv
 
 def model_from_config(config: ModelConfig, fov_deg: float | None = None) -> SensorModel:
     """The sensor model with the configured values, the defaults elsewhere."""
-    kw: dict[str, float] = {"fov": math.radians(DEFAULT_FOV_DEG if fov_deg is None else fov_deg)}
-    if config.sigma_v_mps is not None:
-        kw["sigma_v"] = config.sigma_v_mps
-    if config.sigma_h_deg is not None:
-        kw["sigma_h"] = config.sigma_h_deg * DEG
-    if config.camera_sigma0_deg is not None:
-        kw["sigma_c0"] = config.camera_sigma0_deg * DEG
-    if config.gamma_exponent is not None:
-        kw["gamma_exponent"] = config.gamma_exponent
-    return SensorModel(**kw)
+    d = SensorModel()
+    pick = lambda given, default: default if given is None else given
+    return d.with_(fov=math.radians(pick(fov_deg, DEFAULT_FOV_DEG)),
+                   sigma_v=pick(config.sigma_v_mps, d.sigma_v),
+                   sigma_h=d.sigma_h if config.sigma_h_deg is None else config.sigma_h_deg * DEG,
+                   sigma_c0=d.sigma_c0 if config.camera_sigma0_deg is None else config.camera_sigma0_deg * DEG,
+                   gamma_exponent=pick(config.gamma_exponent, d.gamma_exponent))

@@ -51,7 +51,7 @@ def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogDat
     progress = lambda done, total: observer.stage_progress(READ, done, total)
     if config.navigation_only:
         survey = log.read(config.topics, progress=progress, images=False)
-        notes = ()
+        notes: tuple[str, ...] = ()
         if info.roles.images is not None:
             notes = (f"{info.roles.images}: the log has images, but --node-period analyses the navigation "
                      "alone: no image was read",)
@@ -119,8 +119,9 @@ def camera(data: LogData, trajectory: FlownTrajectory, config: AnalysisConfig) -
     survey = data.survey
     info, how = camera_info(survey, data.info.roles.images)
     fov_deg, fov_source, w_fov = field_of_view(config.camera.fov_deg, survey, info, how)
+    w_yaw: list[str] = []
     if data.navigation_only and config.camera.mount_yaw_deg is None:
-        yaw_deg, yaw_source, w_yaw = 0.0, "not used (no images measured)", []
+        yaw_deg, yaw_source = 0.0, "not used (no images measured)"
     else:
         yaw_deg, yaw_source, w_yaw = mount_yaw(config.camera.mount_yaw_deg, survey, info)
     z, z_source = scene_depth(config.camera.scene_depth_m, trajectory.altitude)

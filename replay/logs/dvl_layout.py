@@ -238,12 +238,12 @@ def covariance3(values: Any) -> np.ndarray:
     """A row-major 3x3 covariance from 9 values, or NaN (unknown) when it is not 9 finite
     values with a positive diagonal: drivers write zeros or -1 for 'not known'."""
     try:
-        c = np.asarray(values, dtype=float).reshape(-1)
+        flat = np.asarray(values, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         return NAN3
-    if c.size != 9 or not np.all(np.isfinite(c)):
+    if flat.size != 9 or not np.all(np.isfinite(flat)):
         return NAN3
-    c = c.reshape(3, 3)
+    c = flat.reshape(3, 3)
     return c.copy() if np.all(np.diag(c) > 0) else NAN3
 
 

@@ -192,20 +192,19 @@ def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str |
         else:
             roles.notes.append(f"{role}: chose {best.name} ({best.msgtype}, {best.count} msgs), the "
                                "only candidate")
-    if roles.dvl is not None:
-        d = by_name[roles.dvl]
-        if roles.dvl_layout is None and d.msgtype not in (T.DVL, T.TWIST_COV, T.TWIST, T.ODOM):
-            roles.dvl_layout = T.dvl_layout(d.msgtype, d.typesdict)
-        _warn_fused_dvl(d, roles)
+    dvl_topic = by_name[roles.dvl] if roles.dvl is not None else None
+    if dvl_topic is not None:
+        if roles.dvl_layout is None and dvl_topic.msgtype not in (T.DVL, T.TWIST_COV, T.TWIST, T.ODOM):
+            roles.dvl_layout = T.dvl_layout(dvl_topic.msgtype, dvl_topic.typesdict)
+        _warn_fused_dvl(dvl_topic, roles)
 
     if roles.altitude is None:
-        d = by_name.get(roles.dvl) if roles.dvl else None
-        carries = d is not None and (d.msgtype == T.DVL if roles.dvl_layout is None
-                                     else roles.dvl_layout.altitude is not None)
-        if carries:
-            roles.altitude = d.name
+        carries = dvl_topic is not None and (dvl_topic.msgtype == T.DVL if roles.dvl_layout is None
+                                             else roles.dvl_layout.altitude is not None)
+        if carries and dvl_topic is not None:
+            roles.altitude = dvl_topic.name
             ranges = [t.name for t in topics if "altitude" in _fits(t)[0]]
-            roles.notes.append(f"altitude: from the DVL ({d.name})"
+            roles.notes.append(f"altitude: from the DVL ({dvl_topic.name})"
                                + (f" rather than {', '.join(ranges)}; name one with --altitude" if ranges else ""))
         else:
             cands = sorted((t for t in topics if "altitude" in _fits(t)[0]),
