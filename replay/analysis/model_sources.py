@@ -83,7 +83,7 @@ def mount_yaw(configured_deg: float | None, survey: SurveyLog,
             f"/tf_static: the optical axis (z) of {frame!r} is {mount.tilt_deg:.0f} deg from straight down in "
             f"{mount.body_frame!r} (an optical frame has z out of the lens, REP 103): camera mount yaw 0 "
             "assumed; set it with --camera-yaw"]
-    yaw = _wrap_deg(math.degrees(mount.yaw_rad))
+    yaw = round(_wrap_deg(math.degrees(mount.yaw_rad)), 9)      # 90, not 89.99999999999999
     source = (f"/tf_static {' -> '.join(mount.chain)}: image +u at {yaw:.4g} deg from body forward "
               f"(optical axis {mount.tilt_deg:.2g} deg from straight down)")
     return yaw, source, []
