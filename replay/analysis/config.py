@@ -125,6 +125,8 @@ class OutputConfig:
     `<out_dir>/<log>.rrd`). record: save a recording at all. spawn: stream to a new Rerun
     viewer. connect: stream to a running viewer at this URL (rerun+http://HOST:PORT/proxy).
     png: write the summary picture. quiet: no progress bars or terminal summary.
+    rrd_images: which images the recording keeps: None all, 0 none, N the first N then every
+    k-th and the featureless ones (replay.record.budget).
     """
 
     out_dir: Path | None = None
@@ -134,8 +136,11 @@ class OutputConfig:
     connect: str | None = None
     png: bool = True
     quiet: bool = False
+    rrd_images: int | None = 2000
 
     def __post_init__(self) -> None:
+        if self.rrd_images is not None and (int(self.rrd_images) != self.rrd_images or self.rrd_images < 0):
+            raise ConfigError("rrd_images", f"{self.rrd_images!r}: use all, none or a count >= 0")
         if self.rrd is not None and not self.record:
             raise ConfigError("rrd", f"{self.rrd} is given but record is off; give one of the two")
         if self.connect is not None:

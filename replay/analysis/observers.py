@@ -5,14 +5,19 @@ Every method of `Observer` does nothing, so an observer overrides only what it n
 Stages never depend on what an observer does with an event.
 
 Events, in order: `stage_started` / `stage_finished` around each stage (with its result),
-`stage_progress` inside long stages, `image_read` for each image as the log streams (before
-its features are known) and `links_matched` for each batch of measured camera links.
+`stage_progress` inside long stages, `image_read` for each image as the log streams,
+`image_features` when its features are in, and `links_matched` for each batch of measured
+camera links.
 """
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..vision import ImageFeatures
 
 
 class Observer:
@@ -30,6 +35,9 @@ class Observer:
 
     def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
         """Image `index` of the log (grey uint8, None if undecodable), stamped t_ns (ns)."""
+
+    def image_features(self, index: int, t_ns: int, features: ImageFeatures) -> None:
+        """The ORB features of image `index` (soon after its `image_read`, in image order)."""
 
     def links_matched(self, links: np.ndarray) -> None:
         """(k, 2) node pairs just registered as measured camera links."""
@@ -56,6 +64,10 @@ class Observers(Observer):
     def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
         for o in self.observers:
             o.image_read(index, t_ns, image)
+
+    def image_features(self, index: int, t_ns: int, features: ImageFeatures) -> None:
+        for o in self.observers:
+            o.image_features(index, t_ns, features)
 
     def links_matched(self, links: np.ndarray) -> None:
         for o in self.observers:

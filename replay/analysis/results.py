@@ -7,7 +7,7 @@ gives absolute log time), standard deviations metres, areas m^2.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +30,7 @@ class LogData:
 
     info: LogInfo
     survey: SurveyLog
-    features: tuple[ImageFeatures, ...]
+    features: Sequence[ImageFeatures]
     navigation_only: bool = False
     warnings: tuple[str, ...] = ()
 
@@ -70,7 +70,7 @@ class NodeTexture:
     """Texture of each node's image: its ORB features, density score, and whether it is
     featureless (density below `threshold`, absolute or relative to the mission)."""
 
-    features: tuple[ImageFeatures, ...]
+    features: Sequence[ImageFeatures]
     density: np.ndarray
     featureless: np.ndarray
     threshold: float
@@ -79,7 +79,8 @@ class NodeTexture:
     @property
     def readable(self) -> np.ndarray:
         """(n,) bool: the node's image could be read."""
-        return np.array([f.ok for f in self.features], dtype=bool)
+        ok = getattr(self.features, "ok", None)
+        return np.asarray(ok, bool) if ok is not None else np.array([f.ok for f in self.features], bool)
 
 
 @dataclass(frozen=True)
@@ -179,6 +180,14 @@ class Analysis:
     def navigation_only(self) -> bool:
         """No images were measured: nodes every `config.node_period_s` seconds."""
         return self.log.navigation_only
+
+    def close(self) -> None:
+        """Drop the temporary files the results hold (the feature store, the mosaic's tiles)."""
+        close = getattr(self.log.features, "close", None)
+        if close is not None:
+            close()
+        if self.mosaic is not None:
+            self.mosaic.close()
 
     @property
     def warnings(self) -> list[str]:

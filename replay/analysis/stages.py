@@ -31,6 +31,7 @@ from ..vision import (
     featureless_regions,
     measure_links,
 )
+from ..vision.store import FeatureStore, FeatureView
 from .config import MAX_NAVIGATION_NODES, AnalysisConfig
 from .model_sources import camera_info, field_of_view, model_from_config, mount_yaw, noise_sources, scene_depth
 from .observers import Observer
@@ -46,7 +47,9 @@ def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogDat
     """Stream the log once: sensor series, and ORB features of every image as it is decoded.
     A navigation-only analysis (`config.node_period_s`) reads no image.
 
-    Observers get `image_read` for every image and `stage_progress` in messages.
+    Observers get `image_read` for every image as it is decoded, `image_features` when its
+    features are in (in image order), and `stage_progress` in messages. The features go to a
+    FeatureStore (compact, on disk): memory does not grow with the number of images.
     """
     info = log.info(config.topics)
     progress = lambda done, total: observer.stage_progress(READ, done, total)
@@ -56,16 +59,28 @@ def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogDat
         if info.roles.images is not None:
             notes = (f"{info.roles.images}: the log has images, but --node-period analyses the navigation "
                      "alone: no image was read",)
-        return LogData(info, survey, (), navigation_only=True, warnings=notes)
-    extractor = FeatureExtractor()
-    with StreamingExtractor(extractor, workers=config.workers) as stream:
-        def sink(index: int, t_s: float, gray: np.ndarray | None) -> None:
-            stream.submit(index, gray)
-            observer.image_read(index, int(log_time_ns(info.t0_ns, t_s)), gray)
+        return LogData(info, survey, FeatureStore(), navigation_only=True, warnings=notes)
+    stamps: dict[int, int] = {}       # images whose features are still being extracted -> t_ns
 
-        survey = log.read(config.topics, image_sink=sink, progress=progress)
-        features = stream.results(len(survey.image_t))
-    return LogData(info, survey, tuple(features))
+    def features_in(index: int, f: ImageFeatures) -> None:
+        observer.image_features(index, stamps.pop(index, 0), f)
+
+    store = FeatureStore()
+    with StreamingExtractor(FeatureExtractor(), workers=config.workers, store=store,
+                            on_features=features_in) as stream:
+        def sink(index: int, t_s: float, gray: np.ndarray | None) -> None:
+            t_ns = int(log_time_ns(info.t0_ns, t_s))
+            stamps[index] = t_ns
+            observer.image_read(index, t_ns, gray)
+            stream.submit(index, gray)
+
+        try:
+            survey = log.read(config.topics, image_sink=sink, progress=progress)
+            stream.results(len(survey.image_t))
+        except BaseException:
+            store.close()
+            raise
+    return LogData(info, survey, store)
 
 
 def navigation_node_times(survey: SurveyLog, period_s: float) -> np.ndarray:
@@ -140,12 +155,11 @@ def node_texture(data: LogData, trajectory: FlownTrajectory, config: AnalysisCon
     navigation-only analysis no node has an image: density NaN, none featureless."""
     n = trajectory.graph.n_nodes
     if data.navigation_only:
-        return NodeTexture(tuple(ImageFeatures.empty() for _ in range(n)), np.full(n, np.nan),
+        return NodeTexture(FeatureView(data.features, np.full(n, -1)), np.full(n, np.nan),
                            np.zeros(n, dtype=bool), math.nan, "none: no images (navigation-only analysis)")
-    features = tuple(data.features[i] for i in trajectory.image_index)
-    density = np.array([f.density for f in features], dtype=float)
-    mask, threshold = featureless_nodes(density, config.featureless_threshold,
-                                        valid=[f.ok for f in features])
+    features = FeatureView(data.features, trajectory.image_index)
+    density = features.density
+    mask, threshold = featureless_nodes(density, config.featureless_threshold, valid=features.ok)
     kind = ("absolute (--featureless-threshold)" if config.featureless_threshold is not None
             else "relative to the mission")
     return NodeTexture(features, density, np.asarray(mask, dtype=bool), float(threshold), kind)
@@ -162,7 +176,7 @@ def match_images(texture: NodeTexture, trajectory: FlownTrajectory, cam: Camera,
     graph = trajectory.graph
     drift = (cumulative_drift_variance(graph.odometry_cov)
              if len(graph.odometry_cov) == graph.n_nodes - 1 else None)
-    return measure_links(list(texture.features), graph.states, cam.model, workers=config.workers,
+    return measure_links(texture.features, graph.states, cam.model, workers=config.workers,
                          progress=lambda done, total: observer.stage_progress(MATCH, done, total),
                          drift_var=drift, on_links=observer.links_matched, camera_yaw=cam.mount_yaw_rad)
 

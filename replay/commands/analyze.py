@@ -29,6 +29,7 @@ from ..logs.logfile import open_log
 from ..logs.selection import TopicSelection
 from ..output.paths import OutputPaths
 from ..output.progress import ProgressBars
+from ..record.budget import ImageBudget
 from .argtypes import (
     MODEL_FLAGS,
     add_model_options,
@@ -47,7 +48,7 @@ FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images":
          "mount_yaw_deg": "--camera-yaw", "featureless_threshold": "--featureless-threshold",
          "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "node_period_s": "--node-period",
          "rrd": "--rrd", "connect": "--connect",
-         "mosaic_resolution_m": "--mosaic-resolution", **MODEL_FLAGS}
+         "mosaic_resolution_m": "--mosaic-resolution", "rrd_images": "--rrd-images", **MODEL_FLAGS}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,6 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--connect", metavar="URL", help="stream live to a running Rerun viewer "
                    "(e.g. rerun+http://127.0.0.1:9876/proxy)")
     o.add_argument("--no-png", action="store_true", help="do not write the summary PNG")
+    o.add_argument("--rrd-images", type=rrd_images, default=ImageBudget().count, metavar="all|N|none",
+                   help=f"images the recording keeps: all, none, or N: the first N, then every k-th and "
+                        f"every featureless one (default {ImageBudget().count})")
     mos = o.add_mutually_exclusive_group()
     mos.add_argument("--no-mosaic", action="store_true",
                      help="no photomosaic (LOG.mosaic.png / .pgw, the picture's and the recording's seabed)")
@@ -101,6 +105,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "dead-reckoning bound and the bound every predicted camera link would give")
 
 
+def rrd_images(text: str) -> int | None:
+    """--rrd-images: all (None), none (0) or a count."""
+    import argparse
+
+    try:
+        return ImageBudget.parse(text).count
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(exc.problem) from None
+
+
 def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputConfig]:
     """The analysis and output configurations of the command line (a bad value: UsageError
     naming its flag)."""
@@ -117,7 +131,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
                                 node_period_s=args.node_period,
                                 mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution)
         outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
-                               connect=args.connect, png=not args.no_png, quiet=args.quiet)
+                               connect=args.connect, png=not args.no_png, quiet=args.quiet,
+                               rrd_images=args.rrd_images)
     except ConfigError as exc:
         raise for_command_line(exc) from None
     return config, outputs
@@ -183,8 +198,14 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
     with log:
         # OutputError (exit 5) before any work
         paths = OutputPaths.plan(config.log, outputs, mosaic=config.mosaic_resolution_m is not None)
+        try:
+            images = log.info(config.topics).roles.images if not config.navigation_only else None
+        except ConfigError as exc:          # a topic named for a role that the log lacks
+            raise for_command_line(exc) from None
+        total_images = next((t.count for t in log.topics() if t.name == images), 0) if images else 0
         recorder = Recorder.open(paths.rrd, spawn=outputs.spawn, connect=outputs.connect,
-                                 recording_name=config.log.name)
+                                 recording_name=config.log.name, images=ImageBudget(outputs.rrd_images),
+                                 total_images=total_images)
         ok = False
         analysis: Analysis | None = None
         try:
@@ -214,9 +235,12 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
         finally:
             with timer.timed("write rrd"):
                 recorder.close(ok=ok)
-            if analysis is not None and analysis.mosaic is not None:
-                analysis.mosaic.close()
-    report = final_report(body, timer.timings, recorder.warnings)
+            if analysis is not None:
+                analysis.close()
+    recording = {"images_logged": recorder.images_logged, "images": total_images,
+                 "image_policy": recorder.image_policy()} if recorder.enabled else None
+    report = final_report(body, timer.timings, recorder.warnings,
+                          {"recording": recording} if recording else None)
     write_report(paths.report, report)
     return Outcome(analysis, report, paths, dict(timer.timings))
 

@@ -227,10 +227,10 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
 
 
 def final_report(body: Mapping[str, Any], timings: Mapping[str, float],
-                 sink_warnings: Sequence[str] = ()) -> dict:
-    """The report as written: the body, the sinks' warnings after the analysis's, and the
-    stage timings (s)."""
-    return {**body, "warnings": [*body["warnings"], *sink_warnings],
+                 sink_warnings: Sequence[str] = (), sinks: Mapping[str, Any] | None = None) -> dict:
+    """The report as written: the body, what the sinks report (e.g. `recording`), their warnings
+    after the analysis's, and the stage timings (s)."""
+    return {**body, **(sinks or {}), "warnings": [*body["warnings"], *sink_warnings],
             "timings_s": {k: round(v, 3) for k, v in timings.items()}}
 
 

@@ -16,6 +16,7 @@ TIME_TIMELINE = "time"
 # Entities.
 WORLD = "world"
 IMAGE = "camera/image"
+IMAGE_NOTE = "camera/note"
 KEYPOINTS = "camera/image/keypoints"
 FLOWN = "world/flown"
 FLOWN_PATH = f"{FLOWN}/path"

@@ -22,6 +22,7 @@ from ..navigation import FlownTrajectory
 from ..output.drawing import density_colors, ellipse_strips, std_colors
 from ..vision import ImageFeatures, Region
 from . import layout as L
+from .budget import ImageBudget, ImageSelector
 from .stream import RecordingStream
 
 IMAGE_MAX_WIDTH = 320        # px: recorded image width (keeps a 1,000-image .rrd small)
@@ -69,10 +70,15 @@ class GrowingLinks:
 class Recorder(Observer):
     """Records a run into a RecordingStream (see the module docstring and docs/recording.md)."""
 
-    def __init__(self, stream: RecordingStream) -> None:
+    def __init__(self, stream: RecordingStream, images: ImageBudget = ImageBudget(),
+                 total_images: int = 0) -> None:
         self.stream = stream
         self.rec = stream.rec
         self.enabled = stream.enabled
+        self.images = images
+        self.total_images = int(total_images)
+        self._selector = ImageSelector(images, self.total_images)
+        self._pending: dict[int, np.ndarray | None] = {}   # images waiting for their features
         self.images_logged = 0
         self.warnings: list[str] = []
         self._t0_ns = 0
@@ -90,10 +96,16 @@ class Recorder(Observer):
 
     @staticmethod
     def open(rrd_path: Path | None = None, *, spawn: bool = False, connect: str | None = None,
-             recording_name: str | None = None) -> Recorder:
-        """A recorder on a new stream (see RecordingStream)."""
+             recording_name: str | None = None, images: ImageBudget = ImageBudget(),
+             total_images: int = 0) -> Recorder:
+        """A recorder on a new stream (see RecordingStream); `images` decides which of the
+        `total_images` images are kept (replay.record.budget)."""
         return Recorder(RecordingStream(rrd_path=rrd_path, spawn=spawn, connect=connect,
-                                        recording_name=recording_name))
+                                        recording_name=recording_name), images, total_images)
+
+    def image_policy(self) -> str:
+        """Which images the recording keeps, in words (for the report and the recording)."""
+        return self.images.describe(self.total_images)
 
     def close(self, ok: bool = True) -> Path | None:
         """Finish the recording (renamed into place if `ok`); its warnings join `warnings`."""
@@ -103,8 +115,15 @@ class Recorder(Observer):
 
     # ------------------------------------------------------------------ observer events
     def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
-        """`camera/image`: the image downscaled and JPEG-encoded, on both timelines."""
-        if not self.enabled:
+        """Hold the image until its features say whether the budget keeps it (a few images)."""
+        if self.enabled and self.images.count != 0:
+            self._pending[index] = image
+
+    def image_features(self, index: int, t_ns: int, features: ImageFeatures) -> None:
+        """`camera/image` (downscaled JPEG) and `camera/image/keypoints` of a kept image, on
+        both timelines."""
+        image = self._pending.pop(index, None)
+        if not self.enabled or not self._selector.keep(index, features.density, features.ok):
             return
         data = encode_image(image)
         if data is None:
@@ -112,6 +131,10 @@ class Recorder(Observer):
         self._at(index, t_ns)
         self.rec.log(L.IMAGE, self.rr.EncodedImage(contents=data, media_type="image/jpeg"))
         self.images_logged += 1
+        if features.ok and features.n and features.original_size[0] and features.size[0]:
+            scale = min(features.original_size[0], IMAGE_MAX_WIDTH) / features.size[0]
+            self.rec.log(L.KEYPOINTS, self.rr.Points2D(np.asarray(features.keypoints, np.float32) * np.float32(scale),
+                                                       radii=1.0, colors=[L.KEYPOINT_RGBA]))
 
     def links_matched(self, links: np.ndarray) -> None:
         if self._live is not None:
@@ -126,9 +149,13 @@ class Recorder(Observer):
 
     # ------------------------------------------------------------------ stage results
     def log_data(self, data: LogData) -> None:
-        """`camera/image/keypoints` of every image, in one columnar send."""
+        """The log's start time (the nodes' timeline); the budget's note in the recording."""
         self._t0_ns = int(data.survey.t0_ns)
-        self.keypoints(np.arange(len(data.features)), data.survey.to_ns(data.survey.image_t), data.features)
+        self._pending.clear()
+        if self.images.count is not None and self.images_logged < len(data.survey.image_t):
+            self._static(L.IMAGE_NOTE, self.rr.TextDocument(
+                f"camera/image holds {self.images_logged} of {len(data.survey.image_t)} images: "
+                f"{self.image_policy()} (--rrd-images all to keep every one)"))
 
     def trajectory(self, traj: FlownTrajectory) -> None:
         """The flown path, and the vehicle at each node on the timelines."""
@@ -210,28 +237,6 @@ class Recorder(Observer):
         (SeabedMosaic, mosaic))
 
     # ------------------------------------------------------------------ drawing
-    def keypoints(self, indices: np.ndarray, t_ns: np.ndarray, features: Sequence[ImageFeatures]) -> None:
-        """`camera/image/keypoints`: each image's ORB keypoints over the recorded (downscaled)
-        image; `features[k]` belongs to image `indices[k]`. Keypoints are in the vision stage's
-        working pixels and are scaled to the recorded image width."""
-        if not self.enabled or not len(features):
-            return
-        pts, lengths = [], []
-        for f in features:
-            ow = f.original_size[0]
-            if not f.ok or not ow or not f.size[0] or not len(f.keypoints):
-                lengths.append(0)
-                continue
-            scale = min(ow, IMAGE_MAX_WIDTH) / f.size[0]
-            pts.append(np.asarray(f.keypoints, dtype=np.float32) * np.float32(scale))
-            lengths.append(len(f.keypoints))
-        if not pts:
-            return
-        rr = self.rr
-        self._static(L.KEYPOINTS, rr.Points2D.from_fields(radii=1.0, colors=[L.KEYPOINT_RGBA]))
-        self.rec.send_columns(L.KEYPOINTS, indexes=self._indexes(indices, t_ns),
-                              columns=rr.Points2D.columns(positions=np.concatenate(pts)).partition(lengths))
-
     def regions(self, regions: Sequence[Region]) -> None:
         """`world/featureless`: each region's outline (along the tracklines), labelled."""
         if not self.enabled or not regions:

@@ -12,9 +12,13 @@ import threading
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:
+    from .store import FeatureStore
 
 
 @dataclass(frozen=True)
@@ -193,9 +197,9 @@ class FeatureExtractor:
         if desc is None or len(kps) == 0:
             return ImageFeatures.empty(orig, size, ok=True)
         # numpy, not cv2.KeyPoint objects: ~100 bytes of Python object each would dominate memory.
-        pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
-        octv = np.array([k.octave for k in kps], dtype=np.int8)
-        resp = np.array([k.response for k in kps], dtype=np.float32)
+        pts = cv2.KeyPoint_convert(kps).astype(np.float32, copy=False).reshape(-1, 2)
+        octv = np.fromiter((k.octave for k in kps), np.int8, len(kps))
+        resp = np.fromiter((k.response for k in kps), np.float32, len(kps))
         order = np.argsort(octv, kind="stable")     # grouped by level: see matching.octave_window
         pts, octv, resp = pts[order], octv[order], resp[order]
         desc = np.ascontiguousarray(desc[order], dtype=np.uint8)
@@ -231,7 +235,8 @@ class FeatureExtractor:
         with StreamingExtractor(self, workers=workers, progress=progress) as sink:
             for i, img in enumerate(images):
                 sink.submit(i, img)
-            return sink.results()
+            with sink.results() as store:
+                return list(store)
 
 
 class StreamingExtractor:
@@ -241,16 +246,24 @@ class StreamingExtractor:
     >>> with StreamingExtractor(FeatureExtractor()) as sink:
     ...     reader(image_sink=lambda i, t, img: sink.submit(i, img))
     ...     features = sink.results(n_images)
+
+    Results go into a FeatureStore (compact, on disk: memory does not grow with the mission);
+    `on_features(index, features)` is called for each image, in order, when its features are in.
     """
 
     def __init__(self, extractor: FeatureExtractor, workers: int = 2,
-                 progress: Callable[[int], None] | None = None) -> None:
+                 progress: Callable[[int], None] | None = None, store: FeatureStore | None = None,
+                 on_features: Callable[[int, ImageFeatures], None] | None = None) -> None:
+        from .store import FeatureStore
+
         self.extractor = extractor
         self.workers = max(1, int(workers))
         self.progress = progress
+        self.on_features = on_features
         self._pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
         self._pending: list[tuple[int, Future]] = []
-        self._done: dict[int, ImageFeatures] = {}
+        self.store = store if store is not None else FeatureStore()
+        self._count = 0
 
     def __enter__(self) -> StreamingExtractor:
         return self
@@ -263,33 +276,40 @@ class StreamingExtractor:
             self._pool.shutdown(wait=True)
             self._pool = None
 
+    def _done(self, index: int, features: ImageFeatures) -> None:
+        self.store.put(index, features)
+        self._count += 1
+        if self.on_features is not None:
+            self.on_features(index, features)
+        if self.progress is not None:
+            self.progress(self._count)
+
     def _collect(self, keep: int) -> None:
         while len(self._pending) > keep:
             i, fut = self._pending.pop(0)
-            self._done[i] = fut.result()
-            if self.progress is not None:
-                self.progress(len(self._done))
+            self._done(i, fut.result())
 
     def submit(self, index: int, image: object) -> None:
         """Queue image number `index` (array, encoded bytes or None); blocks when enough
         images are in flight."""
         if self._pool is None:
-            self._done[int(index)] = self.extractor.extract(image)  # type: ignore[arg-type]
-            if self.progress is not None:
-                self.progress(len(self._done))
+            self._done(int(index), self.extractor.extract(image))  # type: ignore[arg-type]
             return
         self._pending.append((int(index), self._pool.submit(self.extractor.extract, image)))
         self._collect(2 * self.workers)
 
-    def results(self, n: int | None = None) -> list[ImageFeatures]:
-        """Features for indices 0..n-1 (n defaults to 1 + the largest index seen); indices
-        never submitted get empty features (ok=False)."""
+    def results(self, n: int | None = None) -> FeatureStore:
+        """The store of the features of images 0..n-1 (n defaults to 1 + the largest index
+        seen); indices never submitted read as empty features (ok=False)."""
         self._collect(0)
-        if n is None:
-            n = 1 + max(self._done, default=-1)
-        return [self._done.get(i) or ImageFeatures.empty() for i in range(n)]
+        if n is not None:
+            self.store.reserve(n)
+        return self.store
 
 
 def densities(features: Sequence[ImageFeatures]) -> np.ndarray:
-    """(n,) density scores of a feature list."""
+    """(n,) density scores of a feature list (a store's without reading its file)."""
+    stored = getattr(features, "density", None)
+    if stored is not None:
+        return np.asarray(stored, dtype=float)
     return np.array([f.density for f in features], dtype=float)

@@ -26,6 +26,7 @@ the pixel translation c_a + F R(-psi) offset / m - R(-dtheta) c_b.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
 
 from .features import ImageFeatures
 from .pairs import candidate_pairs, default_margin
+from .store import feature_numbers
 
 
 @dataclass(frozen=True)
@@ -386,9 +388,9 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     """
     if min_inliers is not None:
         params = MatchParams(**{**params.__dict__, "min_inliers": int(min_inliers)})
-    features = [ImageFeatures.empty() if f is None else f for f in features]   # None: no image
+    ok, counts, _ = feature_numbers(features)
     pos = np.asarray(positions, dtype=float)
-    n = len(features)
+    n = len(ok)
     if pos.ndim != 2 or pos.shape[0] != n or pos.shape[1] < 2:
         raise ValueError(f"positions must be ({n}, 2) or ({n}, 3), got {pos.shape}")
     if headings is None and pos.shape[1] >= 3:
@@ -411,7 +413,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     else:
         radius = model.c_thresh + margin
     cand = candidate_pairs(pos[:, :2], radius)
-    usable = np.array([f.ok and f.n >= params.min_matches for f in features], dtype=bool)
+    usable = ok & (counts >= params.min_matches)
     if len(cand):
         cand = cand[usable[cand[:, 0]] & usable[cand[:, 1]]]
     pair_margin = np.full(len(cand), margin)
@@ -420,15 +422,20 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         dist = np.linalg.norm(pos[cand[:, 1], :2] - pos[cand[:, 0], :2], axis=1)
         keep = dist < model.c_thresh + pair_margin
         cand, pair_margin = cand[keep], pair_margin[keep]
-    margin_of = {(int(a), int(b)): float(m) for (a, b), m in zip(cand, pair_margin)} if dv is not None else None
 
-    def one(pair: np.ndarray) -> PairMatch | None:
-        i, j = int(pair[0]), int(pair[1])
-        fa, fb = features[i], features[j]
-        m_ij = margin if margin_of is None else margin_of[(i, j)]
+    def feats(i: int) -> ImageFeatures:
+        f = features[i]
+        return ImageFeatures.empty() if f is None else f
+
+    def one(i: int, j: int, m_ij: float) -> PairMatch | None:
+        fa, fb = feats(i), feats(j)
         gate = 2.0 * m_ij + 0.1 * foot
         if states is not None and np.all(np.isfinite(states[[i, j]])):
             sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij, camera_yaw=camera_yaw)
+            # Every inlier lies in both subsets: a pair with fewer candidates there than a link
+            # needs inliers cannot be one (no predicted common area, or a featureless image).
+            if min(len(sa), len(sb)) < params.min_inliers:
+                return None
             pred = world_to_body(states[j, :2] - states[i, :2], states[i, 2])    # body frame of i, m
             if np.hypot(*pred) < params.cap_max_gamma * foot:
                 sa, sb = strongest(fa, sa, params.max_pair_keypoints), strongest(fb, sb, params.max_pair_keypoints)
@@ -438,39 +445,52 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
             return m
         return fit_pair(fa, fb, params, camera_yaw=camera_yaw)
 
-    def chunk(rows: np.ndarray) -> list[tuple[int, PairMatch | None]]:
+    def chunk(rows: slice) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
         # Keep a PairMatch only for links: memory stays O(links), not O(candidates).
-        out = []
-        for p in rows:
-            m = one(p)
-            out.append((0 if m is None else m.inliers, m if is_link(m, params) else None))
-        return out
+        inl = np.zeros(rows.stop - rows.start, np.int32)
+        found = []
+        for k in range(rows.start, rows.stop):
+            m = one(int(cand[k, 0]), int(cand[k, 1]), float(pair_margin[k]))
+            inl[k - rows.start] = 0 if m is None else m.inliers
+            if is_link(m, params):
+                found.append((k, m))
+        return inl, found
 
     size = 32
-    chunks = [cand[k:k + size] for k in range(0, len(cand), size)]
-    results: list[tuple[int, PairMatch | None]] = []
+    chunks = [slice(k, min(k + size, len(cand))) for k in range(0, len(cand), size)]
+    candidate_inliers = np.zeros(len(cand), np.int64)
+    keep_idx: list[int] = []
+    ms: list[PairMatch] = []
+    done_pairs = 0
 
-    def done(res: list[tuple[int, PairMatch | None]]) -> None:
-        start = len(results)
-        results.extend(res)
-        if on_links is not None:
-            new = [start + k for k, (_, m) in enumerate(res) if m is not None]
-            if new:
-                on_links(cand[new])
+    def done(rows: slice, res: tuple[np.ndarray, list[tuple[int, PairMatch]]]) -> None:
+        nonlocal done_pairs
+        inl, found = res
+        candidate_inliers[rows] = inl
+        keep_idx.extend(k for k, _ in found)
+        ms.extend(m for _, m in found)
+        done_pairs = rows.stop
+        if on_links is not None and found:
+            on_links(cand[[k for k, _ in found]])
         if progress is not None:
-            progress(len(results), len(cand))
+            progress(done_pairs, len(cand))
 
     if workers > 1 and len(chunks) > 1:
         with ThreadPoolExecutor(workers) as pool:
-            for res in pool.map(chunk, chunks):      # map keeps order: deterministic
-                done(res)
+            # A bounded window of chunks in flight, in candidate order: deterministic, and the
+            # features of the images being matched stay in the store's cache.
+            window = 4 * workers
+            pending = deque(pool.submit(chunk, c) for c in chunks[:window])
+            for k, c in enumerate(chunks):
+                res = pending.popleft().result()
+                if k + window < len(chunks):
+                    pending.append(pool.submit(chunk, chunks[k + window]))
+                done(c, res)
     else:
         for c in chunks:
-            done(chunk(c))
+            done(c, chunk(c))
 
-    keep = [k for k, (_, m) in enumerate(results) if m is not None]
-    ms = [results[k][1] for k in keep]
-    links = cand[keep] if keep else np.zeros((0, 2), np.int64)
+    links = cand[keep_idx] if keep_idx else np.zeros((0, 2), np.int64)
     overlap = np.array([m.overlap for m in ms], dtype=float)
     gamma = np.array([m.gamma for m in ms], dtype=float)
     sigma = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)) if ms else np.zeros(0)
@@ -486,5 +506,5 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         sigma=np.asarray(sigma, dtype=float),
         rotation_sigma=np.array([m.rotation_sigma for m in ms], dtype=float),
         candidates=np.asarray(cand, np.int64).reshape(-1, 2),
-        candidate_inliers=np.array([k for k, _ in results], dtype=np.int64),
+        candidate_inliers=candidate_inliers,
         margin_m=margin, radius_m=radius)

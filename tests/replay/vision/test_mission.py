@@ -80,3 +80,23 @@ def test_simulated_log_featureless_and_links(run) -> None:
     deep = frac >= 0.95
     assert not np.any(deep[i] & deep[j])
     assert np.all(res.sigma >= model.sigma_floor)
+
+
+def test_pairs_skipped_before_matching_could_not_have_been_links(run) -> None:
+    """measure_links skips a candidate whose keypoints in the predicted common area are fewer
+    than a link's inliers (no overlap, or a featureless image). Matching every such pair in
+    full anyway never gives a link, and the skipped pairs are a large share of the work."""
+    from replay.vision import MatchParams, fit_pair, is_link, overlap_subsets
+    from replay.vision.pairs import candidate_pairs
+
+    cfg, plan, model, traj, feats, truth_pose = run
+    params = MatchParams()
+    states = traj.graph.states
+    cand = candidate_pairs(states[:, :2], model.c_thresh * 1.25)
+    skipped = 0
+    for i, j in cand:
+        sa, sb = overlap_subsets(feats[i], feats[j], states[i], states[j], model.c_thresh, 0.25 * model.c_thresh)
+        if min(len(sa), len(sb)) < params.min_inliers:
+            skipped += 1
+            assert not is_link(fit_pair(feats[i], feats[j], params), params), (i, j)
+    assert skipped >= 0.2 * len(cand)
