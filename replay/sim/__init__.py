@@ -1,0 +1,1 @@
+"""Synthetic and hostile survey logs."""
