@@ -51,9 +51,9 @@ HEADLINE = (("flown", "max_std_m"), ("flown", "mean_std_m"), ("flown", "area_m2"
 DEFAULT_MEM_BYTES = 4 * 1024**3
 DEFAULT_TIMEOUT_S = 60.0
 
-_LAUNCHER = ("import resource, runpy, sys; lim = int(sys.argv.pop(1)); "
+_LAUNCHER = ("import resource, runpy, sys; lim = int(sys.argv.pop(1)); mod = sys.argv.pop(1); "
              "resource.setrlimit(resource.RLIMIT_AS, (lim, lim)); "
-             "runpy.run_module('replay.cli', run_name='__main__', alter_sys=True)")
+             "runpy.run_module(mod, run_name='__main__', alter_sys=True)")
 _FRAME = re.compile(r'^\s*File "([^"]+)", line (\d+),? in (\S+)', re.M)
 _OOM_TEXT = ("MemoryError", "Unable to allocate", "std::bad_alloc", "Insufficient memory",
              "Cannot allocate memory", "failed to allocate", "memory allocation of")
@@ -150,11 +150,13 @@ def classify(rc: int | None, stderr: str, timed_out: bool, stdout: str = "") -> 
 
 
 def run_cli(args: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
-            mem_bytes: int = DEFAULT_MEM_BYTES, cwd: str | Path | None = None) -> RunResult:
-    """Run `python -m replay.cli ARGS` with an address-space cap and a timeout; classify it."""
+            mem_bytes: int = DEFAULT_MEM_BYTES, cwd: str | Path | None = None,
+            module: str = "replay.cli", extra_env: dict[str, str] | None = None) -> RunResult:
+    """Run `python -m MODULE ARGS` (the survey-replay CLI unless told otherwise) with an
+    address-space cap of mem_bytes and a timeout of timeout_s seconds; classify it."""
     args = [str(a) for a in args]
-    env = dict(os.environ, PYTHONFAULTHANDLER="1", PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, "-c", _LAUNCHER, str(int(mem_bytes)), *args]
+    env = dict(os.environ, PYTHONFAULTHANDLER="1", PYTHONUNBUFFERED="1", **(extra_env or {}))
+    cmd = [sys.executable, "-c", _LAUNCHER, str(int(mem_bytes)), module, *args]
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.monotonic()
         p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=env,
