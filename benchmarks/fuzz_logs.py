@@ -69,6 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--source", action="append", default=[], metavar="FMT=PATH",
                    help="use this log as the source of a format (e.g. mcap=sample_data/mission.mcap)")
     p.add_argument("--show", type=int, default=2, help="example reproductions per distinct failure [2]")
+    p.add_argument("--summarise", type=Path, metavar="RESULTS",
+                   help="print the summary of an earlier campaign's results.jsonl and exit")
     return p.parse_args(argv)
 
 
@@ -162,15 +164,13 @@ def _runs(rec: dict):
 
 
 def reproduce(rec: dict, run: dict, sources: dict[str, tuple[Path, str]]) -> list[str]:
+    """Shell lines that rebuild the mutant from scratch and rerun the failing command."""
     fmt = rec["format"]
-    src, sim = sources[fmt]
-    mut = rec.get("kept") or f"/tmp/fuzz-{fmt}-{rec['kind']}-{rec['seed']}{EXT[fmt]}"
-    lines = []
-    if sim and not src.exists():
-        lines.append(sim)
-    if not rec.get("kept"):
-        lines.append(f"{PY} -m replay.sim.mutants {shlex.quote(str(src))} {shlex.quote(mut)} "
-                     f"--kind {rec['kind']} --seed {rec['seed']}")
+    src, sim = sources.get(fmt, (Path(rec["source"]), ""))
+    mut = f"/tmp/fuzz-{fmt}-{rec['kind']}-{rec['seed']}{EXT[fmt]}"
+    lines = [sim] if sim else []
+    lines.append(f"{PY} -m replay.sim.mutants {shlex.quote(str(src))} {mut} "
+                 f"--kind {rec['kind']} --seed {rec['seed']}")
     args = [mut if a == rec["case"]["path"] else a for a in run["args"]]
     if "--out" in args:
         args[args.index("--out") + 1] = f"{mut}.out"
@@ -184,10 +184,17 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
 
     con = Console(width=200)
     made = [r for r in records if r["made"]]
+    for r in made:   # signatures from the stored stderr (results files of older harnesses too)
+        for cmd in ("info", "analyze"):
+            run = H.RunResult(**r["case"][cmd])
+            if run.outcome not in ("bad_report", "no_report"):
+                H.describe(run)
+                r["case"][cmd].update(signature=run.signature, first_line=run.first_line, frames=run.frames)
     cols = ["ok", "error_2", "error_3", "error_4", "error_5", "traceback", "timeout", "oom", "crash",
             "unclean_error", "bad_exit", "bad_report", "no_report"]
+    took = f"{elapsed / 60:.1f} min, " if elapsed == elapsed else ""
     tab = Table(title=f"fuzz campaign: {len(made)} mutants, {2 * len(made)} runs, "
-                      f"{elapsed / 60:.1f} min, load average {os.getloadavg()[0]:.2f}")
+                      f"{took}load average {os.getloadavg()[0]:.2f}")
     for c in ["format", "level", "command", "mutants"] + cols + ["changed input"]:
         tab.add_column(c.replace("error_", "exit "), justify="right" if c not in ("format", "level", "command") else "left")
     groups: dict[tuple, Counter] = defaultdict(Counter)
@@ -262,6 +269,8 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
                 con.print(f"      at {fr}", markup=False, highlight=False)
             for line in reproduce(r, run, sources):
                 con.print(f"    $ {line}", markup=False, highlight=False, soft_wrap=True)
+            if r.get("kept"):
+                con.print(f"    (mutant kept at {r['kept']})", markup=False, highlight=False)
 
     # resources
     runs = [(r, cmd, run) for r in made for cmd, run in _runs(r) if run["outcome"] not in ("timeout",)]
@@ -294,6 +303,16 @@ def main(argv=None) -> int:
     if bad:
         raise SystemExit(f"fuzz_logs: unknown formats {bad}")
     given = dict(s.split("=", 1) for s in args.source)
+    if args.summarise:
+        records = [json.loads(line) for line in open(args.summarise)]
+        records.sort(key=lambda r: (r["seed"], r["format"], r["kind"]))
+        srcs = {}
+        for r in records:
+            path = Path(r["source"])
+            srcs.setdefault(r["format"], (path, "" if r["format"] in given else " ".join(
+                shlex.quote(c) for c in simulate_command(r["format"], path, args.source_args))))
+        summarise(records, srcs, args.show, float("nan"), args)
+        return 0
     tmp = None
     if args.keep:
         work = args.keep.resolve()

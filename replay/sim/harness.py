@@ -180,24 +180,48 @@ def run_cli(args: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
     outcome = classify(rc, stderr, timed_out, stdout)
     res = RunResult(args, rc, outcome, wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0,
                     stderr[-20000:], stdout[-2000:])
-    exc, frames = parse_traceback(stderr)
-    if outcome in FAILURES:
+    describe(res)
+    return res
+
+
+def _error_line(stderr: str) -> str:
+    return next((ln for ln in stderr.splitlines() if ln.strip() and not ln.startswith("warning:")), "")
+
+
+def message_key(line: str) -> str:
+    """An error message with paths and numbers blanked, cut after the library exception it
+    quotes (if any): equal for the same failure on different files."""
+    line = re.sub(r"^survey-replay: (internal )?error: ", "", line)
+    line = re.sub(r"(?:/[^\s:;,()'\"]+)+", "PATH", line)
+    line = re.sub(r"\d+(\.\d+)?", "N", line)
+    m = re.search(r"\((\w+(?:Error|Exception|Warning)): ?((?:\S+ ?){0,4})", line)
+    return line[:m.end()].strip() if m else line[:80]
+
+
+def describe(res: RunResult) -> None:
+    """Fill in the signature (dedup key), first line and frames of a run from its stderr:
+    exception type @ innermost project frame for tracebacks and dumps, else the exception
+    type @ the normalised message (message_key)."""
+    exc, frames = parse_traceback(res.stderr)
+    res.signature, res.frames = "", []
+    if res.outcome in FAILURES:
         where = _project_frame(frames)
-        if outcome == "timeout":
+        if res.outcome == "timeout":
             kind = "hang"
-        elif outcome == "crash":
-            kind = _signal_name(rc or 0)
+        elif res.outcome == "crash":
+            kind = _signal_name(res.returncode or 0)
         elif exc:
             kind = exc.split(":")[0].strip().rsplit(".", 1)[-1]
         else:
-            kind = outcome if rc is None or rc >= 0 else _signal_name(rc)
-        res.signature = f"{kind} @ {where or (_short(frames[-1][0]) + ':' + frames[-1][2] if frames else '?')}"
-        res.first_line = exc or next((ln for ln in stderr.splitlines() if ln.strip()), "")
+            m = re.search(r"\((\w+(?:Error|Exception)):", _error_line(res.stderr))
+            kind = m.group(1) if m else res.outcome
+        if not where and frames:
+            where = f"{_short(frames[-1][0])}:{frames[-1][2]}"
+        res.signature = f"{kind} @ {where or repr(message_key(_error_line(res.stderr)))}"
+        res.first_line = exc or _error_line(res.stderr)
         res.frames = [f"{_short(f)}:{n} {fn}" for f, n, fn in frames[-8:]]
-    elif outcome in CLEAN_ERRORS:
-        res.first_line = next((ln for ln in stderr.splitlines()
-                               if ln.strip() and not ln.startswith("warning:")), "")
-    return res
+    elif res.outcome in CLEAN_ERRORS:
+        res.first_line = _error_line(res.stderr)
 
 
 def _wait(pid: int, deadline: float):
