@@ -246,6 +246,20 @@ def _signal(pid: int, sig: int, group: bool) -> None:
         pass
 
 
+def report_headline(out_dir: str | Path) -> dict | None:
+    """The HEADLINE numbers ("flown.max_std_m": ...), flown.nodes and the warning count of the
+    one report in out_dir; None without a readable report."""
+    reports = sorted(Path(out_dir).glob("*.report.json"))
+    try:
+        rpt = json.loads(reports[0].read_text(), parse_constant=lambda c: float(c))
+    except (IndexError, OSError, ValueError):
+        return None
+    out = {f"{b}.{k}": (rpt.get(b) or {}).get(k) for b, k in HEADLINE}
+    out["flown.nodes"] = (rpt.get("flown") or {}).get("nodes")
+    out["warnings"] = len(rpt.get("warnings") or [])
+    return out
+
+
 def report_problems(out_dir: str | Path) -> list[str]:
     """What is wrong with the exit-0 report in out_dir: missing, unreadable, or a headline number
     (HEADLINE) that is absent, null or not finite. [] when it is fine."""
@@ -273,6 +287,7 @@ class FuzzCase:
     analyze: RunResult
     changed_input: bool
     rrd: bool
+    headline: dict | None = None   # exit-0 report: the HEADLINE numbers, node count, warnings
 
     @property
     def failed(self) -> bool:
@@ -297,6 +312,7 @@ def fuzz_log(log: str | Path, out_dir: str | Path, *, rrd: bool = False,
     info = run_cli(["info", log], timeout_s=timeout_s, mem_bytes=mem_bytes, cwd=out_dir.parent)
     args = [log, "--out", out_dir, "--quiet", "--no-png"] + ([] if rrd else ["--no-rrd"])
     analyze = run_cli(args, timeout_s=timeout_s, mem_bytes=mem_bytes, cwd=out_dir.parent)
+    headline = report_headline(out_dir) if analyze.outcome == "ok" else None
     if analyze.outcome == "ok":
         problems = report_problems(out_dir)
         if problems:
@@ -308,4 +324,4 @@ def fuzz_log(log: str | Path, out_dir: str | Path, *, rrd: bool = False,
             analyze.outcome, analyze.signature = "no_report", "no_report @ rrd"
             analyze.first_line = "exit 0 but no recording was written"
     changed = tree_digest(log) != before
-    return FuzzCase(str(log), info, analyze, changed, rrd)
+    return FuzzCase(str(log), info, analyze, changed, rrd, headline)
