@@ -27,27 +27,30 @@ from replay.cli import main as cli_main
 from replay.sim import harness as H
 from replay.sim import mutants as M
 
-SIM_ARGS = ["--nodes", "30", "--line-length", "2.5", "--h", "0.5", "--image-size", "240x180",
+SIM_ARGS = ["--nodes", "24", "--line-length", "2", "--h", "0.5", "--image-size", "200x150",
             "--featureless", "0.8,0.2,1.6,0.8", "--seed", "3", "--quiet"]
 EXT = {"mcap": ".mcap", "ros1": ".bag", "ros2": ""}
 TIMEOUT_S = 60.0
 MEM_BYTES = 3 * 1024**3
 
-# Kinds that today's code fails in benchmarks/fuzz_logs.py (see benchmarks/FUZZ_FINDINGS.md).
+# Kinds that today's code fails at the seeds below (root causes in benchmarks/FUZZ_FINDINGS.md).
 # strict=False: the seeds below may miss the failing variant on some formats.
 _YAML = ("damaged metadata.yaml: the exit-3 message embeds the YAML parser's multi-line error, so "
-         "stderr is not one line (replay/logs/rosbag.py RosbagSource.__init__)")
+         "stderr is not one line (replay/logs/rosbag.py RosbagSource.__init__; FUZZ_FINDINGS F5)")
 KNOWN_FAILURES: dict[str, str] = {
     "dvl_huge": "an absurd but finite DVL velocity (1e300) is taken as valid; dead-reckoned "
                 "positions overflow: ValueError from scipy's cKDTree in "
                 "replay/vision/pairs.py:candidate_pairs (also crlb/graph.py:predicted_links, "
-                "LinAlgError in crlb/fisher.py); needs a DVL speed plausibility gate",
+                "LinAlgError in crlb/fisher.py); needs a DVL speed plausibility gate "
+                "(FUZZ_FINDINGS F2)",
     "stamp_future": "a header stamp years ahead is kept; replay/navigation.py:dead_reckon sizes its "
-                    "gap fill from the stamps: MemoryError (OOM kill without a cap)",
+                    "gap fill from the stamps: MemoryError (OOM kill without a cap; FUZZ_FINDINGS F1)",
     "logtime_far": "a log time decades away stretches the time span; the DVL falls back to log "
-                   "times and replay/navigation.py:dead_reckon allocates from the span: MemoryError",
+                   "times and replay/navigation.py:dead_reckon allocates from the span: MemoryError "
+                   "(FUZZ_FINDINGS F1)",
     "duplicate_range": "ROS 1 bag with a duplicated byte range: rosbags allocates a buffer sized by a "
-                       "damaged record length: MemoryError at open (exit 3 'MemoryError: ')",
+                       "damaged record length: MemoryError at open (exit 3 'MemoryError: '; "
+                       "FUZZ_FINDINGS F8)",
     "yaml_zero_run": _YAML, "yaml_truncate": _YAML, "yaml_splice": _YAML,
     "yaml_duplicate_range": _YAML,
 }
@@ -67,7 +70,8 @@ CASES = _cases()
 
 
 def _param(fmt: str, kind: str, seed: int):
-    marks = [pytest.mark.xfail(strict=False, reason=KNOWN_FAILURES[kind])] if kind in KNOWN_FAILURES else []
+    known = KNOWN_FAILURES.get(kind)
+    marks = [pytest.mark.xfail(strict=False, reason=known)] if known else []
     return pytest.param(fmt, kind, seed, id=f"{fmt}-{kind}-{seed}", marks=marks)
 
 
