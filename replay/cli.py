@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from . import __version__
 from .errors import SurveyReplayError
+from .output.native_stderr import filtered_native_stderr
 
 COMMANDS = {
     "analyze": ("replay.commands.analyze", "analyse a survey log: flown vs re-planned CRLB, recording, report"),
@@ -58,9 +59,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(args_list)
     try:
         module = importlib.import_module(COMMANDS[args.command][0])
-        return int(module.run(args) or 0)
+        with filtered_native_stderr():       # libjpeg's "Corrupt JPEG data" lines stay off the terminal
+            return int(module.run(args) or 0)
     except SurveyReplayError as exc:
-        print(f"survey-replay: error: {exc}", file=sys.stderr)
+        print(f"survey-replay: error: {' '.join(str(exc).split())}", file=sys.stderr)   # one line
         return exc.exit_code
     except KeyboardInterrupt:
         print("survey-replay: interrupted", file=sys.stderr)

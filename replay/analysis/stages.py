@@ -268,11 +268,17 @@ def bound_replanned(replanned: Replanned, cam: Camera) -> ReplannedBounds:
 
 def _evaluate(graph, model: SensorModel, what: str, camera_mask: np.ndarray | None = None) -> Evaluation:
     """crlb.evaluate, with a graph the CRLB cannot bound reported as missing data (exit 4)."""
+    if not (np.all(np.isfinite(graph.states)) and np.all(np.isfinite(graph.odometry_cov))):
+        raise MissingDataError(f"cannot bound {what}: its dead-reckoned poses or odometry are not finite "
+                               "(check the DVL and heading values of the log)")
     try:
         return evaluate(graph, model, camera_mask=camera_mask)
     except (UnboundedNodesError, SingularInformationError) as exc:
         raise MissingDataError(f"cannot bound {what}: {exc}; the log's navigation does not tie "
                                "every node to the start (check DVL and heading coverage)") from None
+    except np.linalg.LinAlgError:       # an odometry covariance that cannot be inverted
+        raise MissingDataError(f"cannot bound {what}: an odometry covariance is singular (check the DVL's "
+                               "velocity covariance in the log)") from None
 
 
 def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory: FlownTrajectory,

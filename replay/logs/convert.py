@@ -40,11 +40,17 @@ def stamp_ns(msg: Any) -> int | None:
     return ns or None
 
 
+#: A quaternion whose norm is further than this from 1 is not an orientation (a corrupted or
+#: uninitialised message): its yaw is NaN. Drivers' rounding stays far inside it.
+QUATERNION_NORM_TOLERANCE = 0.1
+
+
 def quat_yaw(q: Any) -> float:
-    """Yaw (rad) of a quaternion about its world z axis; NaN for a zero/non-finite quaternion."""
+    """Yaw (rad) of a quaternion about its world z axis; NaN for a zero, non-finite or far from
+    unit (QUATERNION_NORM_TOLERANCE) quaternion."""
     x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
     n = x * x + y * y + z * z + w * w
-    if not math.isfinite(n) or n < 1e-12:
+    if not math.isfinite(n) or abs(math.sqrt(n) - 1.0) > QUATERNION_NORM_TOLERANCE:
         return math.nan
     # atan2(2(wz + xy), 1 - 2(y^2 + z^2)) written so that it holds for unnormalised quaternions
     return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)

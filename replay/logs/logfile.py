@@ -145,7 +145,8 @@ class LogFile:
         topics = self.topics()
         roles = roles_for(topics, selection)
         set_topic_roles(topics, roles)
-        require_roles(roles, topics, images=images)
+        damage = [w for w in self.source.warnings if "damaged" in w or "truncated" in w]
+        require_roles(roles, topics, images=images, damage=damage)
         if not images:
             roles.images = roles.camera_info = None
             set_topic_roles(topics, roles)

@@ -21,7 +21,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from ..errors import InputError
 from . import types as T
-from .source import LogSource, SourceTopic
+from .source import LogSource, SourceTopic, one_line
 
 MAGIC = b"\x89MCAP0\r\n"
 _DECODABLE = {("cdr", "ros2msg"), ("ros1", "ros1msg")}
@@ -158,7 +158,7 @@ class McapSource(LogSource):
                     self.warnings.append(
                         f"{self.path}: topic {channel.topic}: its schema "
                         f"{getattr(schema, 'name', '?')!r} cannot be parsed ({type(exc).__name__}: "
-                        f"{str(exc)[:120]}); its messages are skipped")
+                        f"{one_line(exc, 120)}); its messages are skipped")
                 decoders[channel.id] = dec
             return decoders[channel.id]
 

@@ -19,6 +19,7 @@ import numpy as np
 from . import convert as C
 from . import types as T
 from .camera_meta import Intrinsics, StaticTransform, transforms_from_message
+from .plausibility import gate_survey
 from .samples import AltitudeSeries, DvlSeries, HeadingSeries, PoseSeries, Roles, SurveyLog, TopicInfo
 from .selection import TopicSelection
 from .source import LogSource
@@ -83,6 +84,12 @@ class _ImagePipe:
     def _deliver(self) -> None:
         index, t, fut = self.pending.popleft()
         img, err = fut.result()
+        if err is None and self.shape is not None and tuple(img.shape[:2]) != self.shape:
+            # A camera does not change size mid-mission; a corrupted header (or another camera
+            # on the topic) would break the footprint model: dropped and counted.
+            err = (f"decoded size {img.shape[1]}x{img.shape[0]} differs from the topic's "
+                   f"{self.shape[1]}x{self.shape[0]}")
+            img = None
         if err is not None:
             self.errors[err] = self.errors.get(err, 0) + 1
         elif self.shape is None:
@@ -271,8 +278,8 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     dvl_series = DvlSeries(np.array(dv_t, dtype=float), vel, cov, valid, alt)
 
     if stats["heading_missing"]:
-        warnings.append(f"{roles.heading}: {stats['heading_missing']} heading messages without "
-                        "an orientation, skipped")
+        warnings.append(f"{roles.heading}: {stats['heading_missing']} heading messages without a usable "
+                        "orientation (none, zero, non-unit or not finite), skipped")
     hd_sigma = np.array(hd_s, dtype=float) if head_cov else None
     heading_series = HeadingSeries(np.array(hd_t, dtype=float), np.array(hd_y, dtype=float), hd_sigma)
 
@@ -305,14 +312,14 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         if stats.get(kind):
             warnings.append(f"{stats[kind]} {kind.split('_unreadable')[0]} message(s) could not be read, skipped")
 
-    return SurveyLog(
+    return gate_survey(SurveyLog(
         path=src.path, format=src.format, t0_ns=src.start_ns,
         duration_s=max(0.0, (src.end_ns - src.start_ns) / 1e9), roles=roles, frame=frame,
         dvl=dvl_series, heading=heading_series, image_t=np.array(im_t, dtype=float),
         image_ok=image_ok, altitude=altitude_series, ground_truth=gt_series, topics=topics,
         warnings=warnings, image_shape=pipe.shape if pipe else None, image_reduce=image_reduce,
         images_decoded=pipe is not None, stats=stats, camera_infos=tuple(infos.values()),
-        static_transforms=tuple(transforms), image_frame_id=image_frame[0] if image_frame else None)
+        static_transforms=tuple(transforms), image_frame_id=image_frame[0] if image_frame else None))
 
 
 def stream_images(src: LogSource, topics: list[TopicInfo], roles: Roles,

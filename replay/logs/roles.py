@@ -258,10 +258,13 @@ MISSING_HINT = {"dvl": "--dvl TOPIC (or --dvl TOPIC:FIELD.PATH for a vector insi
                 "alone with --node-period S (a node every S seconds)"}
 
 
-def require_roles(roles: Roles, topics: list[TopicInfo], images: bool = True) -> None:
-    """MissingDataError (exit 4) listing the log's topics when a needed role has none."""
+def require_roles(roles: Roles, topics: list[TopicInfo], images: bool = True,
+                  damage: list[str] | None = None) -> None:
+    """MissingDataError (exit 4) listing the log's topics when a needed role has none; the
+    first of `damage` (the reader's warnings) is named too: a damaged log loses topics."""
     missing = missing_roles(roles, images)
     if missing:
+        why = f" (the log is damaged: {damage[0]})" if damage else ""
         raise MissingDataError(
-            f"log has no {' / '.join(missing)} topic; topics: {listing(topics)}; "
+            f"log has no {' / '.join(missing)} topic{why}; topics: {listing(topics)}; "
             "name them with " + "; ".join(MISSING_HINT[m] for m in missing) + " if present")

@@ -8,6 +8,7 @@ marine DVL types of `types.py`.
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,17 @@ from rosbags.highlevel import AnyReader
 
 from ..errors import InputError
 from . import types as T
-from .source import LogSource, SourceTopic, disk_size
+from .source import LogSource, SourceTopic, disk_size, one_line
+
+
+def _count(value: object) -> int:
+    """A message count from the bag's index or metadata: a finite integer >= 0, else 0 (a
+    count never sizes anything here; it only names the topics in `info`)."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return 0
+    return int(v) if math.isfinite(v) and v >= 0 else 0
 
 
 class RosbagSource(LogSource):
@@ -29,29 +40,39 @@ class RosbagSource(LogSource):
         self.format = "ros1" if p.suffix == ".bag" and p.is_file() else "ros2"
         self.size_bytes = disk_size(p)
         self._fallback = T.typestore(1 if self.format == "ros1" else 2)
+        what = f"{path}: cannot open as a {self.format.upper()} bag"
         try:
             self._reader = AnyReader([p], default_typestore=self._fallback)
             self._reader.open()
+        except MemoryError:
+            # rosbags sizes a read by a record's length field: a damaged one asks for gigabytes
+            raise InputError(f"{what}: a record length in the bag is damaged (it asks for more memory "
+                             "than the file holds); check that it is a complete ROS bag") from None
         except Exception as exc:
             hint = ("the bag is truncated or was not closed: run `rosbag reindex` on it"
                     if self.format == "ros1" and "index" in str(exc).lower() else
                     "check that it is a complete ROS bag")
-            raise InputError(f"{path}: cannot open as a {self.format.upper()} bag "
-                             f"({type(exc).__name__}: {exc}); {hint}") from None
+            raise InputError(f"{what} ({type(exc).__name__}: {one_line(exc)}); {hint}") from None
         self._complete_typestore()
         r = self._reader
         try:
             # rosbags end_time is one ns after the last message
             self.start_ns, self.end_ns = int(r.start_time), int(r.end_time) - 1
-        except Exception:  # empty bag
+        except Exception:  # empty bag, or hostile times in metadata.yaml
             self.start_ns = self.end_ns = 0
         if self.end_ns < self.start_ns:
             self.start_ns = self.end_ns = 0
         fielddefs = r.typestore.fielddefs
-        for name, info in r.topics.items():
+        try:
+            topics = list(r.topics.items())
+        except Exception as exc:        # metadata.yaml's counts are not numbers
+            raise InputError(f"{what}: its metadata.yaml does not describe the topics "
+                             f"({type(exc).__name__}: {one_line(exc)}); check that it is a complete "
+                             "ROS 2 bag") from None
+        for name, info in topics:
             msgtype = T.normalize(info.msgtype or "(mixed types)")
             typesdict = T.dependencies(fielddefs, [msgtype])
-            self.topics.append(SourceTopic(name, msgtype, int(info.msgcount), typesdict,
+            self.topics.append(SourceTopic(name, msgtype, _count(info.msgcount), typesdict,
                                            decodable=msgtype in fielddefs))
         self.topics.sort(key=lambda t: t.name)
 

@@ -82,6 +82,12 @@ class LogSource:
             self.warnings.append(f"{self.path}: {bad} messages could not be decoded, skipped")
 
 
+def one_line(exc: BaseException, limit: int = 200) -> str:
+    """A library's error message on one line, shortened (parsers quote whole definitions)."""
+    text = " ".join(str(exc).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def disk_size(path: str | os.PathLike) -> int:
     """Bytes on disk of a file, or of every file below a directory (a ROS 2 bag)."""
     p = Path(path)

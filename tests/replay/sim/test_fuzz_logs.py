@@ -33,27 +33,10 @@ EXT = {"mcap": ".mcap", "ros1": ".bag", "ros2": ""}
 TIMEOUT_S = 60.0
 MEM_BYTES = 3 * 1024**3
 
-# Kinds that today's code fails at the seeds below (root causes in benchmarks/FUZZ_FINDINGS.md).
-# strict=False: the seeds below may miss the failing variant on some formats.
-_YAML = ("damaged metadata.yaml: the exit-3 message embeds the YAML parser's multi-line error, so "
-         "stderr is not one line (replay/logs/rosbag.py RosbagSource.__init__; FUZZ_FINDINGS F5)")
-KNOWN_FAILURES: dict[str, str] = {
-    "dvl_huge": "an absurd but finite DVL velocity (1e300) is taken as valid; dead-reckoned "
-                "positions overflow: ValueError from scipy's cKDTree in "
-                "replay/vision/pairs.py:candidate_pairs (also crlb/graph.py:predicted_links, "
-                "LinAlgError in crlb/fisher.py); needs a DVL speed plausibility gate "
-                "(FUZZ_FINDINGS F2)",
-    "stamp_future": "a header stamp years ahead is kept; replay/navigation.py:dead_reckon sizes its "
-                    "gap fill from the stamps: MemoryError (OOM kill without a cap; FUZZ_FINDINGS F1)",
-    "logtime_far": "a log time decades away stretches the time span; the DVL falls back to log "
-                   "times and replay/navigation.py:dead_reckon allocates from the span: MemoryError "
-                   "(FUZZ_FINDINGS F1)",
-    "duplicate_range": "ROS 1 bag with a duplicated byte range: rosbags allocates a buffer sized by a "
-                       "damaged record length: MemoryError at open (exit 3 'MemoryError: '; "
-                       "FUZZ_FINDINGS F8)",
-    "yaml_zero_run": _YAML, "yaml_truncate": _YAML, "yaml_splice": _YAML,
-    "yaml_duplicate_range": _YAML,
-}
+# Kinds that fail at the seeds below (root causes and fixes: benchmarks/FUZZ_FINDINGS.md): none
+# since the reader's plausibility gates, the bounded dead-reckoning grid, the guarded reader
+# boundary and the native-stderr filter. A kind listed here runs as xfail.
+KNOWN_FAILURES: dict[str, str] = {}
 
 
 def _cases() -> list[tuple[str, str, int]]:
