@@ -1,0 +1,397 @@
+"""Diagonal node blocks of A^-1 for a sparse SPD matrix A: supernodal multifrontal
+Cholesky factorisation, then selected inversion from the root of the tree down.
+
+A is given node by node (k dofs per node) in the order of a `crlb.ordering`
+supernode tree. For a supernode s with pivot dofs P (its nodes) and update dofs
+U (the nodes U(s) of the tree, fill included), the front is the dense matrix
+
+    F_s = [A_PP  A_PU]   +  (extend-add of the children's update matrices)
+          [A_UP   0  ]
+
+and one dense Cholesky step of F_s gives the factor columns of s:
+
+    L_PP L_PP^T = F_PP            (potrf)
+    L_UP = F_UP L_PP^-T           (trsm)
+    C_s  = F_UU - L_UP L_UP^T     (syrk)   the update matrix, added into the parent.
+
+Selected inversion (Takahashi; Erisman & Tinney; Campbell & Davis' inverse
+multifrontal form). With S = A^-1 and X = L_UP L_PP^-1 = A_UP A_PP^-1 (the block
+rows of A below P vanish outside U):
+
+    S_UP = -S_UU X,          S_PP = (L_PP L_PP^T)^-1 + X^T S_UU X
+         (trsm, symm)             (potri, gemm)
+
+S_UU, the block of S on U(s), is a submatrix of the parent's front of S (U(s) is
+inside the parent's nodes and update nodes), which is complete once the parent
+is done: so the recurrence runs from the roots down, each supernode's front of
+S kept until its last child has read it. No entry of S outside the factor's
+pattern is ever formed; only the k x k diagonal blocks of S_PP are returned.
+This is exact (rounding only): the same arithmetic as a dense inverse, restricted
+to the entries it needs.
+
+Every dense block is kept valid in its lower triangle only: the symmetric
+BLAS/LAPACK routines (potrf, syrk, symm, potri) read only that, and the index
+maps between fronts are increasing, so lower triangles map onto lower triangles.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg.blas as blas
+import scipy.linalg.lapack as lapack
+
+from .ordering import SupernodeTree
+
+# Smallest Cholesky pivot (relative to the equilibrated diagonal, which is 1) accepted as
+# positive definite. Measured: plan G 2e-5, plan I 8e-4, a cond-2e13 graph 8e-11; an
+# unobserved direction breaks down outright or leaves a pivot at rounding level (~1e-16).
+PIVOT_TOL = 1e-13
+
+
+class FactorBreakdown(ArithmeticError):
+    """The Cholesky factorisation broke down in supernode `supernode` (nodes `nodes`,
+    positions in the tree's order); `pivot` is the offending pivot (NaN or <= 0 if
+    potrf failed outright)."""
+
+    def __init__(self, supernode: int, nodes: np.ndarray, pivot: float):
+        self.supernode = int(supernode)
+        self.nodes = np.asarray(nodes, dtype=np.int64)
+        self.pivot = float(pivot)
+        super().__init__(f"Cholesky breakdown in supernode {supernode} (pivot {pivot:.3g})")
+
+
+@dataclass
+class BlockMatrix:
+    """Symmetric matrix of n nodes x k dofs as node blocks (CSR over nodes, both
+    triangles): blocks indptr[i]:indptr[i+1] of node row i have node columns
+    `indices` (sorted) and values `values` (nb, k, k), values[b] = A[row i, column j]."""
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    values: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.indptr) - 1
+
+    @property
+    def k(self) -> int:
+        return self.values.shape[1]
+
+
+@dataclass
+class FrontMaps:
+    """Index maps of a tree, shared by every matrix factorised on it (node units).
+
+    entry_start : (ns + 1,) offsets into the entry arrays, per supernode; entry_split[s]
+        is where that supernode's entries in the update rows begin (the earlier ones
+        land in the pivot block).
+    entry_block : block index (in the permuted BlockMatrix) of each original block that
+        lands in a front: its row node is in the supernode, its column node at or after
+        the supernode's first node. The block is written transposed, as the lower block
+        (column node, row node) of the front.
+    entry_row : front position of the block's column node, relative to the piece it
+        lands in (pivot block or update rows).
+    entry_col : pivot position of the block's row node.
+    runs : per supernode with a parent, its update rows' positions in the parent's
+        front as runs of consecutive positions, rows [src, dst, length, piece] with
+        piece 0 = the parent's pivots, 1 = its update rows (dst relative to the piece).
+    split : per supernode, how many of its update rows are among the parent's pivots.
+    child_map : per supernode, the positions of U(s) in its parent's front.
+    has_children : per supernode.
+    """
+
+    entry_start: np.ndarray
+    entry_split: np.ndarray
+    entry_block: np.ndarray
+    entry_row: np.ndarray
+    entry_col: np.ndarray
+    runs: list
+    split: np.ndarray
+    child_map: list
+    has_children: np.ndarray
+
+
+def front_maps(tree: SupernodeTree, indptr: np.ndarray, indices: np.ndarray) -> FrontMaps:
+    """Vectorised symbolic maps of `tree` for a node pattern (CSR, new order, sorted)."""
+    st = tree.starts
+    ns = tree.n_supernodes
+    n = int(st[-1])
+    pn = np.diff(st)
+    sn_of = np.repeat(np.arange(ns, dtype=np.int64), pn)
+    ulen = np.fromiter((len(r) for r in tree.rows), dtype=np.int64, count=ns)
+    ukey = np.concatenate([np.zeros(0, dtype=np.int64)] + [s * n + r for s, r in enumerate(tree.rows)])
+    uoff = np.r_[0, np.cumsum(ulen)]
+
+    def position(s: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Front position of node j in the front of supernode s (j in it, by construction)."""
+        a, b = st[s], st[s + 1]
+        inside = j < b
+        pos = np.where(inside, j - a, 0)
+        out = ~inside
+        if np.any(out):
+            q = np.searchsorted(ukey, s[out] * n + j[out]) - uoff[s[out]]
+            pos[out] = (b - a)[out] + q
+        return pos
+
+    row = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+    col = indices.astype(np.int64, copy=False)
+    s_of = sn_of[row]
+    blk = np.flatnonzero(col >= st[s_of])
+    s_k = s_of[blk]
+    pos = position(s_k, col[blk])
+    in_u = pos >= pn[s_k]
+    o = np.lexsort((in_u, s_k))                 # per supernode: pivot-block entries first
+    blk, s_k, pos, in_u = blk[o], s_k[o], pos[o], in_u[o]
+    entry_row = pos - np.where(in_u, pn[s_k], 0)
+    entry_col = row[blk] - st[s_k]
+    entry_start = np.r_[0, np.cumsum(np.bincount(s_k, minlength=ns))].astype(np.int64)
+    entry_split = entry_start[:-1] + np.bincount(s_k, weights=~in_u, minlength=ns).astype(np.int64)
+
+    child_map: list = [np.zeros(0, dtype=np.int64)] * ns
+    runs: list = [np.zeros((0, 4), dtype=np.int64)] * ns
+    split = np.zeros(ns, dtype=np.int64)
+    par = tree.parent
+    has_children = np.zeros(ns, dtype=bool)
+    with_parent = np.flatnonzero((par >= 0) & (ulen > 0))
+    has_children[par[par >= 0]] = True
+    if len(with_parent):
+        s_rep = np.repeat(with_parent, ulen[with_parent])
+        js = np.concatenate([tree.rows[s] for s in with_parent])
+        allpos = position(par[s_rep], js)
+        p_par = pn[par[s_rep]]
+        piece = (allpos >= p_par).astype(np.int64)
+        rel = allpos - piece * p_par
+        src = np.arange(len(js)) - np.repeat(uoff[with_parent], ulen[with_parent])
+        # a run breaks where the child changes, the piece changes or the position jumps
+        brk = np.r_[True, (s_rep[1:] != s_rep[:-1]) | (piece[1:] != piece[:-1]) | (rel[1:] != rel[:-1] + 1)]
+        rs = np.flatnonzero(brk)
+        rlen = np.diff(np.r_[rs, len(js)])
+        table = np.stack([src[rs], rel[rs], rlen, piece[rs]], axis=1)
+        run_owner = s_rep[rs]
+        cut_runs = np.flatnonzero(np.diff(run_owner)) + 1
+        cut_pos = np.cumsum(ulen[with_parent])[:-1]
+        na = np.bincount(s_rep, weights=1 - piece, minlength=ns).astype(np.int64)
+        split = na
+        for s, m, r in zip(with_parent.tolist(), np.split(allpos, cut_pos), np.split(table, cut_runs)):
+            child_map[s] = m
+            runs[s] = r
+    return FrontMaps(entry_start, entry_split, blk, entry_row, entry_col, runs, split, child_map,
+                     has_children)
+
+
+def _dofs(pos: np.ndarray, k: int) -> np.ndarray:
+    """Dof positions of node positions (node-major)."""
+    if k == 1:
+        return pos
+    return (pos[:, None] * k + np.arange(k)).ravel()
+
+
+# A map with R runs moves its u x u block in R (R + 1) / 2 slice operations (~2 us of
+# Python each) instead of one fancy-indexed operation (~15 ns per entry): slices win
+# while R is below about RUN_FRACTION * u (u in dofs).
+RUN_FRACTION = 0.12
+
+
+def _use_runs(runs: np.ndarray, u: int) -> bool:
+    return len(runs) <= RUN_FRACTION * u + 1
+
+
+def _extend_add(pieces: tuple, C: np.ndarray, maps: FrontMaps, child: int, k: int, p_par: int) -> None:
+    """Add the child's update matrix C (lower triangle valid) into the parent's front
+    pieces (F11, F21, F22); only the lower triangle of the target is written."""
+    F11, F21, F22 = pieces
+    runs = maps.runs[child]
+    if _use_runs(runs, C.shape[0]):
+        r = (runs * [k, k, k, 1]).tolist()
+        for i, (si, di, li, pi) in enumerate(r):
+            for sj, dj, lj, pj in r[:i + 1]:
+                T = F22 if pj else (F21 if pi else F11)
+                T[di:di + li, dj:dj + lj] += C[si:si + li, sj:sj + lj]
+        return
+    m = _dofs(maps.child_map[child], k)
+    na = int(maps.split[child]) * k
+    mp, mu = m[:na], m[na:] - p_par
+    if na:
+        F11.T[np.ix_(mp, mp)] += C[:na, :na].T
+    if len(mu):
+        F22.T[np.ix_(mu, mu)] += C[na:, na:].T
+        if na:
+            F21.T[np.ix_(mp, mu)] += C[na:, :na].T
+
+
+def _gather(pieces: tuple, maps: FrontMaps, child: int, k: int, u: int, p_par: int) -> np.ndarray:
+    """S_UU of the child (u x u, Fortran, lower triangle valid) from the parent's
+    front pieces of S (S_PP, S_UP, S_UU)."""
+    S11, S21, S22 = pieces
+    G = np.empty((u, u), order="F")
+    runs = maps.runs[child]
+    if _use_runs(runs, u):
+        r = (runs * [k, k, k, 1]).tolist()
+        for i, (si, di, li, pi) in enumerate(r):
+            for sj, dj, lj, pj in r[:i + 1]:
+                T = S22 if pj else (S21 if pi else S11)
+                G[si:si + li, sj:sj + lj] = T[di:di + li, dj:dj + lj]
+        return G
+    m = _dofs(maps.child_map[child], k)
+    na = int(maps.split[child]) * k
+    mp, mu = m[:na], m[na:] - p_par
+    if na:
+        G[:na, :na] = S11.T[np.ix_(mp, mp)].T
+    if len(mu):
+        G[na:, na:] = S22.T[np.ix_(mu, mu)].T
+        if na:
+            G[na:, :na] = S21.T[np.ix_(mp, mu)].T
+    return G
+
+
+def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps,
+                            threads: "ThreadLimits | None" = None) -> np.ndarray:
+    """(n, k, k) diagonal node blocks of A^-1, nodes in the tree's order.
+
+    A must be in the tree's order. Raises FactorBreakdown if A is not numerically
+    positive definite (a pivot below PIVOT_TOL relative to a unit diagonal: A is
+    expected equilibrated).
+    """
+    k = A.k
+    st = tree.starts
+    ns = tree.n_supernodes
+    par = tree.parent
+    vals = A.values
+    ar = np.arange(k)
+    factors: list = [None] * ns
+    pending: list = [[] for _ in range(ns)]
+    for s in range(ns):
+        a, b = int(st[s]), int(st[s + 1])
+        p = (b - a) * k
+        u = len(tree.rows[s]) * k
+        F11 = np.zeros((p, p), order="F")
+        F21 = np.zeros((u, p), order="F")
+        F22 = np.zeros((u, u), order="F")
+        # Block (row node i, column node j) = A_ij lands transposed at (j, i): F[kj + b, ki + a] = A_ij[a, b].
+        e0, e1, e2 = maps.entry_start[s], maps.entry_split[s], maps.entry_start[s + 1]
+        for T, f0, f1 in ((F11, e0, e1), (F21, e1, e2)):
+            if f1 > f0:
+                r = maps.entry_row[f0:f1] * k
+                c = maps.entry_col[f0:f1] * k
+                T[r[:, None, None] + ar[None, None, :], c[:, None, None] + ar[None, :, None]] = \
+                    vals[maps.entry_block[f0:f1]]
+        for child, C in pending[s]:
+            _extend_add((F11, F21, F22), C, maps, child, k, p)
+        pending[s] = None
+        with _threads(threads, p + u):
+            L11, info = lapack.dpotrf(F11, lower=1, clean=0, overwrite_a=1)
+            if info != 0:
+                raise FactorBreakdown(s, np.arange(a, b), -1.0 if info > 0 else np.nan)
+            piv = float(np.min(np.diagonal(L11))) ** 2
+            if piv < PIVOT_TOL:
+                raise FactorBreakdown(s, np.arange(a, b), piv)
+            if u:
+                L21 = blas.dtrsm(1.0, L11, F21, side=1, lower=1, trans_a=1, overwrite_b=1)
+                C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
+                pending[par[s]].append((s, C))
+            else:
+                L21 = None
+        del F11, F21, F22
+        factors[s] = (L11, L21)
+
+    n = int(st[-1])
+    cov = np.empty((n, k, k))
+    fronts: dict = {}
+    waiting = np.bincount(par[par >= 0], minlength=ns)      # children still to read a front
+    idx = np.arange(0)
+    for s in range(ns - 1, -1, -1):
+        a, b = int(st[s]), int(st[s + 1])
+        p = (b - a) * k
+        L11, L21 = factors[s]
+        factors[s] = None
+        q = par[s]
+        u = 0 if L21 is None else L21.shape[0]
+        X = G = Y = None
+        with _threads(threads, p + u):
+            if u:
+                X = blas.dtrsm(1.0, L11, L21, side=1, lower=1, overwrite_b=1)     # L21 L11^-1
+                del L21
+            Dinv, info = lapack.dpotri(L11, lower=1, overwrite_c=1)           # (L11 L11^T)^-1
+            del L11
+            if info != 0:
+                raise FactorBreakdown(s, np.arange(a, b), np.nan)
+            if u:
+                G = _gather(fronts[q], maps, s, k, u, int(st[q + 1] - st[q]) * k)   # S_UU
+                waiting[q] -= 1
+                if waiting[q] == 0:
+                    del fronts[q]
+                Y = blas.dsymm(1.0, G, X, side=0, lower=1)                     # S_UU X
+                SPP = blas.dgemm(1.0, X, Y, trans_a=1, beta=1.0, c=Dinv, overwrite_c=1)
+                del X
+            else:
+                SPP = Dinv
+                if q >= 0:
+                    waiting[q] -= 1
+                    if waiting[q] == 0:
+                        del fronts[q]
+            if maps.has_children[s]:
+                if u:
+                    Y *= -1.0                                                  # S_UP = -S_UU X
+                fronts[s] = (SPP, Y, G)
+        del G, Y
+        nn = b - a
+        if idx.size != p:
+            idx = np.arange(p).reshape(nn, k)
+        cov[a:b] = SPP[idx[:, :, None], idx[:, None, :]]
+        del SPP
+    if k > 1:
+        lower = np.tril_indices(k, -1)
+        cov[:, lower[1], lower[0]] = cov[:, lower[0], lower[1]]    # mirror the valid lower entries
+    return cov
+
+
+class ThreadLimits:
+    """BLAS threads per front size (threadpoolctl): one thread below `threaded_from`
+    dofs, `threads` threads from there on. On a shared 2-core machine threaded
+    OpenBLAS on small blocks was several times slower than one thread (measured), so
+    only the few large fronts near the root use more."""
+
+    def __init__(self, threaded_from: int, threads: int | None = None):
+        import os
+
+        self.threaded_from = int(threaded_from)
+        self.threads = threads or os.cpu_count() or 1
+        self.controller = _controller()
+
+    def single(self):
+        return _NullContext() if self.controller is None else self.controller.limit(limits=1, user_api="blas")
+
+    def many(self):
+        return _NullContext() if self.controller is None else self.controller.limit(limits=self.threads,
+                                                                                  user_api="blas")
+
+
+_CONTROLLER: list = []
+
+
+def _controller():
+    """threadpoolctl.ThreadpoolController, created once (it scans the loaded libraries)."""
+    if not _CONTROLLER:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            _CONTROLLER.append(None)
+        else:
+            _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0]
+
+
+class _NullContext:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _threads(limits: ThreadLimits | None, front: int):
+    if limits is None or front < limits.threaded_from:
+        return _NullContext()
+    return limits.many()
