@@ -35,7 +35,7 @@ maps between fronts are increasing, so lower triangles map onto lower triangles.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg.blas as blas
@@ -111,6 +111,7 @@ class FrontMaps:
     split: np.ndarray
     child_map: list
     has_children: np.ndarray
+    dof_cache: dict = field(default_factory=dict)
 
 
 def front_maps(tree: SupernodeTree, indptr: np.ndarray, indices: np.ndarray) -> FrontMaps:
@@ -188,6 +189,36 @@ def _dofs(pos: np.ndarray, k: int) -> np.ndarray:
     return (pos[:, None] * k + np.arange(k)).ravel()
 
 
+class _DofMaps:
+    """The node-level FrontMaps expanded to dofs for k dofs per node (built once per k).
+
+    flat : per original entry value (entry, a, b), its flat index in the Fortran-ordered
+        piece it lands in (F11 for the first entries of a supernode, F21 after entry_split).
+    runs : per supernode, its update runs in dofs as Python lists (or None: use the
+        fancy-indexed path).
+    """
+
+    def __init__(self, maps: "FrontMaps", tree: SupernodeTree, k: int):
+        st = tree.starts
+        ns = tree.n_supernodes
+        pn = np.diff(st)
+        ulen = np.fromiter((len(r) for r in tree.rows), dtype=np.int64, count=ns)
+        nent = len(maps.entry_block)
+        s_of = np.repeat(np.arange(ns), np.diff(maps.entry_start))
+        in_u = np.arange(nent) >= maps.entry_split[s_of]
+        nrows = np.where(in_u, ulen[s_of], pn[s_of]) * k              # rows of the target piece
+        ar = np.arange(k)
+        row = maps.entry_row[:, None, None] * k + ar[None, None, :]   # (e, a, b): row k*pos + b
+        col = maps.entry_col[:, None, None] * k + ar[None, :, None]   #            col k*piv + a
+        flat = col * nrows[:, None, None] + row
+        self.flat = flat.ravel().astype(np.int32 if flat.size == 0 or flat.max() < 2 ** 31 else np.int64)
+        self.runs = []
+        for s in range(ns):
+            r = maps.runs[s]
+            u = int(ulen[s]) * k
+            self.runs.append((r * [k, k, k, 1]).tolist() if _use_runs(r, u) else None)
+
+
 # A map with R runs moves its u x u block in R (R + 1) / 2 slice operations (~2 us of
 # Python each) instead of one fancy-indexed operation (~15 ns per entry): slices win
 # while R is below about RUN_FRACTION * u (u in dofs).
@@ -198,15 +229,14 @@ def _use_runs(runs: np.ndarray, u: int) -> bool:
     return len(runs) <= RUN_FRACTION * u + 1
 
 
-def _extend_add(pieces: tuple, C: np.ndarray, maps: FrontMaps, child: int, k: int, p_par: int) -> None:
+def _extend_add(pieces: tuple, C: np.ndarray, runs: list | None, maps: FrontMaps, child: int, k: int,
+                p_par: int) -> None:
     """Add the child's update matrix C (lower triangle valid) into the parent's front
     pieces (F11, F21, F22); only the lower triangle of the target is written."""
     F11, F21, F22 = pieces
-    runs = maps.runs[child]
-    if _use_runs(runs, C.shape[0]):
-        r = (runs * [k, k, k, 1]).tolist()
-        for i, (si, di, li, pi) in enumerate(r):
-            for sj, dj, lj, pj in r[:i + 1]:
+    if runs is not None:
+        for i, (si, di, li, pi) in enumerate(runs):
+            for sj, dj, lj, pj in runs[:i + 1]:
                 T = F22 if pj else (F21 if pi else F11)
                 T[di:di + li, dj:dj + lj] += C[si:si + li, sj:sj + lj]
         return
@@ -221,16 +251,15 @@ def _extend_add(pieces: tuple, C: np.ndarray, maps: FrontMaps, child: int, k: in
             F21.T[np.ix_(mp, mu)] += C[na:, :na].T
 
 
-def _gather(pieces: tuple, maps: FrontMaps, child: int, k: int, u: int, p_par: int) -> np.ndarray:
+def _gather(pieces: tuple, runs: list | None, maps: FrontMaps, child: int, k: int, u: int,
+            p_par: int) -> np.ndarray:
     """S_UU of the child (u x u, Fortran, lower triangle valid) from the parent's
     front pieces of S (S_PP, S_UP, S_UU)."""
     S11, S21, S22 = pieces
     G = np.empty((u, u), order="F")
-    runs = maps.runs[child]
-    if _use_runs(runs, u):
-        r = (runs * [k, k, k, 1]).tolist()
-        for i, (si, di, li, pi) in enumerate(r):
-            for sj, dj, lj, pj in r[:i + 1]:
+    if runs is not None:
+        for i, (si, di, li, pi) in enumerate(runs):
+            for sj, dj, lj, pj in runs[:i + 1]:
                 T = S22 if pj else (S21 if pi else S11)
                 G[si:si + li, sj:sj + lj] = T[di:di + li, dj:dj + lj]
         return G
@@ -246,6 +275,11 @@ def _gather(pieces: tuple, maps: FrontMaps, child: int, k: int, u: int, p_par: i
     return G
 
 
+def entry_values(A: BlockMatrix, maps: FrontMaps) -> np.ndarray:
+    """The blocks of A that land in fronts, in the maps' entry order, flattened."""
+    return A.values[maps.entry_block].ravel()
+
+
 def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps,
                             threads: "ThreadLimits | None" = None) -> np.ndarray:
     """(n, k, k) diagonal node blocks of A^-1, nodes in the tree's order.
@@ -255,96 +289,113 @@ def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps
     expected equilibrated).
     """
     k = A.k
-    st = tree.starts
-    ns = tree.n_supernodes
-    par = tree.parent
-    vals = A.values
-    ar = np.arange(k)
-    factors: list = [None] * ns
-    pending: list = [[] for _ in range(ns)]
-    for s in range(ns):
-        a, b = int(st[s]), int(st[s + 1])
+    return _Engine(tree, maps, k, threads).run(entry_values(A, maps))
+
+
+class _Engine:
+    """Factorisation and selected inversion of one matrix on one tree (see the module
+    docstring). The triangular inverse W = L_PP^-1 is formed once (trtri) and kept in
+    place of L_PP: the factor's L_UP = F_UP W^T and the inversion's X = L_UP W are then
+    triangular multiplies (trmm), and (L_PP L_PP^T)^-1 = W^T W is one syrk -- the same
+    flops as trsm + potri, in kernels that are several times faster on small blocks."""
+
+    def __init__(self, tree: SupernodeTree, maps: FrontMaps, k: int, threads: "ThreadLimits | None"):
+        self.tree, self.maps, self.k, self.threads = tree, maps, k, threads
+        if k not in maps.dof_cache:
+            maps.dof_cache[k] = _DofMaps(maps, tree, k)
+        self.dm = maps.dof_cache[k]
+        self.st = tree.starts.tolist()
+        self.par = tree.parent.tolist()
+        self.ulen = [len(r) * k for r in tree.rows]
+        self.diag_idx: dict = {}
+
+    def run(self, values: np.ndarray) -> np.ndarray:
+        ns = self.tree.n_supernodes
+        factors: list = [None] * ns
+        pending: list = [[] for _ in range(ns)]
+        for s in range(ns):
+            factors[s] = self.factor(s, values, pending)
+        cov = np.empty((self.st[-1], self.k, self.k))
+        fronts: dict = {}
+        waiting = np.bincount(self.tree.parent[self.tree.parent >= 0], minlength=ns).tolist()
+        for s in range(ns - 1, -1, -1):
+            W, L21 = factors[s]
+            factors[s] = None
+            self.select(s, W, L21, fronts, waiting, cov)
+        if self.k > 1:
+            lower = np.tril_indices(self.k, -1)
+            cov[:, lower[1], lower[0]] = cov[:, lower[0], lower[1]]    # mirror the valid lower entries
+        return cov
+
+    def factor(self, s: int, values: np.ndarray, pending: list) -> tuple:
+        """Assemble and factorise the front of s; its update matrix goes to its parent."""
+        k, maps, dm = self.k, self.maps, self.dm
+        a, b = self.st[s], self.st[s + 1]
         p = (b - a) * k
-        u = len(tree.rows[s]) * k
+        u = self.ulen[s]
         F11 = np.zeros((p, p), order="F")
         F21 = np.zeros((u, p), order="F")
-        F22 = np.zeros((u, u), order="F")
-        # Block (row node i, column node j) = A_ij lands transposed at (j, i): F[kj + b, ki + a] = A_ij[a, b].
-        e0, e1, e2 = maps.entry_start[s], maps.entry_split[s], maps.entry_start[s + 1]
-        for T, f0, f1 in ((F11, e0, e1), (F21, e1, e2)):
-            if f1 > f0:
-                r = maps.entry_row[f0:f1] * k
-                c = maps.entry_col[f0:f1] * k
-                T[r[:, None, None] + ar[None, None, :], c[:, None, None] + ar[None, :, None]] = \
-                    vals[maps.entry_block[f0:f1]]
+        F22 = np.zeros((u, u), order="F") if u else None
+        kk = k * k
+        e0, e1, e2 = maps.entry_start[s] * kk, maps.entry_split[s] * kk, maps.entry_start[s + 1] * kk
+        F11.reshape(-1, order="F")[dm.flat[e0:e1]] = values[e0:e1]
+        if e2 > e1:
+            F21.reshape(-1, order="F")[dm.flat[e1:e2]] = values[e1:e2]
         for child, C in pending[s]:
-            _extend_add((F11, F21, F22), C, maps, child, k, p)
+            _extend_add((F11, F21, F22), C, dm.runs[child], maps, child, k, p)
         pending[s] = None
-        with _threads(threads, p + u):
-            L11, info = lapack.dpotrf(F11, lower=1, clean=0, overwrite_a=1)
+        big = self.threads is not None and p + u >= self.threads.threaded_from
+        with self.threads.many() if big else _NULL:
+            L11, info = lapack.dpotrf(F11, lower=1, clean=1, overwrite_a=1)
             if info != 0:
                 raise FactorBreakdown(s, np.arange(a, b), -1.0 if info > 0 else np.nan)
-            piv = float(np.min(np.diagonal(L11))) ** 2
+            piv = float(L11.diagonal().min()) ** 2
             if piv < PIVOT_TOL:
                 raise FactorBreakdown(s, np.arange(a, b), piv)
-            if u:
-                L21 = blas.dtrsm(1.0, L11, F21, side=1, lower=1, trans_a=1, overwrite_b=1)
-                C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
-                pending[par[s]].append((s, C))
-            else:
-                L21 = None
-        del F11, F21, F22
-        factors[s] = (L11, L21)
-
-    n = int(st[-1])
-    cov = np.empty((n, k, k))
-    fronts: dict = {}
-    waiting = np.bincount(par[par >= 0], minlength=ns)      # children still to read a front
-    idx = np.arange(0)
-    for s in range(ns - 1, -1, -1):
-        a, b = int(st[s]), int(st[s + 1])
-        p = (b - a) * k
-        L11, L21 = factors[s]
-        factors[s] = None
-        q = par[s]
-        u = 0 if L21 is None else L21.shape[0]
-        X = G = Y = None
-        with _threads(threads, p + u):
-            if u:
-                X = blas.dtrsm(1.0, L11, L21, side=1, lower=1, overwrite_b=1)     # L21 L11^-1
-                del L21
-            Dinv, info = lapack.dpotri(L11, lower=1, overwrite_c=1)           # (L11 L11^T)^-1
-            del L11
+            W, info = lapack.dtrtri(L11, lower=1, overwrite_c=1)                 # L11^-1
             if info != 0:
                 raise FactorBreakdown(s, np.arange(a, b), np.nan)
             if u:
-                G = _gather(fronts[q], maps, s, k, u, int(st[q + 1] - st[q]) * k)   # S_UU
+                L21 = blas.dtrmm(1.0, W, F21, side=1, lower=1, trans_a=1, overwrite_b=1)   # F21 L11^-T
+                C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
+                pending[self.par[s]].append((s, C))
+                return W, L21
+        return W, None
+
+    def select(self, s: int, W: np.ndarray, L21: np.ndarray | None, fronts: dict, waiting: list,
+               cov: np.ndarray) -> None:
+        """S_PP (and S_UP, S_UU for its children) of s from its parent's front of S."""
+        k, maps = self.k, self.maps
+        a, b = self.st[s], self.st[s + 1]
+        p = (b - a) * k
+        q = self.par[s]
+        u = self.ulen[s]
+        big = self.threads is not None and p + u >= self.threads.threaded_from
+        G = Y = None
+        with self.threads.many() if big else _NULL:
+            SPP = blas.dsyrk(1.0, W, trans=1, lower=1)                             # W^T W = A_PP^-1
+            if u:
+                X = blas.dtrmm(1.0, W, L21, side=1, lower=1, overwrite_b=1)        # L21 L11^-1
+                del W, L21
+                G = _gather(fronts[q], self.dm.runs[s], maps, s, k, u, (self.st[q + 1] - self.st[q]) * k)
+                Y = blas.dsymm(1.0, G, X, side=0, lower=1)                         # S_UU X
+                SPP = blas.dgemm(1.0, X, Y, trans_a=1, beta=1.0, c=SPP, overwrite_c=1)
+                del X
+            if q >= 0:
                 waiting[q] -= 1
                 if waiting[q] == 0:
                     del fronts[q]
-                Y = blas.dsymm(1.0, G, X, side=0, lower=1)                     # S_UU X
-                SPP = blas.dgemm(1.0, X, Y, trans_a=1, beta=1.0, c=Dinv, overwrite_c=1)
-                del X
-            else:
-                SPP = Dinv
-                if q >= 0:
-                    waiting[q] -= 1
-                    if waiting[q] == 0:
-                        del fronts[q]
             if maps.has_children[s]:
                 if u:
-                    Y *= -1.0                                                  # S_UP = -S_UU X
+                    Y *= -1.0                                                      # S_UP = -S_UU X
                 fronts[s] = (SPP, Y, G)
-        del G, Y
-        nn = b - a
-        if idx.size != p:
-            idx = np.arange(p).reshape(nn, k)
-        cov[a:b] = SPP[idx[:, :, None], idx[:, None, :]]
-        del SPP
-    if k > 1:
-        lower = np.tril_indices(k, -1)
-        cov[:, lower[1], lower[0]] = cov[:, lower[0], lower[1]]    # mirror the valid lower entries
-    return cov
+        idx = self.diag_idx.get(p)
+        if idx is None:
+            t = np.arange(b - a)[:, None, None] * k
+            ar = np.arange(k)
+            idx = ((t + ar[None, None, :]) * p + t + ar[None, :, None]).ravel()   # (node, i, j) -> [ki+i, kj+j]
+            self.diag_idx[p] = idx
+        cov[a:b] = SPP.reshape(-1, order="F")[idx].reshape(b - a, k, k)
 
 
 class ThreadLimits:
@@ -391,7 +442,4 @@ class _NullContext:
         return None
 
 
-def _threads(limits: ThreadLimits | None, front: int):
-    if limits is None or front < limits.threaded_from:
-        return _NullContext()
-    return limits.many()
+_NULL = _NullContext()

@@ -31,6 +31,19 @@ class SensorModel:
     sigma_floor : lower clamp on the camera noise, rad. The gamma**5 law tends to
         zero for coincident images; no real registration does better than a
         fraction of a pixel (0.01 deg is about 0.16 px at 640 px over 40 deg).
+    lateral_floor : lower clamp on the lateral noise r * sigma of a camera
+        azimuth, m (near-coincident floor). An azimuth between nodes r metres
+        apart with noise sigma places one node across the baseline to r * sigma
+        metres; with only the angular floor that goes to zero with r, and the
+        link's information, of order 1/(r sigma)**2, grows without bound (nodes
+        4e-15 m apart in a cross-hatched survey got ~1e36). So
+        sigma >= lateral_floor / r: the lateral information stays below
+        1 / lateral_floor**2 and J stays finite as r -> 0. The default, 10 um, is
+        about 1/170 of a pixel's footprint (C_thresh / 640 px = 1.7 mm at the
+        defaults) and below what the gamma**5 law gives at any spacing a survey
+        design uses (r * sigma_floor = 17 um at r = 0.1 m): it acts only on pairs
+        closer than lateral_floor / sigma_floor (5.7 cm). Both camera components
+        share one sigma, so such a pair's relative heading is down-weighted too.
     anchor_information : prior information added on node 0 (x, y, theta), fixing
         the gauge (paper §II.C uses 1e6).
     camera_frame : "world" (the paper's azimuth, atan2 in the world frame) or
@@ -46,12 +59,13 @@ class SensorModel:
     sigma_c0: float = 1.0 * DEG
     gamma_exponent: float = 5.0
     sigma_floor: float = 0.01 * DEG
+    lateral_floor: float = 1e-5
     anchor_information: float = 1e6
     camera_frame: Literal["world", "body"] = "world"
 
     def __post_init__(self) -> None:
         for name in ("sigma_v", "dvl_period", "speed", "sigma_h", "scene_depth",
-                     "sigma_c0", "sigma_floor", "anchor_information"):
+                     "sigma_c0", "sigma_floor", "lateral_floor", "anchor_information"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"SensorModel.{name} must be positive and finite, got {value!r}")
@@ -70,13 +84,25 @@ class SensorModel:
         return replace(self, **changes)
 
     def camera_sigma_from_gamma(self, gamma: np.ndarray | float) -> np.ndarray:
-        """Camera noise sigma(gamma) = max(sigma_c0 * gamma**k, sigma_floor), rad."""
-        g = np.asarray(gamma, dtype=float)
-        return np.maximum(self.sigma_c0 * np.abs(g) ** self.gamma_exponent, self.sigma_floor)
+        """Camera noise sigma(gamma) = max(sigma_c0 * gamma**k, sigma_floor,
+        lateral_floor / r), rad, with r = gamma * C_thresh the nodes' distance
+        (gamma = 0, coincident images, gives inf: an azimuth with no direction)."""
+        g = np.abs(np.asarray(gamma, dtype=float))
+        law = np.maximum(self.sigma_c0 * g ** self.gamma_exponent, self.sigma_floor)
+        r = g * self.c_thresh
+        with np.errstate(divide="ignore"):
+            near = np.where(r > 0, self.lateral_floor / np.where(r > 0, r, 1.0), np.inf)
+        return np.maximum(law, near)
 
     def camera_sigma(self, distance: np.ndarray | float) -> np.ndarray:
         """Camera noise for nodes `distance` metres apart (gamma = r / C_thresh), rad."""
         return self.camera_sigma_from_gamma(np.asarray(distance, dtype=float) / self.c_thresh)
+
+    @property
+    def near_coincident_m(self) -> float:
+        """Distance below which the lateral floor sets the camera noise, m:
+        lateral_floor / sigma_floor (where r * sigma_floor = lateral_floor)."""
+        return self.lateral_floor / self.sigma_floor
 
     def odometry_cov(self, dt: np.ndarray | float) -> np.ndarray:
         """Odometry covariance (..., 2, 2) of legs lasting dt seconds, m^2.

@@ -329,3 +329,249 @@ def test_positions_only_matches_dense_and_marks_headings(frame):
         assert np.all(np.isnan(got[:, 2, :])) and np.all(np.isnan(got[:, :, 2]))
     else:
         np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+
+
+# ---------------------------------------------------------------- nested dissection engine
+# (added with the supernodal engine: every shape against the dense inverse, with each
+# ordering, the tree's invariants, and random small pose graphs)
+ORDERINGS = ["auto", "dissection", "levels"]
+
+
+def with_anchor(J: sp.spmatrix, node: int, info: float = 1e6) -> sp.csc_matrix:
+    """J plus prior information on node `node` (x, y, theta): the gauge of a second survey."""
+    d = np.zeros(J.shape[0])
+    d[3 * node:3 * node + 3] = info
+    return (J + sp.diags(d)).tocsc()
+
+
+def shape_cases():
+    model = SensorModel()
+    cases = {}
+    cases["square"] = (boustrophedon_states(0.4, 0.5, 400, 9.0), model)          # 9 m x 9 m
+    cases["long line"] = (boustrophedon_states(0.25, 0.6, 300, 80.0), model)     # one 75 m line
+    a = boustrophedon_states(0.4, 0.6, 150, 6.0)
+    b = boustrophedon_states(0.4, 0.6, 150, 6.0)[:, [1, 0, 2]]
+    b[:, 2] = np.pi / 2 - b[:, 2]
+    cases["cross-hatched"] = (np.vstack([a, b + [0.1, 0.1, 0.0]]), model)
+    return cases
+
+
+@pytest.mark.parametrize("ordering", ORDERINGS)
+@pytest.mark.parametrize("name", ["square", "long line", "cross-hatched"])
+def test_shapes_equal_dense_inverse_with_each_ordering(name, ordering):
+    states, model = shape_cases()[name]
+    J = fisher_information(planned_graph(states, model), model)
+    assert rel_err(node_covariances(J, ordering=ordering), dense_blocks(J)) < 1e-8
+
+
+@pytest.mark.parametrize("ordering", ["dissection", "levels"])
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_random_geometric_graphs_with_each_ordering(frame, ordering, small_blocks):
+    for seed in (3, 4):
+        g, model = random_geometric_graph(seed, n=120, frame=frame)
+        J = fisher_information(g, model)
+        assert rel_err(node_covariances(J, ordering=ordering), dense_blocks(J)) < 1e-8
+
+
+@pytest.mark.parametrize("ordering", ORDERINGS)
+def test_several_anchored_components(ordering):
+    """Two surveys never linked, each with its own prior: both bounded, J block diagonal."""
+    model = SensorModel()
+    s1 = boustrophedon_states(0.5, 0.6, 120, 6.0)
+    s2 = boustrophedon_states(0.5, 0.6, 90, 4.0) + [20.0, 0.0, 0.0]
+    g1, g2 = planned_graph(s1, model), planned_graph(s2, model)
+    J = sp.block_diag([fisher_information(g1, model), fisher_information(g2, model)]).tocsc()
+    assert rel_err(node_covariances(J, ordering=ordering), dense_blocks(J)) < 1e-8
+
+
+@pytest.mark.parametrize("ordering", ORDERINGS)
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_node_joined_only_by_camera_links(frame, ordering):
+    """A node with no odometry, tied by bearings from several directions (and a compass)."""
+    model = SensorModel(camera_frame=frame)
+    states = boustrophedon_states(0.5, 0.6, 80, 4.0)
+    g = planned_graph(states, model)
+    lone = np.array([[2.05, 0.33, 0.3]])
+    links = np.array([[i, 80] for i in range(80) if np.hypot(*(states[i, :2] - lone[0, :2])) < 0.9])
+    assert len(links) >= 4
+    allstates = np.vstack([states, lone])
+    r = np.linalg.norm(allstates[links[:, 0], :2] - lone[0, :2], axis=1)
+    g2 = PoseGraph(allstates, g.odometry_edges, g.odometry_cov, np.full(81, model.sigma_h),
+                   np.vstack([g.camera_links, links]), np.r_[g.camera_sigma, model.camera_sigma(r)])
+    J = fisher_information(g2, model)
+    assert rel_err(node_covariances(J, ordering=ordering), dense_blocks(J)) < 1e-8
+
+
+def test_orderings_agree_on_plan_g():
+    model = SensorModel()
+    J = fisher_information(planned_graph(boustrophedon_states(0.2, 0.5, 1060, 30.0), model), model)
+    a = node_covariances(J, ordering="dissection")
+    b = node_covariances(J, ordering="levels")
+    assert rel_err(a, b) < 2e-8          # both within the conditioning's envelope (see plan G test)
+
+
+def test_cross_hatched_near_coincident_nodes_are_bounded():
+    """Issue 8: two boustrophedons at right angles over the same 8 m x 3.5 m (600 nodes,
+    planned_graph of the stacked states) put nodes ~1e-16 m apart; with the lateral floor
+    of the camera noise this is an ordinary, bounded graph (it used to raise
+    UnboundedNodesError for all 600 nodes)."""
+    from crlb.survey import boustrophedon
+
+    model = SensorModel()
+    a = boustrophedon(0.2, 0.5, 300, line_length=8.0)
+    b = boustrophedon(0.2, 0.5, 300, line_length=3.5, heading=np.pi / 2, side="right")
+    g = planned_graph(np.vstack([a, b]), model)
+    r = np.linalg.norm(g.states[g.camera_links[:, 1], :2] - g.states[g.camera_links[:, 0], :2], axis=1)
+    assert np.sum(r < 1e-9) > 10                       # the near-coincident pairs are there
+    J = fisher_information(g, model)
+    C = node_covariances(J)
+    assert np.all(np.isfinite(C))
+    nodes = np.r_[np.unique(g.camera_links[r < 1e-9].ravel())[:12], np.linspace(0, 599, 8).astype(int)]
+    ref, corr = refined_node_blocks(J, nodes)
+    assert corr < 1e-10
+    assert rel_err(C[nodes], ref) < 2e-8               # cond(J) ~ 2e9, as plan G
+
+
+def refined_node_blocks(J: sp.spmatrix, nodes: np.ndarray, sweeps: int = 3) -> tuple[np.ndarray, float]:
+    """(len(nodes), 3, 3) blocks of J^-1 for some nodes: dense LU solves for their unit
+    columns, refined with residuals accumulated in extended precision (as in the plan G
+    test). Returns the blocks and the last relative correction."""
+    from threadpoolctl import threadpool_limits
+
+    Jr = sp.csr_matrix(J)
+    m = J.shape[0]
+    with threadpool_limits(1):             # threaded LU of this size was 5x slower on a busy machine
+        lu = sla.lu_factor(Jr.toarray())
+    cols = (np.asarray(nodes)[:, None] * 3 + np.arange(3)).ravel()
+    E = np.zeros((m, len(cols)))
+    E[cols, np.arange(len(cols))] = 1.0
+    X = sla.lu_solve(lu, E)
+    vals = Jr.data.astype(np.longdouble)
+    corr = np.inf
+    for _ in range(sweeps):
+        JX = np.add.reduceat(vals[:, None] * X[Jr.indices].astype(np.longdouble), Jr.indptr[:-1], axis=0)
+        dX = sla.lu_solve(lu, (E - JX).astype(float))
+        corr = float(np.abs(dX).max() / np.abs(X).max())
+        X = (X.astype(np.longdouble) + dX).astype(float)
+    Xb = X[cols]
+    return np.stack([Xb[3 * i:3 * i + 3, 3 * i:3 * i + 3] for i in range(len(nodes))]), corr
+
+
+@pytest.mark.parametrize("fraction", [0.0, 1e9])
+def test_extend_add_by_slices_and_by_fancy_index_agree(fraction, monkeypatch):
+    """The update maps are moved either as runs of slices or entry by entry."""
+    import crlb.selinv as selinv
+
+    monkeypatch.setattr(selinv, "RUN_FRACTION", fraction)
+    states, model = shape_cases()["cross-hatched"]
+    J = fisher_information(planned_graph(states, model), model)
+    assert rel_err(node_covariances(J, ordering="dissection"), dense_blocks(J)) < 1e-8
+
+
+# ---------------------------------------------------------------- the tree's invariants
+def tree_invariants(tree, graph):
+    """The ordering is a permutation, supernodes tile it (so each node's dofs, which move
+    with the node, lie in one supernode), parents come later, and every edge joins a
+    supernode to itself, an ancestor or a descendant; U(s) lies in its parent's front."""
+    from crlb.ordering import update_rows
+
+    n = graph.shape[0]
+    order, st, par = tree.order, tree.starts, tree.parent
+    assert np.array_equal(np.sort(order), np.arange(n))
+    assert st[0] == 0 and st[-1] == n and np.all(np.diff(st) > 0)
+    ns = len(st) - 1
+    assert np.all((par > np.arange(ns)) | (par == -1))
+    sn_of_pos = np.repeat(np.arange(ns), np.diff(st))
+    pos = np.empty(n, dtype=np.int64)
+    pos[order] = np.arange(n)
+    ancestors = [set() for _ in range(ns)]
+    for s in range(ns - 1, -1, -1):
+        if par[s] >= 0:
+            ancestors[s] = {par[s]} | ancestors[par[s]]
+    coo = sp.triu(graph, 1).tocoo()
+    for i, j in zip(coo.row, coo.col):
+        a, b = sn_of_pos[pos[i]], sn_of_pos[pos[j]]
+        assert a == b or a in ancestors[b] or b in ancestors[a]
+    for s in range(ns):
+        u = tree.rows[s]
+        assert np.all(np.diff(u) > 0) and (len(u) == 0 or u[0] >= st[s + 1])
+        if par[s] >= 0:
+            q = par[s]
+            front = set(range(st[q], st[q + 1])) | set(tree.rows[q].tolist())
+            assert set(u.tolist()) <= front
+        else:
+            assert len(u) == 0
+    # the stored update rows are the symbolic factorisation's (recomputed independently of order)
+    pg = graph[order][:, order]
+    again = update_rows(sp.csr_matrix(pg), st, par)
+    assert all(np.array_equal(x, y) for x, y in zip(again, tree.rows))
+
+
+@pytest.mark.parametrize("name", ["square", "long line", "cross-hatched"])
+@pytest.mark.parametrize("method", ["dissection", "levels"])
+def test_tree_invariants(name, method):
+    from crlb.marginals import _node_blocks
+    from crlb.ordering import dissection_tree, level_tree
+
+    states, model = shape_cases()[name]
+    J = fisher_information(planned_graph(states, model), model)
+    pat, _ = _node_blocks(J.tocsc())
+    tree = dissection_tree(pat.graph, 24, 2) if method == "dissection" else level_tree(pat.graph, 24)
+    tree_invariants(tree, pat.graph)
+    if method == "dissection":
+        assert tree.n_supernodes > 3            # a real tree, not one block
+
+
+# ---------------------------------------------------------------- property test
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+
+@st.composite
+def small_pose_graphs(draw):
+    n = draw(st.integers(2, 28))
+    frame = draw(st.sampled_from(["world", "body"]))
+    seed = draw(st.integers(0, 2 ** 31 - 1))
+    rng = np.random.default_rng(seed)
+    model = SensorModel(camera_frame=frame, scene_depth=1.0)
+    # a random walk (loops, crossings) with random odometry gaps bridged by bearings
+    heading = np.cumsum(rng.normal(0.0, 0.8, n))
+    pos = np.cumsum(rng.uniform(0.1, 0.4) * np.column_stack([np.cos(heading), np.sin(heading)]), axis=0)
+    states = np.column_stack([pos, heading])
+    edges = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
+    legs = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    cov = model.odometry_cov(legs / model.speed)
+    keep = rng.random(n - 1) > draw(st.sampled_from([0.0, 0.2]))
+    g = planned_graph(states, model)
+    take = rng.random(len(g.camera_links)) < rng.uniform(0.3, 1.0)
+    sig = rng.uniform(0.2, 3.0, take.sum()) * DEG
+    compass = np.where(rng.random(n) < 0.8, DEG, np.inf)
+    compass[0] = DEG
+    graph = PoseGraph(states, edges[keep], cov[keep], compass, g.camera_links[take], sig)
+    return graph, model, draw(st.sampled_from(ORDERINGS)), draw(st.sampled_from([1, 6, 48]))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_pose_graphs())
+def test_random_small_pose_graphs_equal_dense_inverse(case):
+    g, model, ordering, min_dofs = case
+    J = fisher_information(g, model)
+    saved = marginals.MIN_BLOCK_DOFS
+    marginals.MIN_BLOCK_DOFS = min_dofs
+    try:
+        try:
+            C = node_covariances(J, ordering=ordering)
+        except (UnboundedNodesError, SingularInformationError):
+            # then J must really be singular (to rounding): its smallest eigenvalue,
+            # after equilibration, is at rounding level
+            diag = J.diagonal()
+            if np.any(diag <= 0):
+                return                                 # a dof with no information at all
+            d = 1 / np.sqrt(diag)
+            w = np.linalg.eigvalsh(d[:, None] * J.toarray() * d[None, :])
+            assert w[0] < 1e-9 * w[-1]
+            return
+    finally:
+        marginals.MIN_BLOCK_DOFS = saved
+    A = J.toarray()
+    assert np.linalg.cond(A) < 1e12                   # otherwise the dense reference is meaningless
+    assert rel_err(C, dense_blocks(J)) < 1e-7
