@@ -17,13 +17,15 @@ import contextlib
 import functools
 import math
 import os
+import warnings
 from dataclasses import asdict, dataclass
 from typing import Callable, Iterable, Iterator, Optional
 
 import numpy as np
 
+from .fisher import fisher_information
 from .graph import planned_graph
-from .marginals import SingularInformationError, UnboundedNodesError
+from .marginals import SingularInformationError, UnboundedNodesError, memory_estimate
 from .metrics import evaluate
 from .sensors import SensorModel
 from .survey import boustrophedon, plan_area, resolve_line_length
@@ -133,8 +135,12 @@ def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int, mode
 
     progress(done, total) is called after each cell. map_fn(func, cells) maps
     the pure per-cell function (default: the builtin map, in this process);
-    pass e.g. `ProcessPoolExecutor().map` to use several cores. It must yield
-    results in input order.
+    pass e.g. `process_map(jobs)` or `ProcessPoolExecutor().map` to use several
+    cores. It must yield results in input order. Every cell uses the same
+    marginals engine as `crlb.node_covariances` (positions only). If map_fn has
+    a `fit_memory(bytes_per_cell)` method (`process_map`'s has), it is told the
+    estimated memory of the densest cell first, so that parallel workers do not
+    each hold a factorisation that would not fit together.
     """
     d = np.asarray(list(d_values), dtype=float)
     h = np.asarray(list(h_values), dtype=float)
@@ -150,6 +156,12 @@ def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int, mode
         raise ValueError("give exactly one of line_length and width")
     cells = [(float(dv), float(hv)) for hv in h for dv in d]      # row-major: rows h, columns d
     func = functools.partial(_cell, nodes=nodes, model=model, line_length=line_length, width=width)
+    fit = getattr(map_fn, "fit_memory", None)
+    if fit is not None and getattr(map_fn, "jobs", 1) > 1:
+        try:
+            fit(cell_memory_bytes(d, h, nodes, model, line_length, width))
+        except (ValueError, UnboundedNodesError, SingularInformationError):
+            pass                        # the densest cell is not evaluable: nothing to size by
     results = []
     mapper = map if map_fn is None else map_fn
     total = len(cells)
@@ -212,15 +224,90 @@ def pareto_front(result: SweepResult) -> list[PlanResult]:
 _BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def cell_memory_bytes(d_values: Iterable[float], h_values: Iterable[float], nodes: int, model: SensorModel,
+                      line_length: float | None = None, width: float | None = None) -> float:
+    """Estimated peak memory of evaluating one cell of a sweep, bytes.
+
+    The densest plan of the grid (smallest d and h: the most camera links) is built
+    and its marginals planned by the same engine (`crlb.marginals.memory_estimate`:
+    J, its node blocks and the stored factor). Costs one graph and one ordering.
+    """
+    d, h = float(min(d_values)), float(min(h_values))
+    L = resolve_line_length(d, h, nodes, line_length, width)
+    graph = planned_graph(boustrophedon(d, h, nodes, line_length=L), model)
+    return float(memory_estimate(fisher_information(graph, model), headings=False))
+
+
+def _available_bytes() -> float:
+    """MemAvailable of /proc/meminfo (Linux), else physical memory, bytes."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return float("inf")
+
+
+def _apply_chunk(func: Callable, chunk: list) -> list:
+    return [func(c) for c in chunk]
+
+
+class ProcessMap:
+    """A `map_fn` for `sweep` over a process pool, with at most `parallel` chunks of
+    cells in flight (results in input order).
+
+    Each worker holds one cell's factorisation at a time; `fit_memory` lowers
+    `parallel` so that `parallel` of them fit the available memory (a sweep of large
+    plans then runs with fewer workers instead of swapping or being killed).
+    """
+
+    def __init__(self, pool, jobs: int, chunksize: int):
+        self.pool = pool
+        self.jobs = jobs
+        self.parallel = jobs
+        self.chunksize = max(1, int(chunksize))
+
+    def fit_memory(self, bytes_per_cell: float, available: float | None = None) -> int:
+        """Cap the workers in flight to what fits 80% of the available memory; returns it."""
+        avail = _available_bytes() if available is None else float(available)
+        fit = int(0.8 * avail // max(bytes_per_cell, 1.0))
+        self.parallel = max(1, min(self.jobs, fit))
+        if self.parallel < self.jobs:
+            warnings.warn(f"sweep: one cell needs about {bytes_per_cell / 2 ** 30:.1f} GiB and "
+                          f"{avail / 2 ** 30:.1f} GiB are available: running {self.parallel} worker(s) "
+                          f"at a time instead of {self.jobs}", RuntimeWarning, stacklevel=3)
+        return self.parallel
+
+    def __call__(self, func: Callable, cells: Iterable) -> Iterator:
+        from collections import deque
+
+        cells = list(cells)
+        chunks = [cells[i:i + self.chunksize] for i in range(0, len(cells), self.chunksize)]
+        window: deque = deque()
+        nxt = 0
+        while nxt < len(chunks) or window:
+            while nxt < len(chunks) and len(window) < self.parallel:
+                window.append(self.pool.submit(_apply_chunk, func, chunks[nxt]))
+                nxt += 1
+            yield from window.popleft().result()
+
+
 @contextlib.contextmanager
-def process_map(jobs: int, chunksize: int = 4) -> Iterator[MapFn]:
+def process_map(jobs: int, chunksize: int = 4) -> Iterator[ProcessMap]:
     """A `map_fn` for `sweep` that runs cells in `jobs` worker processes.
 
     Workers are spawned (not forked) with single-threaded BLAS: with one process
     per core, multi-threaded BLAS in each would oversubscribe the cores. The
     variables are set only while the pool lives (workers start on demand); this
-    process's BLAS, already loaded, is unaffected. A plain concurrent.futures
-    pool: on a cluster, pass Dask's or Ray's map to `sweep` instead.
+    process's BLAS, already loaded, is unaffected. `sweep` calls its `fit_memory`
+    with the estimated memory of one cell, so that the workers' factorisations fit
+    in memory together. A plain concurrent.futures pool: on a cluster, pass Dask's
+    or Ray's map to `sweep` instead.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -231,7 +318,7 @@ def process_map(jobs: int, chunksize: int = 4) -> Iterator[MapFn]:
     os.environ.update({k: "1" for k in _BLAS_THREAD_VARS})
     try:
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            yield lambda func, cells: pool.map(func, cells, chunksize=chunksize)
+            yield ProcessMap(pool, jobs, chunksize)
     finally:
         for k, v in saved.items():
             if v is None:

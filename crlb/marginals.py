@@ -182,6 +182,26 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     return out
 
 
+def memory_estimate(J: sp.spmatrix, *, headings: bool = True, ordering: str = "auto",
+                    max_block_bytes: int = MAX_BLOCK_BYTES) -> int:
+    """Estimated peak memory of `node_covariances(J, ...)`, bytes: J, its node blocks,
+    the stored factor (at most max_block_bytes), the largest fronts and the output.
+    Runs the ordering (one METIS call at most), not the factorisation."""
+    J = _checked_csc(J)
+    n = J.shape[0] // 3
+    pat, values = _node_blocks(J)
+    coupled = bool(np.any(values[:, :2, 2]) or np.any(values[:, 2, :2]))
+    k = 3 if coupled else 2
+    if n == 0:
+        return int(J.data.nbytes)
+    tree = _choose_tree(pat.graph, k, ordering)
+    need = _memory_plan(tree, k)
+    j_bytes = J.data.nbytes + J.indices.nbytes + J.indptr.nbytes
+    block_bytes = values.nbytes * (1 + k * k / 9) + 3 * pat.indices.nbytes
+    engine = min(need["factor"], max_block_bytes) + need["minimum"]
+    return int(j_bytes + block_bytes + engine + 2 * n * 9 * 8)
+
+
 # ------------------------------------------------------------------ reading J
 def _checked_csc(J: sp.spmatrix) -> sp.csc_matrix:
     """J as canonical CSC (float, no explicit zeros) after checking shape, finiteness
