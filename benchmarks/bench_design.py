@@ -1,6 +1,6 @@
-"""Benchmark: a 40 x 40 (d, h) design sweep at 1060 nodes (issue 2 target: < 30 s).
+"""Benchmark: a 40 x 40 (d, h) design sweep at 1060 nodes (issue 8 target: < 15 s with --jobs 2).
 
-    .venv/bin/python benchmarks/bench_design.py [--grid 40] [--jobs 1] [--sample 24] [--full]
+    .venv/bin/python benchmarks/bench_design.py [--grid 40] [--jobs 2] [--sample 24] [--full]
 
 1. Times a sample of cells spread over the grid, split into plan + graph,
    Fisher information, and marginals, and compares the marginals with a dense
@@ -34,7 +34,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--grid", type=int, default=40, help="cells per axis (default 40)")
     ap.add_argument("--nodes", type=int, default=1060)
-    ap.add_argument("--jobs", type=int, default=1, help="worker processes for the full sweep")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes for the full sweep")
     ap.add_argument("--sample", type=int, default=24, help="cells timed in detail (default 24)")
     ap.add_argument("--full", action="store_true", help="run the full sweep whatever the projection")
     args = ap.parse_args()
@@ -56,7 +56,7 @@ def main() -> int:
         t1 = time.perf_counter()
         J = fisher_information(g, model)
         t2 = time.perf_counter()
-        cov = node_covariances(J)
+        cov = node_covariances(J, headings=False)          # as the sweep does
         t3 = time.perf_counter()
         Sd = np.linalg.inv(J.toarray())
         t4 = time.perf_counter()
@@ -75,7 +75,7 @@ def main() -> int:
     print(f"  marginals     {1e3 * t_marg / m:8.1f} ms/cell   (dense inv baseline {1e3 * t_dense / m:.1f} ms/cell, "
           f"ratio {t_dense / t_marg:.1f}x)")
     projected = per_cell * len(cells) / max(args.jobs, 1)
-    print(f"  projected full sweep: {projected:.1f} s (target < 30 s)")
+    print(f"  projected full sweep: {projected:.1f} s (target < 15 s with --jobs 2)")
 
     if projected > 600 and not args.full:
         print("full sweep skipped (projection over 10 minutes; --full to run it anyway)")
@@ -100,7 +100,7 @@ def main() -> int:
           f"jobs={args.jobs}); peak RSS of this process {peak_mb:.0f} MB; "
           f"max std {np.nanmin(res.max_std_m):.4f}..{np.nanmax(res.max_std_m):.4f} m")
     print(f"  CPU time {cpu_s:.1f} s: on {args.jobs} idle core(s) the sweep would take about "
-          f"{cpu_s / args.jobs:.1f} s (load average now {os.getloadavg()[0]:.2f})")
+          f"{cpu_s / args.jobs:.1f} s (load average now {os.getloadavg()[0]:.2f}); target < 15 s wall")
     return 0
 
 

@@ -109,7 +109,7 @@ def dense_node_covariances(J: sp.spmatrix) -> np.ndarray:
 
 
 def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
-                     headings: bool = True, ordering: str = "auto") -> np.ndarray:
+                     headings: bool = True, ordering: str = "auto", stats: dict | None = None) -> np.ndarray:
     """(n, 3, 3) diagonal blocks of J^-1: per-node covariance of [x, y, theta].
 
     Units m^2, m*rad, rad^2 (the state order of `crlb.fisher`). Exact up to
@@ -124,6 +124,8 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
         subtrees are factorised again during the inversion (see the module docstring).
     ordering : "auto" (the cheaper of the two by a cost model), "dissection"
         (METIS nested dissection) or "levels" (band).
+    stats : if a dict, filled with what was done (ordering, supernodes, largest
+        front in dofs, GFlop, stored factor GB, recomputed subtrees) for benchmarks.
 
     Raises
     ------
@@ -156,6 +158,11 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     pattern_new, block_of = _permuted_pattern(pat, tree.order)
     maps = front_maps(tree, pattern_new[0], pattern_new[1])
     need = _memory_plan(tree, k_main)
+    if stats is not None:
+        p, u = tree.sizes(k_main)
+        stats.update(ordering=tree.method, supernodes=tree.n_supernodes, largest_front=int(np.max(p + u)),
+                     gflops=sum(sum(tree.flops(len(c))) for c, _ in parts) / 1e9,
+                     factor_gb=min(need["factor"], max_block_bytes) / 1e9, recomputed=False)
     threads = ThreadLimits(THREADED_FRONT)
     while parts:
         comps, vals = parts.pop(0)                    # drop each part once it is solved
@@ -168,7 +175,8 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
             del vals
             with threads.single():
                 try:
-                    cov_new = diagonal_inverse_blocks(A, tree, maps, threads)
+                    cov_new = diagonal_inverse_blocks(A, tree, maps, threads, budget=max_block_bytes,
+                                                      stats=stats)
                 except FactorBreakdown as exc:
                     raise SingularInformationError(np.sort(tree.order[exc.nodes]), exc.pivot) from None
             del A

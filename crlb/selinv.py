@@ -281,15 +281,61 @@ def entry_values(A: BlockMatrix, maps: FrontMaps) -> np.ndarray:
 
 
 def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps,
-                            threads: "ThreadLimits | None" = None) -> np.ndarray:
+                            threads: "ThreadLimits | None" = None, budget: float = float("inf"),
+                            stats: dict | None = None) -> np.ndarray:
     """(n, k, k) diagonal node blocks of A^-1, nodes in the tree's order.
 
     A must be in the tree's order. Raises FactorBreakdown if A is not numerically
     positive definite (a pivot below PIVOT_TOL relative to a unit diagonal: A is
-    expected equilibrated).
+    expected equilibrated). `budget`: bytes for the stored factor (see
+    `recompute_plan`); `stats`: if a dict, "recomputed" is set when subtrees were
+    factorised twice.
     """
-    k = A.k
-    return _Engine(tree, maps, k, threads).run(entry_values(A, maps))
+    engine = _Engine(tree, maps, A.k, threads)
+    cov = engine.run(entry_values(A, maps), budget)
+    if stats is not None:
+        stats["recomputed"] = stats.get("recomputed", False) or engine.recomputed
+    return cov
+
+
+def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which subtrees to factorise twice so that the stored factor fits `budget` bytes.
+
+    Returns (redo_root, first): redo_root[s] is the root of the dropped subtree
+    holding s (-1 where the factor is kept); first[r] is the first supernode of the
+    subtree of r (subtrees are contiguous in postorder). Greedy: starting from the
+    whole tree, the largest dropped subtree gives up its root to the kept top until
+    kept + largest dropped subtree fit.
+    """
+    import heapq
+
+    ns = tree.n_supernodes
+    fb = tree.factor_bytes(k).astype(float)
+    par = tree.parent
+    sub = fb.copy()                      # factor bytes of each subtree
+    count = np.ones(ns, dtype=np.int64)  # supernodes in each subtree
+    children: list = [[] for _ in range(ns)]
+    for s in range(ns):                  # postorder: children first
+        q = par[s]
+        if q >= 0:
+            sub[q] += sub[s]
+            count[q] += count[s]
+            children[q].append(s)
+    first = np.arange(ns) - count + 1
+    redo_root = np.full(ns, -1, dtype=np.int64)
+    if not np.isfinite(budget) or fb.sum() <= budget:
+        return redo_root, first
+    heap = [(-sub[r], r) for r in np.flatnonzero(par < 0)]
+    heapq.heapify(heap)
+    kept = 0.0
+    while heap and kept + (-heap[0][0]) > budget:
+        _, r = heapq.heappop(heap)
+        kept += fb[r]
+        for c in children[r]:
+            heapq.heappush(heap, (-sub[c], c))
+    for _, r in heap:
+        redo_root[first[r]:r + 1] = r
+    return redo_root, first
 
 
 class _Engine:
@@ -309,16 +355,28 @@ class _Engine:
         self.ulen = [len(r) * k for r in tree.rows]
         self.diag_idx: dict = {}
 
-    def run(self, values: np.ndarray) -> np.ndarray:
+    def run(self, values: np.ndarray, budget: float = float("inf")) -> np.ndarray:
+        """Factorise, then invert from the root down. If the factor does not fit
+        `budget` bytes, the factors of the subtrees chosen by `recompute_plan` are
+        dropped after the factorisation and recomputed when the inversion reaches
+        their root (a subtree's fronts depend only on its own entries)."""
         ns = self.tree.n_supernodes
+        redo_root, first = recompute_plan(self.tree, self.k, budget)
+        self.recomputed = bool(np.any(redo_root >= 0))
         factors: list = [None] * ns
         pending: list = [[] for _ in range(ns)]
         for s in range(ns):
-            factors[s] = self.factor(s, values, pending)
+            f = self.factor(s, values, pending)
+            factors[s] = f if redo_root[s] < 0 else None
         cov = np.empty((self.st[-1], self.k, self.k))
         fronts: dict = {}
         waiting = np.bincount(self.tree.parent[self.tree.parent >= 0], minlength=ns).tolist()
         for s in range(ns - 1, -1, -1):
+            if redo_root[s] == s:                # first visit of a dropped subtree: factorise it again
+                sub_pending: list = [[] for _ in range(ns)]
+                for t in range(first[s], s + 1):
+                    factors[t] = self.factor(t, values, sub_pending, keep_update=t != s)
+                del sub_pending
             W, L21 = factors[s]
             factors[s] = None
             self.select(s, W, L21, fronts, waiting, cov)
@@ -327,7 +385,7 @@ class _Engine:
             cov[:, lower[1], lower[0]] = cov[:, lower[0], lower[1]]    # mirror the valid lower entries
         return cov
 
-    def factor(self, s: int, values: np.ndarray, pending: list) -> tuple:
+    def factor(self, s: int, values: np.ndarray, pending: list, keep_update: bool = True) -> tuple:
         """Assemble and factorise the front of s; its update matrix goes to its parent."""
         k, maps, dm = self.k, self.maps, self.dm
         a, b = self.st[s], self.st[s + 1]
@@ -357,8 +415,9 @@ class _Engine:
                 raise FactorBreakdown(s, np.arange(a, b), np.nan)
             if u:
                 L21 = blas.dtrmm(1.0, W, F21, side=1, lower=1, trans_a=1, overwrite_b=1)   # F21 L11^-T
-                C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
-                pending[self.par[s]].append((s, C))
+                if keep_update:
+                    C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
+                    pending[self.par[s]].append((s, C))
                 return W, L21
         return W, None
 

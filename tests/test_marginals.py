@@ -575,3 +575,24 @@ def test_random_small_pose_graphs_equal_dense_inverse(case):
     A = J.toarray()
     assert np.linalg.cond(A) < 1e12                   # otherwise the dense reference is meaningless
     assert rel_err(C, dense_blocks(J)) < 1e-7
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_factor_over_budget_recomputes_subtrees_exactly(frame):
+    """A budget below the stored factor (but above one front): subtrees are factorised
+    again during the inversion; the result is the same."""
+    from crlb.marginals import _choose_tree, _memory_plan, _node_blocks
+
+    model = SensorModel(camera_frame=frame)
+    states, _ = shape_cases()["square"]
+    J = fisher_information(planned_graph(states, model), model)
+    k = 3 if frame == "body" else 2
+    tree = _choose_tree(_node_blocks(J.tocsc())[0].graph, k, "dissection")
+    need = _memory_plan(tree, k)
+    budget = max(need["minimum"] * 1.01, 0.3 * need["factor"])
+    assert budget < need["factor"]
+    stats: dict = {}
+    C = node_covariances(J, ordering="dissection", max_block_bytes=int(budget), stats=stats)
+    assert stats["recomputed"]
+    assert rel_err(C, dense_blocks(J)) < 1e-8
+    assert rel_err(C, node_covariances(J, ordering="dissection")) < 1e-12
