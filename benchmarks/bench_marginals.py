@@ -72,6 +72,8 @@ def plan_g(repeats: int) -> None:
     t_fisher = time.perf_counter() - t
     node_covariances(J)                                   # warm-up (imports, BLAS init)
     t_fast, c_fast, C = best_of(lambda: node_covariances(J), 15 * repeats)
+    t_nd, c_nd, _ = best_of(lambda: node_covariances(J, ordering="dissection"), 5 * repeats)
+    t_lv, c_lv, _ = best_of(lambda: node_covariances(J, ordering="levels"), 5 * repeats)
     t_inv, c_inv, S = best_of(lambda: np.linalg.inv(J.toarray()), 3 * repeats)
     n = g.n_nodes
     idx = np.arange(n)[:, None] * 3 + np.arange(3)
@@ -84,6 +86,8 @@ def plan_g(repeats: int) -> None:
     print(f"   node_covariances  {t_fast * 1e3:8.1f} ms wall  ({c_fast * 1e3:.1f} ms CPU), best of {15 * repeats}")
     print(f"   numpy.linalg.inv  {t_inv * 1e3:8.1f} ms wall  ({c_inv * 1e3:.1f} ms CPU), best of {3 * repeats}")
     print(f"   speed-up x{t_inv / t_fast:.0f} wall (x{c_inv / c_fast:.0f} CPU)   target >= 100x")
+    print(f"   by ordering: levels (band) {t_lv * 1e3:.1f} ms ({c_lv * 1e3:.1f} ms CPU), nested dissection "
+          f"{t_nd * 1e3:.1f} ms ({c_nd * 1e3:.1f} ms CPU); auto picks the cheaper by its cost model")
     print(f"   max per-node relative difference to the dense inverse {rel:.1e}; max std {std.max():.4f} m")
     print(f"   {load()}")
 

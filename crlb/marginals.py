@@ -61,12 +61,13 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from . import ordering as ordering_
-from .selinv import PIVOT_TOL, BlockMatrix, FactorBreakdown, ThreadLimits, diagonal_inverse_blocks, front_maps
+from .selinv import PIVOT_TOL  # noqa: F401  (re-exported: it was defined here)
+from .selinv import FactorBreakdown, ThreadLimits, diagonal_inverse_entries, front_maps
 
 EPS = np.finfo(float).eps
 MIN_BLOCK_DOFS = 48                 # smallest supernode (dofs) the orderings aim for: below, call overhead dominates
-MAX_BLOCK_BYTES = 3 * 2 ** 30       # memory for stored dense factor blocks, bytes
-THREADED_FRONT = 10 ** 9               # fronts of at least this many dofs run BLAS on all cores
+MAX_BLOCK_BYTES = 6 * 2 ** 30       # memory for stored dense factor blocks, bytes (more: subtrees recomputed)
+THREADED_FRONT = 2048               # fronts of at least this many dofs run BLAS on all cores (if idle)
 
 
 class UnboundedNodesError(ValueError):
@@ -157,6 +158,8 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     tree = _choose_tree(pat.graph, k_main, ordering)
     pattern_new, block_of = _permuted_pattern(pat, tree.order)
     maps = front_maps(tree, pattern_new[0], pattern_new[1])
+    entry_block = block_of[maps.entry_block]          # original block of every front entry
+    del block_of, pattern_new
     need = _memory_plan(tree, k_main)
     if stats is not None:
         p, u = tree.sizes(k_main)
@@ -167,19 +170,25 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     while parts:
         comps, vals = parts.pop(0)                    # drop each part once it is solved
         k = len(comps)
-        scale = _equilibrate(pat, vals)               # in place: unit diagonal
+        scale = _diagonal_scale(pat, vals)
         if need["minimum"] > max_block_bytes:
+            _equilibrate(pat, vals, scale)
             cov = _fallback(pat, vals, tree, need, max_block_bytes)
         else:
-            A = BlockMatrix(pattern_new[0], pattern_new[1], vals[block_of])
+            # equilibrated values of the front entries only (about half the blocks)
+            r, c = pat.row[entry_block], pat.indices[entry_block]
+            V = vals[entry_block]
             del vals
+            V *= scale[r][:, :, None]
+            V *= scale[c][:, None, :]
+            del r, c
             with threads.single():
                 try:
-                    cov_new = diagonal_inverse_blocks(A, tree, maps, threads, budget=max_block_bytes,
-                                                      stats=stats)
+                    cov_new = diagonal_inverse_entries(V.reshape(-1), k, tree, maps, threads,
+                                                       budget=max_block_bytes, stats=stats)
                 except FactorBreakdown as exc:
                     raise SingularInformationError(np.sort(tree.order[exc.nodes]), exc.pivot) from None
-            del A
+            del V
             cov = np.empty_like(cov_new)
             cov[tree.order] = cov_new
             del cov_new
@@ -331,15 +340,16 @@ def _unbounded_nodes(pat: _Pattern, vals: np.ndarray) -> np.ndarray:
     return np.flatnonzero(bad)
 
 
-def _equilibrate(pat: _Pattern, vals: np.ndarray) -> np.ndarray:
-    """Scale the blocks in place to a unit diagonal; returns s = diag^-1/2 as (n, k)."""
-    k = vals.shape[1]
-    ar = np.arange(k)
-    d = vals[pat.diag][:, ar, ar]           # every node has a positive diagonal (checked before)
-    s = 1.0 / np.sqrt(d)
+def _diagonal_scale(pat: _Pattern, vals: np.ndarray) -> np.ndarray:
+    """s = diag^-1/2 as (n, k): A = D^-1/2 J D^-1/2 has a unit diagonal."""
+    ar = np.arange(vals.shape[1])
+    return 1.0 / np.sqrt(vals[pat.diag][:, ar, ar])     # every diagonal is positive (checked before)
+
+
+def _equilibrate(pat: _Pattern, vals: np.ndarray, s: np.ndarray) -> None:
+    """Scale all blocks in place by s (rows) and s (columns)."""
     vals *= s[pat.row][:, :, None]
     vals *= s[pat.indices][:, None, :]
-    return s
 
 
 # ------------------------------------------------------------------ ordering

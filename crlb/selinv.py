@@ -291,8 +291,16 @@ def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps
     `recompute_plan`); `stats`: if a dict, "recomputed" is set when subtrees were
     factorised twice.
     """
-    engine = _Engine(tree, maps, A.k, threads)
-    cov = engine.run(entry_values(A, maps), budget)
+    return diagonal_inverse_entries(entry_values(A, maps), A.k, tree, maps, threads, budget, stats)
+
+
+def diagonal_inverse_entries(values: np.ndarray, k: int, tree: SupernodeTree, maps: FrontMaps,
+                             threads: "ThreadLimits | None" = None, budget: float = float("inf"),
+                             stats: dict | None = None) -> np.ndarray:
+    """As `diagonal_inverse_blocks`, from the front entries' values alone
+    (`entry_values`: the blocks that land in fronts, in the maps' order, flattened)."""
+    engine = _Engine(tree, maps, k, threads)
+    cov = engine.run(values, budget)
     if stats is not None:
         stats["recomputed"] = stats.get("recomputed", False) or engine.recomputed
     return cov
@@ -459,15 +467,22 @@ class _Engine:
 
 class ThreadLimits:
     """BLAS threads per front size (threadpoolctl): one thread below `threaded_from`
-    dofs, `threads` threads from there on. On a shared 2-core machine threaded
+    dofs, `threads` threads from there on, and one thread everywhere while the
+    machine's cores are all busy (load average). On a shared 2-core machine threaded
     OpenBLAS on small blocks was several times slower than one thread (measured), so
     only the few large fronts near the root use more."""
 
     def __init__(self, threaded_from: int, threads: int | None = None):
         import os
 
-        self.threaded_from = int(threaded_from)
         self.threads = threads or os.cpu_count() or 1
+        # Threaded OpenBLAS on a machine whose cores are all busy was 10-50x slower than one
+        # thread (its workers spin on barriers): only go threaded when a core is free now.
+        try:
+            busy = os.getloadavg()[0] > self.threads - 0.75
+        except OSError:
+            busy = True
+        self.threaded_from = int(threaded_from) if self.threads > 1 and not busy else 2 ** 62
         self.controller = _controller()
 
     def single(self):
