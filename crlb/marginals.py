@@ -36,13 +36,15 @@ per-node CRLB. Method (DESIGN.md §3 "Numerics"):
        S_UP = -S_UU X,    S_PP = (L_PP L_PP^T)^-1 + X^T S_UU X,
    where S_UU is read from the parent's front of S. Only entries of S on the
    factor's pattern are formed, and only the diagonal node blocks are returned:
-   exact (rounding only), in about 3x the factorisation's flops.
+   exact (rounding only), for about twice the factorisation's flops. A is
+   dimensionless, so S_ii of J is D_i^-1/2 (A^-1)_ii D_i^-1/2 in m^2, m rad, rad^2.
 7. Memory. The factor of the largest graphs (a day-long survey of a square area)
    may not fit `max_block_bytes`; then only the factor of the tree's top is kept,
    and each subtree below is factorised again when the inversion reaches it
-   (its front depends only on its own entries of A): more flops, bounded memory.
-   Only if even one front and its path to the root would not fit is a sparse LU
-   (SuperLU) used instead, with a warning giving the estimated time and memory.
+   (its fronts depend only on its own entries of A): at most the factorisation's
+   flops once more, bounded memory. Only if even the largest front would not fit
+   is a sparse LU (SuperLU) used instead, with a warning giving the estimated
+   time and memory before it starts.
 
 A Cholesky breakdown (the equilibrated matrix is not numerically positive
 definite, e.g. a bearing-only cluster with a free direction) raises

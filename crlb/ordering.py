@@ -101,17 +101,6 @@ class SupernodeTree:
         return 8 * (p * p + p * u)
 
 
-def node_graph(indptr: np.ndarray, indices: np.ndarray, n: int) -> sp.csr_matrix:
-    """Symmetric node adjacency (CSR, float64, sorted, no self loops) from a block pattern."""
-    row = np.repeat(np.arange(n), np.diff(indptr))
-    off = row != indices
-    g = sp.csr_matrix((np.ones(int(off.sum())), (row[off], indices[off])), shape=(n, n))
-    g = g + g.T                        # symmetric whatever the caller stored
-    g.data[:] = 1.0
-    g.sort_indices()
-    return g
-
-
 def _permuted(graph: sp.csr_matrix, order: np.ndarray) -> sp.csr_matrix:
     """P G P^T for new position i = old node order[i] (sorted indices)."""
     pg = graph[order][:, order]

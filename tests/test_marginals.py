@@ -596,3 +596,36 @@ def test_factor_over_budget_recomputes_subtrees_exactly(frame):
     assert stats["recomputed"]
     assert rel_err(C, dense_blocks(J)) < 1e-8
     assert rel_err(C, node_covariances(J, ordering="dissection")) < 1e-12
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_engine_on_random_spd_block_chain_with_any_partition(k):
+    """crlb.selinv alone: a random SPD block-tridiagonal matrix (nonsymmetric k x k
+    off-diagonal blocks) with several valid supernode partitions of its chain."""
+    from crlb.ordering import SupernodeTree, update_rows
+    from crlb.selinv import BlockMatrix, diagonal_inverse_blocks, front_maps
+
+    rng = np.random.default_rng(k)
+    n = 9
+    A = np.zeros((n * k, n * k))
+    for i in range(n):
+        for j in (i - 1, i, i + 1):
+            if 0 <= j < n:
+                A[i * k:i * k + k, j * k:j * k + k] += rng.standard_normal((k, k))
+    A = A + A.T + 12 * np.eye(n * k)
+    ip, ix, vals = [0], [], []
+    for i in range(n):
+        for j in range(max(0, i - 1), min(n, i + 2)):
+            ix.append(j)
+            vals.append(A[i * k:i * k + k, j * k:j * k + k])
+        ip.append(len(ix))
+    ip, ix, vals = np.array(ip), np.array(ix), np.array(vals)
+    S = np.linalg.inv(A)
+    ref = np.stack([S[k * i:k * i + k, k * i:k * i + k] for i in range(n)])
+    g = sp.csr_matrix((np.ones(len(ix)), ix, ip), shape=(n, n))
+    for starts in ([0, 9], [0, 4, 9], [0, 2, 5, 9], list(range(10))):
+        st_ = np.array(starts)
+        par = np.r_[np.arange(1, len(st_) - 1), -1]
+        tree = SupernodeTree(np.arange(n), st_, par, update_rows(g, st_, par), "test")
+        C = diagonal_inverse_blocks(BlockMatrix(ip, ix, vals), tree, front_maps(tree, ip, ix))
+        np.testing.assert_allclose(C, ref, rtol=1e-12, atol=1e-14)
