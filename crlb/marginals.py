@@ -69,7 +69,7 @@ from .selinv import FactorBreakdown, ThreadLimits, diagonal_inverse_entries, fro
 EPS = np.finfo(float).eps
 MIN_BLOCK_DOFS = 48                 # smallest supernode (dofs) the orderings aim for: below, call overhead dominates
 MAX_BLOCK_BYTES = 6 * 2 ** 30       # memory for stored dense factor blocks, bytes (more: subtrees recomputed)
-THREADED_FRONT = 2048               # fronts of at least this many dofs run BLAS on all cores (if idle)
+THREADED_FRONT = 1024               # fronts of at least this many dofs run BLAS on all cores (if idle)
 
 
 class UnboundedNodesError(ValueError):

@@ -445,16 +445,14 @@ class _Engine:
                 X = blas.dtrmm(1.0, W, L21, side=1, lower=1, overwrite_b=1)        # L21 L11^-1
                 del W, L21
                 G = _gather(fronts[q], self.dm.runs[s], maps, s, k, u, (self.st[q + 1] - self.st[q]) * k)
-                Y = blas.dsymm(1.0, G, X, side=0, lower=1)                         # S_UU X
-                SPP = blas.dgemm(1.0, X, Y, trans_a=1, beta=1.0, c=SPP, overwrite_c=1)
+                Y = blas.dsymm(-1.0, G, X, side=0, lower=1)                        # S_UP = -S_UU X
+                SPP = blas.dgemm(-1.0, X, Y, trans_a=1, beta=1.0, c=SPP, overwrite_c=1)  # + X^T S_UU X
                 del X
             if q >= 0:
                 waiting[q] -= 1
                 if waiting[q] == 0:
                     del fronts[q]
             if maps.has_children[s]:
-                if u:
-                    Y *= -1.0                                                      # S_UP = -S_UU X
                 fronts[s] = (SPP, Y, G)
         idx = self.diag_idx.get(p)
         if idx is None:
