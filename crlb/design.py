@@ -8,7 +8,7 @@ set of plans no other plan beats on both area and uncertainty.
 
 `evaluate_plan` is pure (numbers and a frozen SensorModel in, a frozen record
 out), so a sweep can be mapped by any engine (`map_fn=` a
-concurrent.futures executor's map, Dask or Ray) without change (DESIGN.md §10).
+concurrent.futures executor's map, Dask or Ray) without change.
 All lengths in metres, standard deviations in metres, areas in m^2.
 """
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 J is the Fisher information of n nodes [x, y, theta] (units 1/m^2, 1/(m rad),
 1/rad^2; state order of `crlb.fisher`). Its blocks S_ii (m^2, m rad, rad^2) are the
-per-node CRLB. Method (DESIGN.md §3 "Numerics"):
+per-node CRLB. Method:
 
 1. Split. When J has no entry coupling a position (x, y) to a heading (theta) --
    the paper's world-frame camera azimuth -- the 2n x 2n position part and the
@@ -29,8 +29,9 @@ per-node CRLB. Method (DESIGN.md §3 "Numerics"):
    for a cross-section of b dofs) is cheaper, with no METIS call; the cheaper of
    the two by a flop and call-count model is used (`ordering="auto"`).
 5. Factorise (`crlb.selinv`): multifrontal supernodal Cholesky A = L L^T of the
-   equilibrated part, one dense front per supernode (potrf, trsm, syrk; the
-   update matrices extend-added into the parent's front). Backward stable.
+   equilibrated part, one dense front per supernode: potrf of the pivot block,
+   its triangular inverse W = L_PP^-1 (trtri), L_UP = F_UP W^T (trmm), the update
+   matrix F_UU - L_UP L_UP^T (syrk), extend-added into the parent's front.
 6. Select. Takahashi's recurrence from the root of the tree down: with
    X = L_UP L_PP^-1 for supernode pivots P and update rows U,
        S_UP = -S_UU X,    S_PP = (L_PP L_PP^T)^-1 + X^T S_UU X,

@@ -11,15 +11,19 @@ U (the nodes U(s) of the tree, fill included), the front is the dense matrix
 and one dense Cholesky step of F_s gives the factor columns of s:
 
     L_PP L_PP^T = F_PP            (potrf)
-    L_UP = F_UP L_PP^-T           (trsm)
+    W    = L_PP^-1                (trtri, kept in place of L_PP)
+    L_UP = F_UP W^T               (trmm)
     C_s  = F_UU - L_UP L_UP^T     (syrk)   the update matrix, added into the parent.
 
 Selected inversion (Takahashi; Erisman & Tinney; Campbell & Davis' inverse
 multifrontal form). With S = A^-1 and X = L_UP L_PP^-1 = A_UP A_PP^-1 (the block
 rows of A below P vanish outside U):
 
-    S_UP = -S_UU X,          S_PP = (L_PP L_PP^T)^-1 + X^T S_UU X
-         (trsm, symm)             (potri, gemm)
+    X = L_UP W (trmm),   S_UP = -S_UU X (symm),   S_PP = W^T W - X^T S_UP (syrk, gemm)
+
+(W^T W = (L_PP L_PP^T)^-1; forming W once costs the same flops as trsm + potri
+would, in kernels several times faster on the small blocks that dominate small
+graphs; its accuracy is that of the triangular solves, cond(L_PP) eps.)
 
 S_UU, the block of S on U(s), is a submatrix of the parent's front of S (U(s) is
 inside the parent's nodes and update nodes), which is complete once the parent

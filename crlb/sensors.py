@@ -1,4 +1,4 @@
-"""Sensor noise models of the paper's survey model (§II, DESIGN.md §3).
+"""Sensor noise models of the paper's survey model (§II).
 
 All quantities are SI: metres, seconds, radians. Angles given in degrees on the
 command line are converted at the edge (replay.cli), never here.
@@ -15,7 +15,7 @@ DEG = np.pi / 180.0
 
 @dataclass(frozen=True)
 class SensorModel:
-    """Noise model of DVL odometry, compass and camera (paper §II, DESIGN.md §3).
+    """Noise model of DVL odometry, compass and camera (paper §II).
 
     Attributes
     ----------
