@@ -61,7 +61,7 @@ def model_dict(model: SensorModel) -> dict[str, Any]:
             "sigma_h_deg": _degrees(model.sigma_h), "sigma_c0_deg": _degrees(model.sigma_c0),
             "gamma_exponent": model.gamma_exponent, "sigma_floor_deg": _degrees(model.sigma_floor),
             "anchor_information": model.anchor_information, "camera_frame": model.camera_frame,
-            "metric": METRIC_DEFINITION}
+            "lateral_floor_m": model.lateral_floor, "metric": METRIC_DEFINITION}
 
 
 def graph_block(*, nodes: int, links_predicted: int, links_measured: int | None,

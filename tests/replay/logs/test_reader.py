@@ -368,7 +368,9 @@ def test_one_bad_message_is_skipped(tmp_path):
 
 
 def test_quaternion_yaw_with_roll_and_pitch():
-    """Yaw of the ZYX (yaw-pitch-roll, REP 103) decomposition, checked against scipy."""
+    """Yaw of the ZYX (yaw-pitch-roll, REP 103) decomposition, checked against scipy. Slightly
+    unnormalised quaternions (float32 drivers) give the same yaw; ones far from unit length
+    (a corrupted sample) give NaN, like tf2's "denormalized quaternion" refusal."""
     from types import SimpleNamespace
 
     from scipy.spatial.transform import Rotation
@@ -379,9 +381,11 @@ def test_quaternion_yaw_with_roll_and_pitch():
     for _ in range(200):
         yaw, pitch, roll = rng.uniform(-np.pi, np.pi), rng.uniform(-1.2, 1.2), rng.uniform(-1, 1)
         x, y, z, w = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()
-        s = rng.uniform(0.5, 2.0)  # unnormalised quaternions give the same yaw
+        s = rng.uniform(1 - 0.9 * C.QUATERNION_NORM_TOLERANCE, 1 + 0.9 * C.QUATERNION_NORM_TOLERANCE)
         q = SimpleNamespace(x=x * s, y=y * s, z=z * s, w=w * s)
         assert math.isclose(math.remainder(C.quat_yaw(q) - yaw, 2 * math.pi), 0, abs_tol=1e-9)
+        for far in (0.5, 2.0):
+            assert math.isnan(C.quat_yaw(SimpleNamespace(x=x * far, y=y * far, z=z * far, w=w * far)))
     assert math.isnan(C.quat_yaw(SimpleNamespace(x=0.0, y=0.0, z=0.0, w=0.0)))
 
 

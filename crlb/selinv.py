@@ -1,0 +1,521 @@
+"""Diagonal node blocks of A^-1 for a sparse SPD matrix A: supernodal multifrontal
+Cholesky factorisation, then selected inversion from the root of the tree down.
+
+A is given node by node (k dofs per node) in the order of a `crlb.ordering`
+supernode tree. For a supernode s with pivot dofs P (its nodes) and update dofs
+U (the nodes U(s) of the tree, fill included), the front is the dense matrix
+
+    F_s = [A_PP  A_PU]   +  (extend-add of the children's update matrices)
+          [A_UP   0  ]
+
+and one dense Cholesky step of F_s gives the factor columns of s:
+
+    L_PP L_PP^T = F_PP            (potrf)
+    W    = L_PP^-1                (trtri, kept in place of L_PP)
+    L_UP = F_UP W^T               (trmm)
+    C_s  = F_UU - L_UP L_UP^T     (syrk)   the update matrix, added into the parent.
+
+Selected inversion (Takahashi; Erisman & Tinney; Campbell & Davis' inverse
+multifrontal form). With S = A^-1 and X = L_UP L_PP^-1 = A_UP A_PP^-1 (the block
+rows of A below P vanish outside U):
+
+    X = L_UP W (trmm),   S_UP = -S_UU X (symm),   S_PP = W^T W - X^T S_UP (syrk, gemm)
+
+(W^T W = (L_PP L_PP^T)^-1; forming W once costs the same flops as trsm + potri
+would, in kernels several times faster on the small blocks that dominate small
+graphs; its accuracy is that of the triangular solves, cond(L_PP) eps.)
+
+S_UU, the block of S on U(s), is a submatrix of the parent's front of S (U(s) is
+inside the parent's nodes and update nodes), which is complete once the parent
+is done: so the recurrence runs from the roots down, each supernode's front of
+S kept until its last child has read it. No entry of S outside the factor's
+pattern is ever formed; only the k x k diagonal blocks of S_PP are returned.
+This is exact (rounding only): the same arithmetic as a dense inverse, restricted
+to the entries it needs.
+
+Every dense block is kept valid in its lower triangle only: the symmetric
+BLAS/LAPACK routines (potrf, syrk, symm, potri) read only that, and the index
+maps between fronts are increasing, so lower triangles map onto lower triangles.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg.blas as blas
+import scipy.linalg.lapack as lapack
+
+from .ordering import SupernodeTree
+
+# Smallest Cholesky pivot (relative to the equilibrated diagonal, which is 1) accepted as
+# positive definite. Measured: plan G 2e-5, plan I 8e-4, a cond-2e13 graph 8e-11; an
+# unobserved direction breaks down outright or leaves a pivot at rounding level (~1e-16).
+PIVOT_TOL = 1e-13
+
+
+class FactorBreakdown(ArithmeticError):
+    """The Cholesky factorisation broke down in supernode `supernode` (nodes `nodes`,
+    positions in the tree's order); `pivot` is the offending pivot (NaN or <= 0 if
+    potrf failed outright)."""
+
+    def __init__(self, supernode: int, nodes: np.ndarray, pivot: float):
+        self.supernode = int(supernode)
+        self.nodes = np.asarray(nodes, dtype=np.int64)
+        self.pivot = float(pivot)
+        super().__init__(f"Cholesky breakdown in supernode {supernode} (pivot {pivot:.3g})")
+
+
+@dataclass
+class BlockMatrix:
+    """Symmetric matrix of n nodes x k dofs as node blocks (CSR over nodes, both
+    triangles): blocks indptr[i]:indptr[i+1] of node row i have node columns
+    `indices` (sorted) and values `values` (nb, k, k), values[b] = A[row i, column j]."""
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    values: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.indptr) - 1
+
+    @property
+    def k(self) -> int:
+        return self.values.shape[1]
+
+
+@dataclass
+class FrontMaps:
+    """Index maps of a tree, shared by every matrix factorised on it (node units).
+
+    entry_start : (ns + 1,) offsets into the entry arrays, per supernode; entry_split[s]
+        is where that supernode's entries in the update rows begin (the earlier ones
+        land in the pivot block).
+    entry_block : block index (in the permuted BlockMatrix) of each original block that
+        lands in a front: its row node is in the supernode, its column node at or after
+        the supernode's first node. The block is written transposed, as the lower block
+        (column node, row node) of the front.
+    entry_row : front position of the block's column node, relative to the piece it
+        lands in (pivot block or update rows).
+    entry_col : pivot position of the block's row node.
+    runs : per supernode with a parent, its update rows' positions in the parent's
+        front as runs of consecutive positions, rows [src, dst, length, piece] with
+        piece 0 = the parent's pivots, 1 = its update rows (dst relative to the piece).
+    split : per supernode, how many of its update rows are among the parent's pivots.
+    child_map : per supernode, the positions of U(s) in its parent's front.
+    has_children : per supernode.
+    """
+
+    entry_start: np.ndarray
+    entry_split: np.ndarray
+    entry_block: np.ndarray
+    entry_row: np.ndarray
+    entry_col: np.ndarray
+    runs: list
+    split: np.ndarray
+    child_map: list
+    has_children: np.ndarray
+    dof_cache: dict = field(default_factory=dict)
+
+
+def front_maps(tree: SupernodeTree, indptr: np.ndarray, indices: np.ndarray) -> FrontMaps:
+    """Vectorised symbolic maps of `tree` for a node pattern (CSR, new order, sorted)."""
+    st = tree.starts
+    ns = tree.n_supernodes
+    n = int(st[-1])
+    pn = np.diff(st)
+    sn_of = np.repeat(np.arange(ns, dtype=np.int64), pn)
+    ulen = np.fromiter((len(r) for r in tree.rows), dtype=np.int64, count=ns)
+    ukey = np.concatenate([np.zeros(0, dtype=np.int64)] + [s * n + r for s, r in enumerate(tree.rows)])
+    uoff = np.r_[0, np.cumsum(ulen)]
+
+    def position(s: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Front position of node j in the front of supernode s (j in it, by construction)."""
+        a, b = st[s], st[s + 1]
+        inside = j < b
+        pos = np.where(inside, j - a, 0)
+        out = ~inside
+        if np.any(out):
+            q = np.searchsorted(ukey, s[out] * n + j[out]) - uoff[s[out]]
+            pos[out] = (b - a)[out] + q
+        return pos
+
+    row = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+    col = indices.astype(np.int64, copy=False)
+    s_of = sn_of[row]
+    blk = np.flatnonzero(col >= st[s_of])
+    s_k = s_of[blk]
+    pos = position(s_k, col[blk])
+    in_u = pos >= pn[s_k]
+    o = np.lexsort((in_u, s_k))                 # per supernode: pivot-block entries first
+    blk, s_k, pos, in_u = blk[o], s_k[o], pos[o], in_u[o]
+    entry_row = pos - np.where(in_u, pn[s_k], 0)
+    entry_col = row[blk] - st[s_k]
+    entry_start = np.r_[0, np.cumsum(np.bincount(s_k, minlength=ns))].astype(np.int64)
+    entry_split = entry_start[:-1] + np.bincount(s_k, weights=~in_u, minlength=ns).astype(np.int64)
+
+    child_map: list = [np.zeros(0, dtype=np.int64)] * ns
+    runs: list = [np.zeros((0, 4), dtype=np.int64)] * ns
+    split = np.zeros(ns, dtype=np.int64)
+    par = tree.parent
+    has_children = np.zeros(ns, dtype=bool)
+    with_parent = np.flatnonzero((par >= 0) & (ulen > 0))
+    has_children[par[par >= 0]] = True
+    if len(with_parent):
+        s_rep = np.repeat(with_parent, ulen[with_parent])
+        js = np.concatenate([tree.rows[s] for s in with_parent])
+        allpos = position(par[s_rep], js)
+        p_par = pn[par[s_rep]]
+        piece = (allpos >= p_par).astype(np.int64)
+        rel = allpos - piece * p_par
+        src = np.arange(len(js)) - np.repeat(uoff[with_parent], ulen[with_parent])
+        # a run breaks where the child changes, the piece changes or the position jumps
+        brk = np.r_[True, (s_rep[1:] != s_rep[:-1]) | (piece[1:] != piece[:-1]) | (rel[1:] != rel[:-1] + 1)]
+        rs = np.flatnonzero(brk)
+        rlen = np.diff(np.r_[rs, len(js)])
+        table = np.stack([src[rs], rel[rs], rlen, piece[rs]], axis=1)
+        run_owner = s_rep[rs]
+        cut_runs = np.flatnonzero(np.diff(run_owner)) + 1
+        cut_pos = np.cumsum(ulen[with_parent])[:-1]
+        na = np.bincount(s_rep, weights=1 - piece, minlength=ns).astype(np.int64)
+        split = na
+        for s, m, r in zip(with_parent.tolist(), np.split(allpos, cut_pos), np.split(table, cut_runs)):
+            child_map[s] = m
+            runs[s] = r
+    return FrontMaps(entry_start, entry_split, blk, entry_row, entry_col, runs, split, child_map,
+                     has_children)
+
+
+def _dofs(pos: np.ndarray, k: int) -> np.ndarray:
+    """Dof positions of node positions (node-major)."""
+    if k == 1:
+        return pos
+    return (pos[:, None] * k + np.arange(k)).ravel()
+
+
+class _DofMaps:
+    """The node-level FrontMaps expanded to dofs for k dofs per node (built once per k).
+
+    flat : per original entry value (entry, a, b), its flat index in the Fortran-ordered
+        piece it lands in (F11 for the first entries of a supernode, F21 after entry_split).
+    runs : per supernode, its update runs in dofs as Python lists (or None: use the
+        fancy-indexed path).
+    """
+
+    def __init__(self, maps: FrontMaps, tree: SupernodeTree, k: int):
+        st = tree.starts
+        ns = tree.n_supernodes
+        pn = np.diff(st)
+        ulen = np.fromiter((len(r) for r in tree.rows), dtype=np.int64, count=ns)
+        nent = len(maps.entry_block)
+        s_of = np.repeat(np.arange(ns), np.diff(maps.entry_start))
+        in_u = np.arange(nent) >= maps.entry_split[s_of]
+        nrows = np.where(in_u, ulen[s_of], pn[s_of]) * k              # rows of the target piece
+        ar = np.arange(k)
+        row = maps.entry_row[:, None, None] * k + ar[None, None, :]   # (e, a, b): row k*pos + b
+        col = maps.entry_col[:, None, None] * k + ar[None, :, None]   #            col k*piv + a
+        flat = col * nrows[:, None, None] + row
+        self.flat = flat.ravel().astype(np.int32 if flat.size == 0 or flat.max() < 2 ** 31 else np.int64)
+        self.runs = []
+        for s in range(ns):
+            r = maps.runs[s]
+            u = int(ulen[s]) * k
+            self.runs.append((r * [k, k, k, 1]).tolist() if _use_runs(r, u) else None)
+
+
+# A map with R runs moves its u x u block in R (R + 1) / 2 slice operations (~2 us of
+# Python each) instead of one fancy-indexed operation (~15 ns per entry): slices win
+# while R is below about RUN_FRACTION * u (u in dofs).
+RUN_FRACTION = 0.12
+
+
+def _use_runs(runs: np.ndarray, u: int) -> bool:
+    return len(runs) <= RUN_FRACTION * u + 1
+
+
+def _extend_add(pieces: tuple, C: np.ndarray, runs: list | None, maps: FrontMaps, child: int, k: int,
+                p_par: int) -> None:
+    """Add the child's update matrix C (lower triangle valid) into the parent's front
+    pieces (F11, F21, F22); only the lower triangle of the target is written."""
+    F11, F21, F22 = pieces
+    if runs is not None:
+        for i, (si, di, li, pi) in enumerate(runs):
+            for sj, dj, lj, pj in runs[:i + 1]:
+                T = F22 if pj else (F21 if pi else F11)
+                T[di:di + li, dj:dj + lj] += C[si:si + li, sj:sj + lj]
+        return
+    m = _dofs(maps.child_map[child], k)
+    na = int(maps.split[child]) * k
+    mp, mu = m[:na], m[na:] - p_par
+    if na:
+        F11.T[np.ix_(mp, mp)] += C[:na, :na].T
+    if len(mu):
+        F22.T[np.ix_(mu, mu)] += C[na:, na:].T
+        if na:
+            F21.T[np.ix_(mp, mu)] += C[na:, :na].T
+
+
+def _gather(pieces: tuple, runs: list | None, maps: FrontMaps, child: int, k: int, u: int,
+            p_par: int) -> np.ndarray:
+    """S_UU of the child (u x u, Fortran, lower triangle valid) from the parent's
+    front pieces of S (S_PP, S_UP, S_UU)."""
+    S11, S21, S22 = pieces
+    G = np.empty((u, u), order="F")
+    if runs is not None:
+        for i, (si, di, li, pi) in enumerate(runs):
+            for sj, dj, lj, pj in runs[:i + 1]:
+                T = S22 if pj else (S21 if pi else S11)
+                G[si:si + li, sj:sj + lj] = T[di:di + li, dj:dj + lj]
+        return G
+    m = _dofs(maps.child_map[child], k)
+    na = int(maps.split[child]) * k
+    mp, mu = m[:na], m[na:] - p_par
+    if na:
+        G[:na, :na] = S11.T[np.ix_(mp, mp)].T
+    if len(mu):
+        G[na:, na:] = S22.T[np.ix_(mu, mu)].T
+        if na:
+            G[na:, :na] = S21.T[np.ix_(mp, mu)].T
+    return G
+
+
+def entry_values(A: BlockMatrix, maps: FrontMaps) -> np.ndarray:
+    """The blocks of A that land in fronts, in the maps' entry order, flattened."""
+    return A.values[maps.entry_block].ravel()
+
+
+def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps,
+                            threads: ThreadLimits | None = None, budget: float = float("inf"),
+                            stats: dict | None = None) -> np.ndarray:
+    """(n, k, k) diagonal node blocks of A^-1, nodes in the tree's order.
+
+    A must be in the tree's order. Raises FactorBreakdown if A is not numerically
+    positive definite (a pivot below PIVOT_TOL relative to a unit diagonal: A is
+    expected equilibrated). `budget`: bytes for the stored factor (see
+    `recompute_plan`); `stats`: if a dict, "recomputed" is set when subtrees were
+    factorised twice.
+    """
+    return diagonal_inverse_entries(entry_values(A, maps), A.k, tree, maps, threads, budget, stats)
+
+
+def diagonal_inverse_entries(values: np.ndarray, k: int, tree: SupernodeTree, maps: FrontMaps,
+                             threads: ThreadLimits | None = None, budget: float = float("inf"),
+                             stats: dict | None = None) -> np.ndarray:
+    """As `diagonal_inverse_blocks`, from the front entries' values alone
+    (`entry_values`: the blocks that land in fronts, in the maps' order, flattened)."""
+    engine = _Engine(tree, maps, k, threads)
+    cov = engine.run(values, budget)
+    if stats is not None:
+        stats["recomputed"] = stats.get("recomputed", False) or engine.recomputed
+    return cov
+
+
+def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which subtrees to factorise twice so that the stored factor fits `budget` bytes.
+
+    Returns (redo_root, first): redo_root[s] is the root of the dropped subtree
+    holding s (-1 where the factor is kept); first[r] is the first supernode of the
+    subtree of r (subtrees are contiguous in postorder). Greedy: starting from the
+    whole tree, the largest dropped subtree gives up its root to the kept top until
+    kept + largest dropped subtree fit.
+    """
+    import heapq
+
+    ns = tree.n_supernodes
+    fb = tree.factor_bytes(k).astype(float)
+    par = tree.parent
+    sub = fb.copy()                      # factor bytes of each subtree
+    count = np.ones(ns, dtype=np.int64)  # supernodes in each subtree
+    children: list = [[] for _ in range(ns)]
+    for s in range(ns):                  # postorder: children first
+        q = par[s]
+        if q >= 0:
+            sub[q] += sub[s]
+            count[q] += count[s]
+            children[q].append(s)
+    first = np.arange(ns) - count + 1
+    redo_root = np.full(ns, -1, dtype=np.int64)
+    if not np.isfinite(budget) or fb.sum() <= budget:
+        return redo_root, first
+    heap = [(-sub[r], r) for r in np.flatnonzero(par < 0)]
+    heapq.heapify(heap)
+    kept = 0.0
+    while heap and kept + (-heap[0][0]) > budget:
+        _, r = heapq.heappop(heap)
+        kept += fb[r]
+        for c in children[r]:
+            heapq.heappush(heap, (-sub[c], c))
+    for _, r in heap:
+        redo_root[first[r]:r + 1] = r
+    return redo_root, first
+
+
+class _Engine:
+    """Factorisation and selected inversion of one matrix on one tree (see the module
+    docstring). The triangular inverse W = L_PP^-1 is formed once (trtri) and kept in
+    place of L_PP: the factor's L_UP = F_UP W^T and the inversion's X = L_UP W are then
+    triangular multiplies (trmm), and (L_PP L_PP^T)^-1 = W^T W is one syrk -- the same
+    flops as trsm + potri, in kernels that are several times faster on small blocks."""
+
+    def __init__(self, tree: SupernodeTree, maps: FrontMaps, k: int, threads: ThreadLimits | None):
+        self.tree, self.maps, self.k, self.threads = tree, maps, k, threads
+        if k not in maps.dof_cache:
+            maps.dof_cache[k] = _DofMaps(maps, tree, k)
+        self.dm = maps.dof_cache[k]
+        self.st = tree.starts.tolist()
+        self.par = tree.parent.tolist()
+        self.ulen = [len(r) * k for r in tree.rows]
+        self.diag_idx: dict = {}
+
+    def run(self, values: np.ndarray, budget: float = float("inf")) -> np.ndarray:
+        """Factorise, then invert from the root down. If the factor does not fit
+        `budget` bytes, the factors of the subtrees chosen by `recompute_plan` are
+        dropped after the factorisation and recomputed when the inversion reaches
+        their root (a subtree's fronts depend only on its own entries)."""
+        ns = self.tree.n_supernodes
+        redo_root, first = recompute_plan(self.tree, self.k, budget)
+        self.recomputed = bool(np.any(redo_root >= 0))
+        factors: list = [None] * ns
+        pending: list = [[] for _ in range(ns)]
+        for s in range(ns):
+            f = self.factor(s, values, pending)
+            factors[s] = f if redo_root[s] < 0 else None
+        cov = np.empty((self.st[-1], self.k, self.k))
+        fronts: dict = {}
+        waiting = np.bincount(self.tree.parent[self.tree.parent >= 0], minlength=ns).tolist()
+        for s in range(ns - 1, -1, -1):
+            if redo_root[s] == s:                # first visit of a dropped subtree: factorise it again
+                sub_pending: list = [[] for _ in range(ns)]
+                for t in range(first[s], s + 1):
+                    factors[t] = self.factor(t, values, sub_pending, keep_update=t != s)
+                del sub_pending
+            W, L21 = factors[s]
+            factors[s] = None
+            self.select(s, W, L21, fronts, waiting, cov)
+        if self.k > 1:
+            lower = np.tril_indices(self.k, -1)
+            cov[:, lower[1], lower[0]] = cov[:, lower[0], lower[1]]    # mirror the valid lower entries
+        return cov
+
+    def factor(self, s: int, values: np.ndarray, pending: list, keep_update: bool = True) -> tuple:
+        """Assemble and factorise the front of s; its update matrix goes to its parent."""
+        k, maps, dm = self.k, self.maps, self.dm
+        a, b = self.st[s], self.st[s + 1]
+        p = (b - a) * k
+        u = self.ulen[s]
+        F11 = np.zeros((p, p), order="F")
+        F21 = np.zeros((u, p), order="F")
+        F22 = np.zeros((u, u), order="F") if u else None
+        kk = k * k
+        e0, e1, e2 = maps.entry_start[s] * kk, maps.entry_split[s] * kk, maps.entry_start[s + 1] * kk
+        F11.reshape(-1, order="F")[dm.flat[e0:e1]] = values[e0:e1]
+        if e2 > e1:
+            F21.reshape(-1, order="F")[dm.flat[e1:e2]] = values[e1:e2]
+        for child, C in pending[s]:
+            _extend_add((F11, F21, F22), C, dm.runs[child], maps, child, k, p)
+        pending[s] = None
+        big = self.threads is not None and p + u >= self.threads.threaded_from
+        with self.threads.many() if big and self.threads is not None else _NULL:
+            L11, info = lapack.dpotrf(F11, lower=1, clean=1, overwrite_a=1)
+            if info != 0:
+                raise FactorBreakdown(s, np.arange(a, b), -1.0 if info > 0 else np.nan)
+            piv = float(L11.diagonal().min()) ** 2
+            if piv < PIVOT_TOL:
+                raise FactorBreakdown(s, np.arange(a, b), piv)
+            W, info = lapack.dtrtri(L11, lower=1, overwrite_c=1)                 # L11^-1
+            if info != 0:
+                raise FactorBreakdown(s, np.arange(a, b), np.nan)
+            if u:
+                L21 = blas.dtrmm(1.0, W, F21, side=1, lower=1, trans_a=1, overwrite_b=1)   # F21 L11^-T
+                if keep_update:
+                    C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
+                    pending[self.par[s]].append((s, C))
+                return W, L21
+        return W, None
+
+    def select(self, s: int, W: np.ndarray, L21: np.ndarray | None, fronts: dict, waiting: list,
+               cov: np.ndarray) -> None:
+        """S_PP (and S_UP, S_UU for its children) of s from its parent's front of S."""
+        k, maps = self.k, self.maps
+        a, b = self.st[s], self.st[s + 1]
+        p = (b - a) * k
+        q = self.par[s]
+        u = self.ulen[s]
+        big = self.threads is not None and p + u >= self.threads.threaded_from
+        G = Y = None
+        with self.threads.many() if big and self.threads is not None else _NULL:
+            SPP = blas.dsyrk(1.0, W, trans=1, lower=1)                             # W^T W = A_PP^-1
+            if u:
+                X = blas.dtrmm(1.0, W, L21, side=1, lower=1, overwrite_b=1)        # L21 L11^-1
+                del W, L21
+                G = _gather(fronts[q], self.dm.runs[s], maps, s, k, u, (self.st[q + 1] - self.st[q]) * k)
+                Y = blas.dsymm(-1.0, G, X, side=0, lower=1)                        # S_UP = -S_UU X
+                SPP = blas.dgemm(-1.0, X, Y, trans_a=1, beta=1.0, c=SPP, overwrite_c=1)  # + X^T S_UU X
+                del X
+            if q >= 0:
+                waiting[q] -= 1
+                if waiting[q] == 0:
+                    del fronts[q]
+            if maps.has_children[s]:
+                fronts[s] = (SPP, Y, G)
+        idx = self.diag_idx.get(p)
+        if idx is None:
+            t = np.arange(b - a)[:, None, None] * k
+            ar = np.arange(k)
+            idx = ((t + ar[None, None, :]) * p + t + ar[None, :, None]).ravel()   # (node, i, j) -> [ki+i, kj+j]
+            self.diag_idx[p] = idx
+        cov[a:b] = SPP.reshape(-1, order="F")[idx].reshape(b - a, k, k)
+
+
+class ThreadLimits:
+    """BLAS threads per front size (threadpoolctl): one thread below `threaded_from`
+    dofs, `threads` threads from there on, and one thread everywhere while the
+    machine's cores are all busy (load average). On a shared 2-core machine threaded
+    OpenBLAS on small blocks was several times slower than one thread (measured), so
+    only the few large fronts near the root use more."""
+
+    def __init__(self, threaded_from: int, threads: int | None = None):
+        import os
+
+        self.threads = threads or os.cpu_count() or 1
+        # Threaded OpenBLAS on a machine whose cores are all busy was 10-50x slower than one
+        # thread (its workers spin on barriers): only go threaded when a core is free now.
+        try:
+            busy = os.getloadavg()[0] > self.threads - 0.75
+        except OSError:
+            busy = True
+        self.threaded_from = int(threaded_from) if self.threads > 1 and not busy else 2 ** 62
+        self.controller = _controller()
+
+    def single(self):
+        return _NullContext() if self.controller is None else self.controller.limit(limits=1, user_api="blas")
+
+    def many(self):
+        return _NullContext() if self.controller is None else self.controller.limit(limits=self.threads,
+                                                                                  user_api="blas")
+
+
+_CONTROLLER: list = []
+
+
+def _controller():
+    """threadpoolctl.ThreadpoolController, created once (it scans the loaded libraries)."""
+    if not _CONTROLLER:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            _CONTROLLER.append(None)
+        else:
+            _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0]
+
+
+class _NullContext:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+_NULL = _NullContext()
