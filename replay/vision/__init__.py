@@ -48,8 +48,9 @@ measure_links(features, positions_or_states, model, margin_m=None, min_inliers=N
     candidates within C_thresh + margin; with headings (states (n, 3)) matching is guided by
     the dead-reckoned relative pose (only keypoints that can be in the common area; the 500
     strongest for high-overlap pairs) and fits far from the prior are rejected. Matching is
-    restricted to ORB levels +-1 (MatchParams.octave_window) and Hamming kNN runs through
-    cv2.batchDistance (the kernel of BFMatcher.knnMatch, without DMatch objects).
+    restricted to ORB levels +-1 (MatchParams.octave_window) and the exact Hamming 2-NN search
+    runs through faiss (replay.vision.hamming; OpenCV's batchDistance, the kernel of
+    BFMatcher.knnMatch, without faiss: the same neighbours).
     Returns MeasuredLinks(links (k,2), inliers, matches, overlap, gamma, rel_heading, bearing_body,
     offset_m, scale, rotation_sigma, sigma (rad) = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
     candidates, candidate_inliers, n_candidates, margin_m, radius_m); .apply(graph).

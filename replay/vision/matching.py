@@ -40,6 +40,7 @@ from crlb.graph import PoseGraph
 from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
 
 from .features import ImageFeatures
+from .hamming import knn2
 from .pairs import candidate_pairs, default_margin
 from .store import feature_numbers
 
@@ -136,14 +137,14 @@ def _centre(size: tuple[int, int]) -> np.ndarray:
 
 def ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """Indices (qa, tb) of a's descriptors whose Hamming nearest neighbour in b passes the
-    ratio test. cv2.batchDistance(K=2) is the brute-force kNN that BFMatcher(NORM_HAMMING)
-    .knnMatch(k=2) runs, returned as arrays instead of DMatch objects (same matches)."""
+    ratio test: the matches of BFMatcher(NORM_HAMMING).knnMatch(k=2) + Lowe's test, from an
+    exact two-nearest-neighbour search (`hamming.knn2`) returned as arrays."""
     if len(da) == 0 or len(db) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    dist, idx = cv2.batchDistance(da, db, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+    dist, idx = knn2(da, db)
     ok = dist[:, 0] < ratio * dist[:, 1]
     q = np.flatnonzero(ok)
-    return q, idx[q, 0].astype(np.int64)
+    return q, idx[q, 0]
 
 
 def _octave_matches(da: np.ndarray, oa: np.ndarray, db: np.ndarray, ob: np.ndarray, ratio: float,
