@@ -278,7 +278,7 @@ def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, s
         return (p[:, 0] > -tl) & (p[:, 0] < w + tl) & (p[:, 1] > -tl) & (p[:, 1] < h + tl)
 
     pb_in_a = fb.keypoints @ rot.T + t
-    pa_in_b = (fa.keypoints - t) @ np.linalg.inv(rot).T
+    pa_in_b = (fa.keypoints - t) @ (rot / (wa / wb) ** 2)      # rot^-1 = rot^T / scale^2, transposed
     sel_b = np.flatnonzero(inside(pb_in_a, wa, ha, tol))
     sel_a = np.flatnonzero(inside(pa_in_b, wb, hb, tol * wb / wa))
     return sel_a, sel_b
@@ -424,6 +424,8 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         keep = dist < model.c_thresh + pair_margin
         cand, pair_margin = cand[keep], pair_margin[keep]
 
+    finite = np.all(np.isfinite(states), axis=1) if states is not None else np.zeros(n, bool)
+
     def feats(i: int) -> ImageFeatures:
         f = features[i]
         return ImageFeatures.empty() if f is None else f
@@ -431,7 +433,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     def one(i: int, j: int, m_ij: float) -> PairMatch | None:
         fa, fb = feats(i), feats(j)
         gate = 2.0 * m_ij + 0.1 * foot
-        if states is not None and np.all(np.isfinite(states[[i, j]])):
+        if states is not None and finite[i] and finite[j]:
             sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij, camera_yaw=camera_yaw)
             # Every inlier lies in both subsets: a pair with fewer candidates there than a link
             # needs inliers cannot be one (no predicted common area, or a featureless image).
