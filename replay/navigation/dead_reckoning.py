@@ -167,63 +167,137 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     """
     if max_gap_s <= 0 or heading_tolerance_s < 0 or gap_velocity_walk < 0:
         raise ValueError("max_gap_s must be > 0, heading_tolerance_s and gap_velocity_walk >= 0")
-    warnings: list[str] = []
-    stats: dict = {}
-    topics = log.roles
-    dvl_name = f"DVL topic {topics.dvl!r}" if topics.dvl else "the DVL stream"
-    hdg_name = f"heading topic {topics.heading!r}" if topics.heading else "the heading stream"
-    img_name = f"image topic {topics.images!r}" if topics.images else "the image stream"
+    names = _StreamNames.of(log, with_images=node_t is None)
+    streams = _clean_streams(log, names, node_t)
+    heading = _heading_samples(log, streams, names)
+    pings = _valid_pings(log, model, streams, names, use_message_covariance)
+    nodes = _select_nodes(log, streams, heading, pings, names, heading_tolerance_s, max_gap_s)
+    stats = {**streams.stats, "heading_samples": int(len(heading.t)), **pings.stats, **nodes.stats}
+    grid = _integration_grid(pings, heading, nodes.t)
+    positions = _integrate(grid, pings, nodes.t)
+    cov = _odometry_covariance(grid, pings, nodes.t)
+    cov += _gap_inflation(grid, pings, nodes.t, gap_velocity_walk)[:, None, None] * np.eye(2)
+    cov = _nearest_positive_definite(cov)
+    gap_stats, gap_warnings = _gap_report(pings, heading, nodes.t, names, max_gap_s)
+    stats.update(gap_stats)
+    warnings = streams.warnings + nodes.warnings + gap_warnings
+    if stats["undecodable_nodes"]:
+        warnings.append(f"{names.images}: {stats['undecodable_nodes']} node image(s) could not be decoded; "
+                        "kept as nodes without features")
+    compass, stats["heading_sigma_nodes"] = _compass_sigma(log, model, heading, nodes.t, use_heading_sigma)
+    n = len(nodes.t)
+    states = np.column_stack([positions, wrap_angle(np.interp(nodes.t, heading.t, heading.yaw))])
+    edges = np.column_stack([np.arange(n - 1), np.arange(1, n)])
+    graph = PoseGraph(states, edges, cov, compass)
+    altitude = _node_altitude(log, streams.dvl, nodes.t, max_gap_s)
+    image_index = nodes.image.astype(np.int64) if names.with_images else np.full(n, -1, np.int64)
+    return FlownTrajectory(graph=graph, t=nodes.t, image_index=image_index, altitude=altitude,
+                           warnings=warnings, stats=stats, image_ok=nodes.image_ok)
 
-    # --- streams: sort, drop duplicates / non-finite stamps -----------------------------------
-    dvl = log.dvl
-    dvl_t = np.asarray(dvl.t, dtype=float)
-    vel = np.asarray(dvl.velocity, dtype=float).reshape(len(dvl_t), 3)
-    valid_in = np.asarray(dvl.valid, dtype=bool) & np.all(np.isfinite(vel[:, :2]), axis=1)
-    d_idx, d_back, d_dup, d_nan = _clean_stamps(dvl_t, secondary=valid_in)
-    h_t_in = np.asarray(log.heading.t, dtype=float)
-    h_yaw_in = np.asarray(log.heading.yaw, dtype=float)
-    h_idx, h_back, h_dup, h_nan = _clean_stamps(h_t_in, secondary=np.isfinite(h_yaw_in))
-    with_images = node_t is None
-    img_t_in = np.asarray(log.image_t if with_images else node_t, dtype=float)
-    if not with_images:
-        img_name = "the navigation nodes"
-    i_idx, i_back, i_dup, i_nan = _clean_stamps(img_t_in)
-    for name, back, dup, nan in ((dvl_name, d_back, d_dup, d_nan), (hdg_name, h_back, h_dup, h_nan),
-                                 (img_name, i_back, i_dup, i_nan)):
+
+@dataclass(frozen=True)
+class _StreamNames:
+    """How warnings and errors name the three streams."""
+
+    dvl: str
+    heading: str
+    images: str
+    with_images: bool
+
+    @staticmethod
+    def of(log: SurveyLog, with_images: bool) -> _StreamNames:
+        r = log.roles
+        images = (f"image topic {r.images!r}" if r.images else "the image stream") if with_images \
+            else "the navigation nodes"
+        return _StreamNames(f"DVL topic {r.dvl!r}" if r.dvl else "the DVL stream",
+                            f"heading topic {r.heading!r}" if r.heading else "the heading stream",
+                            images, with_images)
+
+
+@dataclass(frozen=True)
+class _Streams:
+    """Each stream's samples in time order without duplicated or non-finite stamps
+    (indices into the log's arrays), with the warnings and counts of what was fixed."""
+
+    dvl: np.ndarray
+    heading: np.ndarray
+    images: np.ndarray
+    image_t: np.ndarray          # the node candidates' times: image stamps or the given node times
+    dvl_valid: np.ndarray        # (len(log.dvl.t),) bottom lock and a finite horizontal velocity
+    warnings: list[str]
+    stats: dict
+
+
+def _clean_streams(log: SurveyLog, names: _StreamNames, node_t: np.ndarray | None) -> _Streams:
+    vel = np.asarray(log.dvl.velocity, dtype=float).reshape(len(log.dvl.t), 3)
+    dvl_valid = np.asarray(log.dvl.valid, dtype=bool) & np.all(np.isfinite(vel[:, :2]), axis=1)
+    h_yaw = np.asarray(log.heading.yaw, dtype=float)
+    image_t = np.asarray(log.image_t if node_t is None else node_t, dtype=float)
+    cleaned = (_clean_stamps(np.asarray(log.dvl.t, dtype=float), secondary=dvl_valid),
+               _clean_stamps(np.asarray(log.heading.t, dtype=float), secondary=np.isfinite(h_yaw)),
+               _clean_stamps(image_t))
+    warnings: list[str] = []
+    for name, (_, back, dup, nan) in zip((names.dvl, names.heading, names.images), cleaned):
         if back:
             warnings.append(f"{name}: time went backwards {back} time(s); samples sorted by stamp")
         if dup:
             warnings.append(f"{name}: {dup} duplicated stamp(s) dropped (first kept)")
         if nan:
             warnings.append(f"{name}: {nan} sample(s) with a non-finite stamp dropped")
-    for key, vals in (("backwards_time", (d_back, h_back, i_back)), ("duplicate_stamps", (d_dup, h_dup, i_dup))):
-        stats[key] = int(sum(vals))
-        for stream, v in zip(("dvl", "heading", "images"), vals):
-            stats[f"{key}_{stream}"] = int(v)
+    stats: dict = {}
+    for key, col in (("backwards_time", 1), ("duplicate_stamps", 2)):
+        stats[key] = int(sum(c[col] for c in cleaned))
+        for stream, c in zip(("dvl", "heading", "images"), cleaned):
+            stats[f"{key}_{stream}"] = int(c[col])
+    return _Streams(cleaned[0][0], cleaned[1][0], cleaned[2][0], image_t, dvl_valid, warnings, stats)
 
-    # Heading: finite samples, unwrapped so interpolation goes the short way round.
-    h_idx = h_idx[np.isfinite(h_yaw_in[h_idx])]
-    if len(h_idx) == 0:
-        raise MissingDataError(f"{log.path}: {hdg_name} has no usable heading sample; "
+
+@dataclass(frozen=True)
+class _Heading:
+    """Finite heading samples by time: t (s), yaw unwrapped (rad, so interpolation goes the
+    short way round), index into the log's heading arrays."""
+
+    t: np.ndarray
+    yaw: np.ndarray
+    index: np.ndarray
+
+
+def _heading_samples(log: SurveyLog, streams: _Streams, names: _StreamNames) -> _Heading:
+    yaw_in = np.asarray(log.heading.yaw, dtype=float)
+    idx = streams.heading[np.isfinite(yaw_in[streams.heading])]
+    if len(idx) == 0:
+        raise MissingDataError(f"{log.path}: {names.heading} has no usable heading sample; "
                                "name another with --heading")
-    h_t = h_t_in[h_idx]
-    h_yaw = np.unwrap(h_yaw_in[h_idx])
-    stats["heading_samples"] = int(len(h_t))
+    return _Heading(np.asarray(log.heading.t, dtype=float)[idx], np.unwrap(yaw_in[idx]), idx)
 
-    # DVL: the period from all stamps (invalid pings still mark the ping rate).
-    all_dvl_t = dvl_t[d_idx]
-    valid = valid_in[d_idx]
-    stats["dvl_samples"] = int(len(dvl_t))
-    stats["dvl_invalid"] = int(np.count_nonzero(~valid_in))
+
+@dataclass(frozen=True)
+class _Pings:
+    """Valid DVL pings by time: s (K,) stamps, s; v_body (K, 2) m/s; C (K, 2, 2) per-ping
+    velocity covariance, (m/s)^2; period: median ping period of all pings, s."""
+
+    s: np.ndarray
+    v_body: np.ndarray
+    C: np.ndarray
+    period: float
+    stats: dict
+
+
+def _valid_pings(log: SurveyLog, model: SensorModel, streams: _Streams, names: _StreamNames,
+                 use_message_covariance: bool) -> _Pings:
+    dvl = log.dvl
+    dvl_t = np.asarray(dvl.t, dtype=float)
+    valid = streams.dvl_valid[streams.dvl]
+    stats: dict = {"dvl_samples": int(len(dvl_t)), "dvl_invalid": int(np.count_nonzero(~streams.dvl_valid))}
     if not valid.any():
-        raise MissingDataError(f"{log.path}: {dvl_name} has no valid velocity ({len(dvl_t)} message(s), "
+        raise MissingDataError(f"{log.path}: {names.dvl} has no valid velocity ({len(dvl_t)} message(s), "
                                "none with bottom lock and finite values); name another with --dvl")
-    steps = np.diff(all_dvl_t)
+    # The period from all stamps: invalid pings still mark the ping rate.
+    steps = np.diff(dvl_t[streams.dvl])
     period = float(np.median(steps)) if len(steps) else float(model.dvl_period)
     stats["dvl_period_s"] = period
-    k_idx = d_idx[valid]
-    s = dvl_t[k_idx]                              # valid ping stamps, sorted, unique
-    v_body = vel[k_idx, :2]
+    k_idx = streams.dvl[valid]
+    vel = np.asarray(dvl.velocity, dtype=float).reshape(len(dvl_t), 3)
     if dvl.cov is not None and use_message_covariance:
         cov_all = np.asarray(dvl.cov, dtype=float).reshape(len(dvl_t), 3, 3)[k_idx]
         msg_ok = _usable_cov(cov_all)
@@ -236,45 +310,74 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     C = np.empty((len(k_idx), 2, 2))
     C[:] = np.eye(2) * (model.sigma_v ** 2 * model.dvl_period / period)
     C[msg_ok] = cov_all[msg_ok, :2, :2]
-    C = 0.5 * (C + np.swapaxes(C, 1, 2))
+    return _Pings(dvl_t[k_idx], vel[k_idx, :2], 0.5 * (C + np.swapaxes(C, 1, 2)), period, stats)
 
-    # --- nodes ---------------------------------------------------------------------------------
-    cand = i_idx                                   # image indices, by time
-    ct = img_t_in[cand]
-    n_images = len(img_t_in)
-    keep = np.ones(len(cand), dtype=bool)
+
+@dataclass(frozen=True)
+class _Nodes:
+    """The nodes: t (n,) s; image (n,) index of each node's candidate (image) in the log;
+    image_ok (n,) the image was decoded."""
+
+    t: np.ndarray
+    image: np.ndarray
+    image_ok: np.ndarray
+    warnings: list[str]
+    stats: dict
+
+
+def _select_nodes(log: SurveyLog, streams: _Streams, heading: _Heading, pings: _Pings, names: _StreamNames,
+                  heading_tolerance_s: float, max_gap_s: float) -> _Nodes:
+    """The node candidates covered by heading and valid DVL; MissingDataError under two."""
+    h_t, s = heading.t, pings.s
+    cand = streams.images
+    ct = streams.image_t[cand]
+    n_images = len(streams.image_t)
+    warnings: list[str] = []
     no_heading = (ct < h_t[0] - heading_tolerance_s) | (ct > h_t[-1] + heading_tolerance_s)
     if no_heading.any():
-        warnings.append(f"{img_name}: {int(no_heading.sum())} image(s) outside the heading coverage "
+        warnings.append(f"{names.images}: {int(no_heading.sum())} image(s) outside the heading coverage "
                         f"[{h_t[0]:.3f}, {h_t[-1]:.3f}] s (+-{heading_tolerance_s:g} s) dropped")
-    keep &= ~no_heading
     no_dvl = (ct < s[0] - max_gap_s) | (ct > s[-1] + max_gap_s)
-    if (no_dvl & keep).any():
-        warnings.append(f"{img_name}: {int((no_dvl & keep).sum())} image(s) more than {max_gap_s:g} s "
+    if (no_dvl & ~no_heading).any():
+        warnings.append(f"{names.images}: {int((no_dvl & ~no_heading).sum())} image(s) more than {max_gap_s:g} s "
                         f"outside the valid DVL coverage [{s[0]:.3f}, {s[-1]:.3f}] s dropped")
-    keep &= ~no_dvl
-    node_img = cand[keep]
-    tn = img_t_in[node_img]
+    node_img = cand[~no_heading & ~no_dvl]
+    tn = streams.image_t[node_img]
     n = len(tn)
-    stats["images"] = int(n_images)
-    stats["nodes"] = int(n)
-    stats["dropped_images"] = int(n_images - n)
     if n < 2:
-        what = (f"{n_images} message(s) on {img_name}" if with_images else f"{n_images} node time(s) given")
+        what = (f"{n_images} message(s) on {names.images}" if names.with_images
+                else f"{n_images} node time(s) given")
         raise MissingDataError(
             f"{log.path}: only {n} node(s) with heading and DVL coverage ({what}, "
             f"DVL valid {s[0]:.1f}-{s[-1]:.1f} s, heading {h_t[0]:.1f}-{h_t[-1]:.1f} s); "
-            + ("need at least 2 images during the survey" if with_images else "use a shorter node period"))
-    if with_images:
+            + ("need at least 2 images during the survey" if names.with_images else "use a shorter node period"))
+    stats = {"images": int(n_images), "nodes": int(n), "dropped_images": int(n_images - n)}
+    if names.with_images:
         ok_in = np.asarray(log.image_ok, dtype=bool)
         node_ok = ok_in[node_img] if len(ok_in) == n_images else np.ones(n, dtype=bool)
         stats["undecodable_nodes"] = int(np.count_nonzero(~node_ok))
     else:
         node_ok = np.zeros(n, dtype=bool)
-        stats["undecodable_nodes"] = 0
-        stats["images"] = stats["dropped_images"] = 0
+        stats.update(undecodable_nodes=0, images=0, dropped_images=0)
+    return _Nodes(tn, node_img, node_ok, warnings, stats)
 
-    # --- integration grid ----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Grid:
+    """The integration grid g (G,) s and each point's linear interpolation on the valid pings:
+    between pings kl_c and kr with weight lam on kr (held before the first / after the last:
+    kl = -1 or K - 1, lam = 0); Rg (G, 2, 2) the body-to-world rotation at each point."""
+
+    g: np.ndarray
+    kl: np.ndarray
+    kl_c: np.ndarray
+    kr: np.ndarray
+    lam: np.ndarray
+    Rg: np.ndarray
+
+
+def _integration_grid(pings: _Pings, heading: _Heading, tn: np.ndarray) -> _Grid:
+    s, period = pings.s, pings.period
     T0, T1 = tn[0], tn[-1]
     G = np.diff(s)
     is_gap = GAP_FACTOR * period < G
@@ -283,7 +386,7 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     # not by its stamps (a stamp decades away must not allocate decades of points).
     spacing = float(np.clip(period, 1e-2, 1.0))
     span = float(G[is_gap].sum() + max(s[0] - T0, 0.0) + max(T1 - s[-1], 0.0))
-    budget = 4 * (len(s) + len(h_t) + len(tn)) + 10_000
+    budget = 4 * (len(s) + len(heading.t) + len(tn)) + 10_000
     spacing = max(spacing, span / budget)
     extra = [s, tn]
     if is_gap.any():
@@ -298,48 +401,63 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
     g = np.unique(np.concatenate(extra))
     g = g[(g >= T0) & (g <= T1)]
     K = len(s)
-    # Linear interpolation weights of each grid point on the valid pings (hold outside).
     kl = np.searchsorted(s, g, side="right") - 1
     before, after = kl < 0, kl >= K - 1
     kl_c = np.clip(kl, 0, K - 1)
     kr = np.where(before | after, kl_c, kl_c + 1)
     lam = np.where(before | after, 0.0, (g - s[kl_c]) / np.where(kr > kl_c, s[kr] - s[kl_c], 1.0))
-    u = (1.0 - lam)[:, None] * v_body[kl_c] + lam[:, None] * v_body[kr]
-    Rg = rotation(np.interp(g, h_t, h_yaw))
-    w = np.einsum("gab,gb->ga", Rg, u)
-    h = np.diff(g)
-    P = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * h[:, None] * (w[:-1] + w[1:]), axis=0)])
-    node_g = np.searchsorted(g, tn)
-    positions = P[node_g] - P[node_g[0]]
+    return _Grid(g, kl, kl_c, kr, lam, rotation(np.interp(g, heading.t, heading.yaw)))
 
-    # --- odometry covariance: exact linear propagation of ping noise, shared pings attributed --
-    m = n - 1
-    leg = np.searchsorted(tn, g[:-1], side="right") - 1          # leg of each grid interval
+
+def _integrate(grid: _Grid, pings: _Pings, tn: np.ndarray) -> np.ndarray:
+    """(n, 2) node positions, m ENU, node 0 at the origin: the trapezoid rule on the grid."""
+    u = (1.0 - grid.lam)[:, None] * pings.v_body[grid.kl_c] + grid.lam[:, None] * pings.v_body[grid.kr]
+    w = np.einsum("gab,gb->ga", grid.Rg, u)
+    h = np.diff(grid.g)
+    P = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * h[:, None] * (w[:-1] + w[1:]), axis=0)])
+    node_g = np.searchsorted(grid.g, tn)
+    return P[node_g] - P[node_g[0]]
+
+
+def _odometry_covariance(grid: _Grid, pings: _Pings, tn: np.ndarray) -> np.ndarray:
+    """(n-1, 2, 2) leg covariances, m^2: exact linear propagation of the ping noise, the
+    pings shared by two legs attributed (module docstring)."""
+    m = len(tn) - 1
+    h = np.diff(grid.g)
+    leg = np.searchsorted(tn, grid.g[:-1], side="right") - 1          # leg of each grid interval
     # Entries (ping k, leg, coefficient * R_g): 2 grid ends x 2 interpolation pings per interval.
     ends = np.concatenate([np.arange(len(h)), np.arange(1, len(h) + 1)])
     e_leg = np.concatenate([leg, leg])
     e_w = np.concatenate([0.5 * h, 0.5 * h])
-    ping = np.concatenate([kl_c[ends], kr[ends]])
-    coef = np.concatenate([e_w * (1.0 - lam[ends]), e_w * lam[ends]])
+    ping = np.concatenate([grid.kl_c[ends], grid.kr[ends]])
+    coef = np.concatenate([e_w * (1.0 - grid.lam[ends]), e_w * grid.lam[ends]])
     e_leg = np.concatenate([e_leg, e_leg])
-    Rm = Rg[np.concatenate([ends, ends])]
+    Rm = grid.Rg[np.concatenate([ends, ends])]
     nz = coef != 0
     ping, e_leg, coef, Rm = ping[nz], e_leg[nz], coef[nz], Rm[nz]
     key, inv = np.unique(ping.astype(np.int64) * m + e_leg, return_inverse=True)
     M = np.zeros((len(key), 2, 2))
     np.add.at(M, inv, coef[:, None, None] * Rm)
     k_of, l_of = key // m, key % m
-    Mtot = np.zeros((K, 2, 2))
+    Mtot = np.zeros((len(pings.s), 2, 2))
     np.add.at(Mtot, k_of, M)
-    part = np.einsum("uab,ubc,udc->uad", M, C[k_of], Mtot[k_of])
+    part = np.einsum("uab,ubc,udc->uad", M, pings.C[k_of], Mtot[k_of])
     cov = np.zeros((m, 2, 2))
     np.add.at(cov, l_of, 0.5 * (part + np.swapaxes(part, 1, 2)))
+    return cov
 
-    # Gap inflation per grid interval (each lies within one ping interval and one leg).
+
+def _gap_inflation(grid: _Grid, pings: _Pings, tn: np.ndarray, gap_velocity_walk: float) -> np.ndarray:
+    """(n-1,) variance per axis, m^2, added to each leg by the DVL gaps it overlaps: the
+    integrated random walk of the true velocity (module docstring), per grid interval
+    (each lies within one ping interval and one leg)."""
+    s, period = pings.s, pings.period
+    K, m = len(s), len(tn) - 1
+    T0, T1 = tn[0], tn[-1]
     q = gap_velocity_walk ** 2
-    a, b = g[:-1], g[1:]
-    kla = kl[:-1]
-    infl = np.zeros(len(h))
+    a, b = grid.g[:-1], grid.g[1:]
+    kla = grid.kl[:-1]
+    infl = np.zeros(len(a))
     inner = (kla >= 0) & (kla < K - 1)
     if inner.any():
         ki = kla[inner]
@@ -353,17 +471,25 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
             xa, xb = sign * (a[mask] - origin), sign * (b[mask] - origin)
             # random walk from the held ping, attributed: integral of q (length x - x^2 / 2)
             infl[mask] = np.abs(q * (length * (xb * xb - xa * xa) / 2 - (xb ** 3 - xa ** 3) / 6))
-    leg_infl = np.bincount(leg, weights=infl, minlength=m)
-    cov += leg_infl[:, None, None] * np.eye(2)
-    # Guard positive definiteness (attribution of shared pings is symmetric, not always PSD).
+    leg = np.searchsorted(tn, a, side="right") - 1
+    return np.bincount(leg, weights=infl, minlength=m)
+
+
+def _nearest_positive_definite(cov: np.ndarray) -> np.ndarray:
+    """Leg covariances with eigenvalues floored (the attribution of shared pings is
+    symmetric, not always positive semi-definite)."""
     ev, evec = np.linalg.eigh(cov)
     ev = np.maximum(ev, np.maximum(ev.max(axis=1, keepdims=True) * 1e-9, 1e-18))
-    cov = np.einsum("lab,lb,lcb->lac", evec, ev, evec)
+    return np.einsum("lab,lb,lcb->lac", evec, ev, evec)
 
-    # --- gap statistics and warnings --------------------------------------------------------
-    in_win = (s[1:] > T0) & (s[:-1] < T1)
-    gaps = is_gap & in_win
-    stats["dvl_gaps"] = int(np.count_nonzero(gaps))
+
+def _gap_report(pings: _Pings, heading: _Heading, tn: np.ndarray, names: _StreamNames,
+                max_gap_s: float) -> tuple[dict, list[str]]:
+    """Counts and warnings of the DVL and heading gaps within the nodes' time span."""
+    s, period = pings.s, pings.period
+    T0, T1 = tn[0], tn[-1]
+    G = np.diff(s)
+    gaps = (GAP_FACTOR * period < G) & (s[1:] > T0) & (s[:-1] < T1)
     gap_time = float(np.sum(np.minimum(s[1:], T1)[gaps] - np.maximum(s[:-1], T0)[gaps]))
     gap_list = [(s[k], s[k + 1]) for k in np.flatnonzero(gaps & (max_gap_s < G))]
     if s[0] - GAP_FACTOR * period > T0:
@@ -374,39 +500,33 @@ def dead_reckon(log: SurveyLog, model: SensorModel, *, max_gap_s: float = 2.0,
         gap_time += T1 - s[-1]
         if T1 - s[-1] > max_gap_s:
             gap_list.append((s[-1], T1))
-    stats["dvl_gaps_long"] = len(gap_list)
-    stats["dvl_gap_time_s"] = gap_time
-    warnings += _listed([f"{dvl_name}: no valid velocity for {t1 - t0:.2f} s (t = {t0:.3f} to {t1:.3f} s): "
-                         "velocity interpolated/held, odometry covariance inflated"
-                         for t0, t1 in gap_list], "DVL gaps")
+    h_t = heading.t
     hg = np.diff(h_t)
     h_long = np.flatnonzero((hg > max_gap_s) & (h_t[1:] > T0) & (h_t[:-1] < T1))
-    stats["heading_gaps_long"] = int(len(h_long))
-    warnings += _listed([f"{hdg_name}: no heading for {h_t[k + 1] - h_t[k]:.2f} s (t = {h_t[k]:.3f} to "
+    stats = {"dvl_gaps": int(np.count_nonzero(gaps)), "dvl_gaps_long": len(gap_list), "dvl_gap_time_s": gap_time,
+             "heading_gaps_long": int(len(h_long))}
+    warnings = _listed([f"{names.dvl}: no valid velocity for {t1 - t0:.2f} s (t = {t0:.3f} to {t1:.3f} s): "
+                        "velocity interpolated/held, odometry covariance inflated"
+                        for t0, t1 in gap_list], "DVL gaps")
+    warnings += _listed([f"{names.heading}: no heading for {h_t[k + 1] - h_t[k]:.2f} s (t = {h_t[k]:.3f} to "
                          f"{h_t[k + 1]:.3f} s): interpolated" for k in h_long], "heading gaps")
-    if stats["undecodable_nodes"]:
-        warnings.append(f"{img_name}: {stats['undecodable_nodes']} node image(s) could not be decoded; "
-                        "kept as nodes without features")
+    return stats, warnings
 
-    # --- node states, compass, altitude --------------------------------------------------------
-    yaw_n = np.interp(tn, h_t, h_yaw)
-    theta = wrap_angle(yaw_n)
-    states = np.column_stack([positions, theta])
-    compass = np.full(n, model.sigma_h)
-    h_sigma = log.heading.sigma if use_heading_sigma else None   # per-sample yaw std (rad)
-    stats["heading_sigma_nodes"] = 0
-    if h_sigma is not None and len(h_sigma) == len(h_t_in):
-        hs = np.asarray(h_sigma, dtype=float)[h_idx]
-        near = _nearest(h_t, tn)
-        ok = np.isfinite(hs[near]) & (hs[near] > 0)
-        compass[ok] = hs[near][ok]
-        stats["heading_sigma_nodes"] = int(np.count_nonzero(ok))
-    edges = np.column_stack([np.arange(m), np.arange(1, n)])
-    graph = PoseGraph(states, edges, cov, compass)
-    altitude = _node_altitude(log, d_idx, tn, max_gap_s)
-    image_index = node_img.astype(np.int64) if with_images else np.full(n, -1, np.int64)
-    return FlownTrajectory(graph=graph, t=tn, image_index=image_index, altitude=altitude,
-                           warnings=warnings, stats=stats, image_ok=node_ok)
+
+def _compass_sigma(log: SurveyLog, model: SensorModel, heading: _Heading, tn: np.ndarray,
+                   use_heading_sigma: bool) -> tuple[np.ndarray, int]:
+    """(n,) compass sigma per node, rad: the nearest heading sample's own sigma (the message's
+    yaw covariance) where known and use_heading_sigma, else model.sigma_h; and how many
+    nodes took their own."""
+    compass = np.full(len(tn), model.sigma_h)
+    h_sigma = log.heading.sigma if use_heading_sigma else None
+    if h_sigma is None or len(h_sigma) != len(log.heading.t):
+        return compass, 0
+    hs = np.asarray(h_sigma, dtype=float)[heading.index]
+    near = _nearest(heading.t, tn)
+    ok = np.isfinite(hs[near]) & (hs[near] > 0)
+    compass[ok] = hs[near][ok]
+    return compass, int(np.count_nonzero(ok))
 
 
 def _nearest(t: np.ndarray, x: np.ndarray) -> np.ndarray:
