@@ -3,10 +3,21 @@ them (`run_analysis`). Numbers and domain objects only; sinks live in `replay.ou
 `replay.record`, the command line in `replay.commands`."""
 from .config import AnalysisConfig, CameraConfig, OutputConfig
 from .observers import Observer, Observers
-from .results import Analysis, Camera, FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds, Suggestion
+from .results import (
+    Analysis,
+    Camera,
+    FlownBounds,
+    GroundTruth,
+    LogData,
+    NodeTexture,
+    Replanned,
+    ReplannedBounds,
+    SlamEstimate,
+    Suggestion,
+)
 from .run import run_analysis
 from .timing import StageTimer
 
-__all__ = ["Analysis", "AnalysisConfig", "Camera", "CameraConfig", "FlownBounds", "LogData", "NodeTexture",
-           "Observer", "Observers", "OutputConfig", "Replanned", "ReplannedBounds", "StageTimer",
-           "Suggestion", "run_analysis"]
+__all__ = ["Analysis", "AnalysisConfig", "Camera", "CameraConfig", "FlownBounds", "GroundTruth", "LogData",
+           "NodeTexture", "Observer", "Observers", "OutputConfig", "Replanned", "ReplannedBounds",
+           "SlamEstimate", "StageTimer", "Suggestion", "run_analysis"]

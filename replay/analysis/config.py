@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 from urllib.parse import urlparse
 
 from ..errors import ConfigError
@@ -44,7 +45,9 @@ class AnalysisConfig:
     conventions. featureless_threshold: absolute feature-density threshold (None: relative
     to the mission). suggest_max_std_m: also sweep (d, h) at the mission's scene depth and
     node count for the plan covering most area within this max std (m). workers: threads
-    for feature extraction and matching.
+    for feature extraction and matching. camera_frame: the model's camera azimuth, "world"
+    (the paper's: the ENU direction between the two images) or "body" (the bearing in the
+    first image's body frame, what a registration measures); docs/model.md.
     """
 
     log: Path
@@ -53,9 +56,12 @@ class AnalysisConfig:
     featureless_threshold: float | None = None
     suggest_max_std_m: float | None = None
     workers: int = DEFAULT_WORKERS
+    camera_frame: Literal["world", "body"] = "world"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log", Path(self.log))
+        if self.camera_frame not in ("world", "body"):
+            raise ConfigError("camera_frame", f"{self.camera_frame!r}: use 'world' or 'body'")
         t = self.featureless_threshold
         if t is not None and not (math.isfinite(t) and t >= 0):
             raise ConfigError("featureless_threshold", f"must be zero or positive, got {t}")

@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 
 from crlb import Evaluation, PoseGraph, Replan, SensorModel, SurveyPattern
+from crlb.consistency import Consistency
 from crlb.design import PlanResult
+from crlb.slam import SlamSolution
 
 from ..logs.samples import LogInfo, SurveyLog
 from ..navigation import FlownTrajectory
@@ -123,6 +125,63 @@ class Suggestion:
 
 
 @dataclass(frozen=True)
+class SlamEstimate:
+    """The maximum-likelihood estimate of the flown pose graph with its measured links
+    (crlb.slam.solve_dead_reckoned), started from dead reckoning.
+
+    solution : states (n, 3) ENU m, m, rad; solver figures; normalised residuals of every
+        link; outliers (indices into `links`).
+    links : (k, 2) the camera links of the solve (those of the flown bound's graph).
+    heading_reference : (n,) rad, the compass averaged through the relative headings (the
+        heading that turns each registration's body-frame bearing into a world azimuth).
+    camera_frame : "world" or "body", the model's camera measurement.
+    expected_false_alarms : links expected beyond the gate under the model (at most).
+    """
+
+    solution: SlamSolution
+    links: np.ndarray
+    heading_reference: np.ndarray
+    camera_frame: str
+    expected_false_alarms: float
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def states(self) -> np.ndarray:
+        return self.solution.states
+
+    @property
+    def outlier_links(self) -> np.ndarray:
+        """(q, 2) node pairs of the links left out as outliers."""
+        return self.links[self.solution.outliers]
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """The estimates against the log's ground-truth topic (crlb.consistency).
+
+    topic : the ground_truth role's topic. truth : (n, 3) [x, y, yaw] at the nodes as logged
+    (ENU m, rad; NaN where the topic does not cover a node). covered : (n,) bool.
+    slam, dead_reckoning : errors aligned at node 0, NEES against the flown CRLB and RMS
+        figures (None when node 0 has no truth: the gauge cannot be aligned).
+    bound_m : (n,) sqrt(trace S_xy) of the flown CRLB, the RMS error magnitude an efficient
+        estimator would have at each node, metres.
+    heading_error_slam_rad, heading_error_dr_rad : (n,) wrapped heading errors (NaN where
+        not covered).
+    note : why nothing was compared, or None.
+    """
+
+    topic: str
+    truth: np.ndarray
+    covered: np.ndarray
+    slam: Consistency | None
+    dead_reckoning: Consistency | None
+    bound_m: np.ndarray
+    heading_error_slam_rad: np.ndarray
+    heading_error_dr_rad: np.ndarray
+    note: str | None = None
+
+
+@dataclass(frozen=True)
 class Analysis:
     """Every result of one analysis, in the order the stages made them."""
 
@@ -136,9 +195,12 @@ class Analysis:
     replanned: Replanned
     replanned_bounds: ReplannedBounds
     suggestion: Suggestion | None
+    slam: SlamEstimate | None = None
+    ground_truth: GroundTruth | None = None
 
     @property
     def warnings(self) -> list[str]:
         """The run's warnings, reader first, then each stage's, in stage order."""
-        return [*self.log.survey.warnings, *self.trajectory.warnings, *self.bounds.warnings,
+        slam = list(self.slam.warnings) if self.slam is not None else []
+        return [*self.log.survey.warnings, *self.trajectory.warnings, *self.bounds.warnings, *slam,
                 *self.replanned.replan.warnings]

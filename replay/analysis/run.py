@@ -1,7 +1,8 @@
 """`survey-replay LOG` as data flow: stage after stage, each once (docs/architecture.md).
 
     read log + features -> dead reckoning -> camera -> texture -> vision links
-      -> crlb flown -> featureless + re-plan -> crlb re-planned [-> design sweep]
+      -> crlb flown -> slam [-> ground truth] -> featureless + re-plan -> crlb re-planned
+      [-> design sweep]
       -> Analysis
 
 Every stage is a function of earlier results (`replay.analysis.stages`); the observer hears
@@ -32,6 +33,9 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     texture = stage("texture", S.node_texture, data, trajectory, config)
     links = stage(S.MATCH, S.match_images, texture, trajectory, cam, config, stage.observer)
     bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape)
+    slam = stage(S.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
+    truth = (stage(S.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
+             if data.survey.ground_truth is not None else None)
     replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)
     replanned_bounds = stage("crlb re-planned", S.bound_replanned, replanned, cam)
     suggestion = None
@@ -39,7 +43,7 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
         suggestion = stage(S.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                            trajectory.graph.n_nodes, replanned, stage.observer)
     return Analysis(config, data, trajectory, cam, texture, links, bounds, replanned,
-                    replanned_bounds, suggestion)
+                    replanned_bounds, suggestion, slam, truth)
 
 
 class _Stages:

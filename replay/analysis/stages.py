@@ -11,16 +11,20 @@ import math
 import numpy as np
 
 from crlb import SensorModel, estimate_pattern, evaluate, replan
+from crlb.consistency import consistency
 from crlb.design import best_plan, sweep
+from crlb.geometry import wrap_angle
 from crlb.graph import separated
 from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.metrics import Evaluation
 from crlb.replan import cross_track
+from crlb.slam import expected_false_alarms, solve_dead_reckoned
 
 from ..errors import MissingDataError
 from ..logs.logfile import LogFile
 from ..logs.samples import log_time_ns
 from ..navigation import FlownTrajectory, dead_reckon
+from ..navigation.ground_truth import truth_at_nodes
 from ..vision import (
     FeatureExtractor,
     MeasuredLinks,
@@ -32,13 +36,27 @@ from ..vision import (
 )
 from .config import AnalysisConfig
 from .observers import Observer
-from .results import Camera, FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds, Suggestion
+from .results import (
+    Camera,
+    FlownBounds,
+    GroundTruth,
+    LogData,
+    NodeTexture,
+    Replanned,
+    ReplannedBounds,
+    SlamEstimate,
+    Suggestion,
+)
 
 #: Scene depth when neither the command line nor the log gives one, metres.
 DEFAULT_SCENE_DEPTH_M = 1.5
 READ = "read log + features"
 MATCH = "vision links"
 SWEEP = "design sweep"
+SLAM = "slam"
+GROUND_TRUTH = "ground truth"
+#: A warning when more links than this many times the expected false alarms are outliers.
+OUTLIER_EXCESS = 3.0
 
 
 def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogData:
@@ -71,8 +89,9 @@ def dead_reckoning(data: LogData, config: AnalysisConfig) -> FlownTrajectory:
 
 
 def base_model(config: AnalysisConfig) -> SensorModel:
-    """The sensor model before the scene depth is known: defaults plus the camera's FOV."""
-    return SensorModel(fov=math.radians(config.camera.fov_deg))
+    """The sensor model before the scene depth is known: defaults plus the camera's FOV and
+    the camera measurement's frame."""
+    return SensorModel(fov=math.radians(config.camera.fov_deg), camera_frame=config.camera_frame)
 
 
 def camera(trajectory: FlownTrajectory, config: AnalysisConfig) -> Camera:
@@ -143,6 +162,57 @@ def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
     scale = visibility_scale(np.concatenate([measured.std_m, predicted.std_m]), spacing)
     return FlownBounds(flown, measured, predicted_graph, predicted, x_meas, x_pred, scale,
                        int(np.count_nonzero(~ok)), tuple(warnings))
+
+
+def estimate_slam(trajectory: FlownTrajectory, links: MeasuredLinks, bounds: FlownBounds,
+                  cam: Camera) -> SlamEstimate:
+    """The maximum-likelihood estimate of the flown graph of the bound (odometry, compass and
+    the measured links with their sigma; crlb.slam), started from dead reckoning, with the
+    3-sigma outlier gate. MissingDataError (exit 4) if the graph does not determine it."""
+    graph = bounds.graph
+    ok = separated(trajectory.graph.positions, links.links)     # the links of the bound's graph
+    try:
+        sol, ref = solve_dead_reckoned(graph, links.bearing_body[ok], links.rel_heading[ok], cam.model)
+    except ValueError as exc:
+        raise MissingDataError(f"cannot solve the flown pose graph: {exc}") from None
+    expected = expected_false_alarms(len(graph.camera_links), sol.gate_sigma)
+    warnings = []
+    if not sol.success:
+        warnings.append(f"SLAM: the solve stopped without converging ({sol.message}, "
+                        f"{sol.function_evaluations} evaluations); the estimate may be short of the optimum")
+    q = len(sol.outliers)
+    if q > max(OUTLIER_EXCESS * expected, 3):
+        warnings.append(f"SLAM: {q} of {len(graph.camera_links)} camera links are beyond "
+                        f"{sol.gate_sigma:g} sigma (at most {expected:.1f} expected under the model): false "
+                        f"registrations, or registration noise above the model's sigma (chi2 per degree "
+                        f"of freedom {sol.chi2_per_dof:.2f} without them)")
+    return SlamEstimate(sol, graph.camera_links.copy(), ref, cam.model.camera_frame, expected, tuple(warnings))
+
+
+def compare_ground_truth(data: LogData, trajectory: FlownTrajectory, bounds: FlownBounds,
+                         slam: SlamEstimate) -> GroundTruth | None:
+    """Dead reckoning and the SLAM estimate against the log's ground truth (None without a
+    ground_truth topic): errors with the gauge at node 0, NEES against the flown CRLB."""
+    series = data.survey.ground_truth
+    if series is None:
+        return None
+    truth = truth_at_nodes(series, trajectory.t)
+    covered = np.all(np.isfinite(truth), axis=1)
+    cov = bounds.measured.cov[:, :2, :2]
+    bound = np.sqrt(np.trace(cov, axis1=1, axis2=2))
+    topic = data.survey.roles.ground_truth or "ground truth"
+    dr, est = trajectory.graph.states, slam.states
+    h_slam = np.where(covered, wrap_angle(est[:, 2] - truth[:, 2]), np.nan)
+    h_dr = np.where(covered, wrap_angle(dr[:, 2] - truth[:, 2]), np.nan)
+    if not covered[0]:
+        return GroundTruth(topic, truth, covered, None, None, bound, h_slam, h_dr,
+                           note=f"{topic} has no pose at node 0 (t = {trajectory.t[0]:.3f} s), the anchor: "
+                                "the gauge cannot be aligned, so no errors are reported")
+    if covered.sum() < 2:
+        return GroundTruth(topic, truth, covered, None, None, bound, h_slam, h_dr,
+                           note=f"{topic} covers only node 0: nothing to compare")
+    return GroundTruth(topic, truth, covered, consistency(est, truth, cov), consistency(dr, truth, cov),
+                       bound, h_slam, h_dr)
 
 
 def _aspect_note(shape: tuple[int, int] | None, cam: Camera) -> str:

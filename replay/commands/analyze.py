@@ -26,7 +26,7 @@ FLAGS = {"dvl": "--dvl", "heading": "--heading", "images": "--images", "altitude
          "ground_truth": "--ground-truth", "frame": "--frame", "heading_units": "--heading-units",
          "fov_deg": "--fov", "scene_depth_m": "--scene-depth", "featureless_threshold": "--featureless-threshold",
          "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "rrd": "--rrd",
-         "connect": "--connect"}
+         "connect": "--connect", "camera_frame": "--camera-frame"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "the plan covering most area within M metres max std")
     m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
                    help="feature-extraction threads (default 2)")
+    m.add_argument("--camera-frame", choices=("world", "body"), default="world",
+                   help="camera azimuth of the model: world (the paper's, default) or body (the bearing "
+                   "a registration measures, relative to the heading); see docs/model.md")
 
 
 def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputConfig]:
@@ -73,7 +76,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
         config = AnalysisConfig(log=Path(args.log), topics=topics,
                                 camera=CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth),
                                 featureless_threshold=args.featureless_threshold,
-                                suggest_max_std_m=args.suggest_max_std, workers=args.workers)
+                                suggest_max_std_m=args.suggest_max_std, workers=args.workers,
+                                camera_frame=args.camera_frame)
         outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
                                connect=args.connect, png=not args.no_png, quiet=args.quiet)
     except ConfigError as exc:
