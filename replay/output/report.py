@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from crlb import Evaluation, SensorModel, path_length
+from crlb.consistency import CHI2_2DOF_95, Consistency
 from crlb.metrics import FOOTPRINT_AREA_DEFINITION, METRIC_DEFINITION
 
 from ..analysis.results import Analysis
@@ -34,6 +35,25 @@ TOP_KEYS = ("schema", "input", "camera", "model", "flown", "replanned", "feature
 AREA_DEFINITION = (FOOTPRINT_AREA_DEFINITION + "; flown: every node; re-planned: the kept "
                    "and added camera nodes")
 CROSS_TRACK_DEFINITION = "links between nodes more than 2 C_thresh apart along the path"
+SLAM_METHOD = ("maximum likelihood of the flown pose graph (DVL odometry, compass, each measured camera link "
+               "as the model's [azimuth, relative heading] with its sigma, node 0 anchored as in the CRLB) by "
+               "scipy.optimize.least_squares (trf, analytic sparse Jacobian, preconditioned LSMR steps), "
+               "started from dead reckoning")
+SLAM_AZIMUTH = {
+    "world": ("world azimuth = bearing of node j in node i's body frame (registration) + the reference "
+              "heading of node i; relative heading as registered"),
+    "body": "the registration's body-frame bearing itself; relative heading as registered",
+}
+HEADING_REFERENCE = ("maximum-likelihood headings of the compass and the links' relative headings alone (no "
+                     "anchor); also the prior mean of the anchor's heading and the start headings")
+OUTLIER_DEFINITION = ("a link's normalised residual is the larger |residual| / sigma of its two rows at the "
+                      "solution; links beyond the gate are left out and the graph re-solved, the worst first "
+                      "(those within half the largest residual per round), left-out links re-tested each round")
+ALIGNMENT = ("ground truth translated so that it shares node 0 (the anchor) with the estimate: e_i = (x_i - x_0) "
+             "- (g_i - g_0); no rotation (the compass and the world-frame odometry observe it, the CRLB counts "
+             "it); node 0, zero by construction, is left out of the statistics")
+NEES_DEFINITION = ("NEES_i = e_i^T S_i^-1 e_i with S_i the node's xy block of the flown CRLB (measured links); "
+                   "chi-square with 2 degrees of freedom for an efficient estimator (mean 2)")
 
 
 def json_float(x: Any) -> float | None:
@@ -147,6 +167,68 @@ def _polygon_area(p: np.ndarray) -> float:
     return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
+def _slam(a: Analysis) -> dict | None:
+    e = a.slam
+    if e is None:
+        return None
+    s = e.solution
+    res = s.camera_residual
+    outliers = [{"link": [int(i), int(j)], "azimuth_sigma": json_float(res[k, 0]),
+                 "relative_heading_sigma": json_float(res[k, 1])}
+                for k, (i, j) in zip(s.outliers, e.links[s.outliers])]
+    return {
+        "method": SLAM_METHOD,
+        "camera_frame": e.camera_frame,
+        "camera_measurement": SLAM_AZIMUTH.get(e.camera_frame, e.camera_frame),
+        "heading_reference": HEADING_REFERENCE,
+        "solver": {"success": s.success, "status": s.status, "message": s.message,
+                   "iterations": s.iterations, "function_evaluations": s.function_evaluations,
+                   "rounds": s.rounds, "factorisations": s.factorisations, "cost": json_float(s.cost),
+                   "dof": s.dof, "chi2_per_dof": json_float(s.chi2_per_dof), "time_s": json_float(s.time_s),
+                   "cpu_s": json_float(s.cpu_s)},
+        "links": int(len(e.links)),
+        "links_used": int(len(e.links) - len(s.outliers)),
+        "outliers": {"gate_sigma": s.gate_sigma, "count": len(outliers),
+                     "expected_false_alarms": json_float(e.expected_false_alarms),
+                     "definition": OUTLIER_DEFINITION, "links": outliers},
+        "path_length_m": json_float(path_length(e.states)),
+    }
+
+
+def _consistency_block(c: Consistency, with_nees: bool) -> dict:
+    block = {"rms_error_m": json_float(c.rms_error_m),
+             "max_error_m": json_float(np.max(c.error_norm_m[c.compared])) if c.nodes else None,
+             "final_error_m": json_float(c.error_norm_m[-1]) if c.compared[-1] else None}
+    if with_nees:
+        block.update({"mean_nees": json_float(c.mean_nees),
+                      "fraction_inside_95": json_float(c.fraction_inside_95),
+                      "rms_crlb_std_m": json_float(c.rms_std_m),
+                      "rms_error_over_rms_crlb_std": json_float(c.rms_ratio)})
+    return block
+
+
+def _ground_truth(a: Analysis) -> dict:
+    g = a.ground_truth
+    if g is None:
+        return {"available": False,
+                "reason": "the log has no ground-truth topic (ground_truth role): errors and NEES cannot be "
+                          "computed"}
+    if g.slam is None or g.dead_reckoning is None:
+        return {"available": False, "topic": g.topic, "reason": g.note}
+    rms_deg = lambda v: json_float(np.degrees(np.sqrt(np.mean(v[g.covered] ** 2))))
+    return {
+        "available": True, "topic": g.topic, "alignment": ALIGNMENT, "nees_definition": NEES_DEFINITION,
+        "ellipse_95_chi2": CHI2_2DOF_95,
+        "nodes": int(len(g.covered)), "nodes_with_truth": int(g.covered.sum()), "nodes_compared": g.slam.nodes,
+        "slam": _consistency_block(g.slam, True),
+        "dead_reckoning": _consistency_block(g.dead_reckoning, False),
+        "rms_crlb_std_definition": "sqrt(mean over the compared nodes of trace S_i): the RMS error of an "
+                                   "efficient estimator",
+        "heading_rms_error_deg": {"slam": rms_deg(g.heading_error_slam_rad),
+                                  "dead_reckoning": rms_deg(g.heading_error_dr_rad)},
+    }
+
+
 def report_body(a: Analysis, paths: OutputPaths) -> dict:
     """Everything the analysis decided, as the report's JSON-ready dict (no timings)."""
     flown, predicted = _flown(a)
@@ -166,6 +248,10 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
         "nodes_csv_columns": NODES_UNITS,
         "warnings": list(a.warnings),
     }
+    slam = _slam(a)
+    if slam is not None:
+        body["slam"] = slam
+    body["ground_truth"] = _ground_truth(a)
     if a.suggestion is not None:
         body["suggestion"] = a.suggestion.to_dict()
     return body

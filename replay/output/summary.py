@@ -1,7 +1,9 @@
 """The summary picture of a run (matplotlib, PNG): flown and re-planned surveys side by side
 on the same axes limits, nodes coloured by their CRLB std, 1-sigma ellipses scaled for
 visibility (the factor is in the title), featureless regions (outlined along the tracklines),
-removed and added nodes and measured links. Local ENU metres."""
+removed and added nodes and measured links; the SLAM track (and the ground truth) on the flown
+panel. With ground truth, a strip below: the position error of dead reckoning and of SLAM
+along the mission against the CRLB's sqrt(trace S). Local ENU metres."""
 from __future__ import annotations
 
 import textwrap
@@ -16,6 +18,8 @@ from .files import write_atomic
 
 #: Narrowest a panel may get (inches): its two-line title must fit above it.
 MIN_PANEL_IN = 4.6
+#: Height of the error strip (inches), when the log has ground truth.
+ERROR_STRIP_IN = 2.6
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,26 @@ def _figure_size(span: np.ndarray) -> tuple[float, float]:
     width = 12.0 if aspect <= 1 else max(2 * MIN_PANEL_IN + 1.5, 2 * 6.0 / aspect + 1.5)
     height = (width - 1.5) / 2 * aspect + 2.2
     return min(width, 16.0), float(np.clip(height, 4.0, 10.0))
+
+
+def _error_strip(ax, a: Analysis) -> None:
+    """|error| of dead reckoning and SLAM per node against the CRLB's sqrt(trace S) (log y)."""
+    gt = a.ground_truth
+    assert gt is not None and gt.slam is not None and gt.dead_reckoning is not None
+    c = gt.slam
+    k = np.flatnonzero(c.compared)
+    ax.semilogy(k, gt.dead_reckoning.error_norm_m[k], "-", color="0.55", lw=0.9, label="dead reckoning |error|")
+    ax.semilogy(k, c.error_norm_m[k], "-", color=(0.0, 0.55, 0.85), lw=0.9, label="SLAM |error|")
+    ax.semilogy(k, gt.bound_m[k], "--", color="k", lw=1.0, label="CRLB sqrt(trace S)")
+    ax.set_xlim(0, len(gt.covered) - 1)
+    ax.set_xlabel("node")
+    ax.set_ylabel("m")
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    ax.legend(loc="upper left", fontsize=8, ncol=3, frameon=False)
+    ax.set_title(f"position error against ground truth ({gt.topic}, gauge at node 0)\n"
+                 f"SLAM: mean NEES {c.mean_nees:.2f} (2 if efficient), {100 * c.fraction_inside_95:.0f} % inside "
+                 f"the 95 % ellipse, RMS {c.rms_error_m:.3g} m = {c.rms_ratio:.2f} x RMS CRLB std; "
+                 f"dead reckoning RMS {gt.dead_reckoning.rms_error_m:.3g} m", fontsize=9)
 
 
 def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
@@ -60,8 +84,14 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
         norm = LogNorm(vmin=float(np.percentile(both, 2)), vmax=float(both.max()))
     else:
         norm = Normalize(vmin=0.0, vmax=float(both.max()) if len(both) else 1.0)
-    fig, axes = plt.subplots(1, 2, figsize=_figure_size(span), sharex=True, sharey=True,
-                             layout="constrained")
+    gt = a.ground_truth
+    strip = gt is not None and gt.slam is not None and gt.dead_reckoning is not None
+    w_in, h_in = _figure_size(span)
+    fig = plt.figure(figsize=(w_in, h_in + (ERROR_STRIP_IN if strip else 0.0)), layout="constrained")
+    grid = fig.add_gridspec(2 if strip else 1, 2, height_ratios=[h_in - 2.2, ERROR_STRIP_IN - 0.4] if strip else None)
+    ax0 = fig.add_subplot(grid[0, 0])
+    axes = [ax0, fig.add_subplot(grid[0, 1], sharex=ax0, sharey=ax0)]
+    ax_err = fig.add_subplot(grid[1, :]) if strip else None
     scale = b.ellipse_scale
     sc = None
     for ax, panel in zip(axes, (flown, replanned)):
@@ -80,6 +110,14 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
         ax.set_xlabel("x east (m)")
         ax.grid(True, lw=0.3, alpha=0.5)
     ax_f, ax_r = axes
+    ax_r.tick_params(labelleft=False)
+    if a.slam is not None:
+        xy = a.slam.states
+        ax_f.plot(xy[:, 0], xy[:, 1], "-", color=(0.0, 0.55, 0.85), lw=0.8, zorder=2, label="SLAM estimate")
+    if strip:
+        truth = gt.truth[:, :2] - gt.truth[0, :2]
+        ax_f.plot(truth[gt.covered, 0], truth[gt.covered, 1], "--", color=(0.1, 0.6, 0.1), lw=0.8, zorder=2,
+                  label="ground truth")
     links = b.graph.camera_links
     if len(links):
         segs = np.stack([flown.xy[links[:, 0]], flown.xy[links[:, 1]]], axis=1)
@@ -114,7 +152,9 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     fig.legend(handles, labels, loc="outside lower center", ncol=max(1, min(len(labels), int(width_in // 2.2))),
                fontsize=8, frameon=False, markerscale=1.5)
     cb = fig.colorbar(sc, ax=list(axes), shrink=0.85, pad=0.01)
-    cb.set_label("CRLB std per node (m, 1-sigma semi-major axis)")
+    cb.set_label("CRLB std per node (m)\n1-sigma semi-major axis")
+    if ax_err is not None:
+        _error_strip(ax_err, a)
     title = (f"{Path(a.config.log).name}: CRLB, flown vs re-planned "
              f"(C_thresh {a.camera.c_thresh_m:.3f} m, ellipses x{scale:g})")
     fig.suptitle("\n".join(textwrap.wrap(title, width=int(width_in * 9))), fontsize=11)

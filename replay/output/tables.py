@@ -68,6 +68,32 @@ def _suggestion_line(sug: Mapping[str, Any]) -> str | None:
             f"(max std {b['max_std_m']:.4g} m, area {b['area_m2']:.4g} m^2)")
 
 
+def slam_lines(report: Report) -> list[str]:
+    """The SLAM estimate and the ground-truth check in a few lines (terminal and markdown)."""
+    sl = report.get("slam")
+    lines = []
+    if sl:
+        v, o = sl["solver"], sl["outliers"]
+        state = "converged" if v["success"] else f"NOT converged ({v['message']})"
+        lines.append(f"SLAM ({sl['camera_frame']}-frame camera model): {state} in {v['iterations']} iterations, "
+                     f"{v['rounds']} round(s), {v['time_s']:.2f} s; chi2/dof {_fmt(v['chi2_per_dof'], digits=3)}; "
+                     f"outliers beyond {o['gate_sigma']:g} sigma: {o['count']} of {sl['links']} links "
+                     f"(<= {o['expected_false_alarms']:.1f} expected under the model)")
+    gt = report.get("ground_truth")
+    if gt is not None:
+        if not gt.get("available"):
+            lines.append(f"ground truth: not available ({gt.get('reason')})")
+        else:
+            s, d = gt["slam"], gt["dead_reckoning"]
+            ratio = _fmt(s["rms_error_over_rms_crlb_std"], digits=3)
+            lines.append(f"ground truth ({gt['topic']}, {gt['nodes_compared']} nodes): mean NEES "
+                         f"{_fmt(s['mean_nees'], digits=3)} (2 if efficient), "
+                         f"{100 * s['fraction_inside_95']:.0f} % inside the 95 % CRLB ellipse; RMS error SLAM "
+                         f"{_fmt(s['rms_error_m'])} m, dead reckoning {_fmt(d['rms_error_m'])} m; RMS CRLB std "
+                         f"{_fmt(s['rms_crlb_std_m'])} m (SLAM / CRLB {ratio})")
+    return lines
+
+
 def report_markdown(report: Report) -> str:
     """The run's summary as a markdown document (the recording's `report` entity)."""
     c, f = report["camera"], report["featureless"]
@@ -84,6 +110,7 @@ def report_markdown(report: Report) -> str:
     line = _suggestion_line(report.get("suggestion", {}))
     if line:
         lines.append(f"- {line}")
+    lines += [f"- {x}" for x in slam_lines(report)]
     if report["warnings"]:
         lines += ["", "## warnings", *[f"- {w}" for w in report["warnings"][:30]]]
     return "\n".join(lines) + "\n"
@@ -110,6 +137,8 @@ def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
             if sug.get("best_at_grid_edge"):
                 console.print(f"  (at the edge of the sweep grid in {', '.join(sug['best_at_grid_edge'])}: "
                               "a wider sweep with `survey-replay design` may do better)")
+    for line in slam_lines(report):
+        console.print(line, markup=False, highlight=False)
     timings = ", ".join(f"{k} {v:.2f}s" for k, v in report.get("timings_s", {}).items())
     console.print(f"stage timings: {timings}")
     if report["warnings"]:
