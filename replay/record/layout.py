@@ -31,11 +31,23 @@ REPLANNED_REMOVED = f"{REPLANNED}/removed"
 REPLANNED_LINKS = f"{REPLANNED}/links/predicted"
 REPLANNED_ELLIPSES = f"{REPLANNED}/ellipses"
 FEATURELESS = "world/featureless"
+SLAM = "world/slam"
+SLAM_PATH = f"{SLAM}/path"
+SLAM_OUTLIERS = f"{SLAM}/outliers"
+TRUTH = "world/truth"
+TRUTH_PATH = f"{TRUTH}/path"
 STD_PLOTS = "plots/std"
 STD_FLOWN = f"{STD_PLOTS}/flown"
 STD_FLOWN_PREDICTED = f"{STD_PLOTS}/flown_predicted"
 STD_REPLANNED = f"{STD_PLOTS}/replanned"
 DENSITY_PLOT = "plots/feature_density"
+ERROR_PLOTS = "plots/error"
+ERROR_DR = f"{ERROR_PLOTS}/dead_reckoning"
+ERROR_SLAM = f"{ERROR_PLOTS}/slam"
+ERROR_BOUND = f"{ERROR_PLOTS}/crlb"
+NEES_PLOTS = "plots/nees"
+NEES_SLAM = f"{NEES_PLOTS}/slam"
+NEES_95 = f"{NEES_PLOTS}/ellipse_95"
 REPORT = "report"
 
 # Colours (RGBA).
@@ -53,19 +65,29 @@ STD_FLOWN_RGB = (40, 120, 255)
 STD_PREDICTED_RGB = (150, 150, 150)
 STD_REPLANNED_RGB = (255, 140, 0)
 DENSITY_RGB = (60, 170, 90)
+PATH_SLAM = (40, 200, 255, 255)
+PATH_TRUTH = (110, 230, 110, 255)
+OUTLIER_RGBA = (255, 40, 200, 230)
+ERROR_DR_RGB = (150, 150, 150)
+ERROR_SLAM_RGB = (40, 200, 255)
+ERROR_BOUND_RGB = (255, 255, 255)
+NEES_RGB = (40, 200, 255)
+NEES_95_RGB = (230, 60, 60)
 
 
 def blueprint() -> Any:
     """Flown and re-planned maps stacked on the left (the featureless regions on both; the
-    flown view hides the predicted links until asked, so the measured ones stand out);
-    camera image, per-node std, feature density and the report on the right."""
+    flown view also holds the SLAM path and the ground truth, and hides the predicted links
+    until asked, so the measured ones stand out); camera image, per-node std, position error
+    against the bound, NEES, feature density and the report on the right."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial2DView(origin="world", name="flown (ENU, m)",
-                                  contents=[f"+ /{FLOWN}/**", f"+ /{FEATURELESS}"],
+                                  contents=[f"+ /{FLOWN}/**", f"+ /{FEATURELESS}", f"+ /{SLAM}/**",
+                                            f"+ /{TRUTH}/**"],
                                   overrides={FLOWN_PREDICTED_LINKS: rrb.EntityBehavior(visible=False)}),
                 rrb.Spatial2DView(origin="world", name="re-planned (ENU, m)",
                                   contents=[f"+ /{REPLANNED}/**", f"+ /{FEATURELESS}"]),
@@ -73,9 +95,11 @@ def blueprint() -> Any:
             rrb.Vertical(
                 rrb.Spatial2DView(origin="camera", name="camera image"),
                 rrb.TimeSeriesView(origin=STD_PLOTS, name="CRLB std per node (m)"),
+                rrb.TimeSeriesView(origin=ERROR_PLOTS, name="position error vs CRLB (m, ground truth)"),
+                rrb.TimeSeriesView(origin=NEES_PLOTS, name="SLAM NEES (95 % ellipse: 5.99)"),
                 rrb.TimeSeriesView(origin=DENSITY_PLOT, name="feature density"),
                 rrb.TextDocumentView(origin=REPORT, name="report"),
-                row_shares=[3, 2, 1, 2],
+                row_shares=[3, 2, 2, 1, 1, 2],
             ),
             column_shares=[3, 2],
         ),

@@ -14,9 +14,18 @@ from typing import Any
 import numpy as np
 
 from crlb import Evaluation
+from crlb.consistency import CHI2_2DOF_95
 
 from ..analysis.observers import Observer
-from ..analysis.results import FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds
+from ..analysis.results import (
+    FlownBounds,
+    GroundTruth,
+    LogData,
+    NodeTexture,
+    Replanned,
+    ReplannedBounds,
+    SlamEstimate,
+)
 from ..logs.samples import log_time_ns
 from ..navigation import FlownTrajectory
 from ..output.drawing import density_colors, ellipse_strips, std_colors
@@ -167,6 +176,30 @@ class Recorder(Observer):
         self.scalars(L.STD_FLOWN_PREDICTED, b.predicted.std_m, "flown (predicted links)",
                      L.STD_PREDICTED_RGB, self._node_t_ns)
 
+    def slam(self, e: SlamEstimate) -> None:
+        """`world/slam/path`: the maximum-likelihood track; `world/slam/outliers`: the links
+        left out beyond the gate."""
+        pos = e.states[:, :2]
+        self._path(L.SLAM_PATH, pos, L.PATH_SLAM)
+        self._links(L.SLAM_OUTLIERS, pos, e.outlier_links, L.OUTLIER_RGBA)
+
+    def ground_truth(self, g: GroundTruth) -> None:
+        """`world/truth/path` (translated to share node 0) and the error plots: |error| of dead
+        reckoning and SLAM against the bound sqrt(trace S), and the SLAM NEES with the 95 %
+        ellipse's level. Nothing when the gauge could not be aligned."""
+        if g.slam is None or g.dead_reckoning is None:
+            return
+        truth = g.truth[:, :2] - g.truth[0, :2]
+        self._path(L.TRUTH_PATH, truth[g.covered], L.PATH_TRUTH)
+        t = self._node_t_ns
+        self.scalars(L.ERROR_DR, np.where(g.covered, g.dead_reckoning.error_norm_m, np.nan),
+                     "dead reckoning |error|", L.ERROR_DR_RGB, t)
+        self.scalars(L.ERROR_SLAM, np.where(g.covered, g.slam.error_norm_m, np.nan), "SLAM |error|",
+                     L.ERROR_SLAM_RGB, t)
+        self.scalars(L.ERROR_BOUND, g.bound_m, "CRLB sqrt(trace S)", L.ERROR_BOUND_RGB, t)
+        self.scalars(L.NEES_SLAM, g.slam.nees, "SLAM NEES", L.NEES_RGB, t)
+        self.scalars(L.NEES_95, np.where(g.covered, CHI2_2DOF_95, np.nan), "95 % ellipse", L.NEES_95_RGB, t)
+
     def replanned(self, r: Replanned) -> None:
         """Featureless regions, and the re-planned path, nodes, added / removed nodes, links."""
         self._replanned = r
@@ -195,7 +228,8 @@ class Recorder(Observer):
 
     _RECORDS: Sequence[tuple[type, Callable[[Any, Any], None]]] = (
         (LogData, log_data), (FlownTrajectory, trajectory), (NodeTexture, texture),
-        (FlownBounds, flown_bounds), (Replanned, replanned), (ReplannedBounds, replanned_bounds))
+        (FlownBounds, flown_bounds), (SlamEstimate, slam), (GroundTruth, ground_truth), (Replanned, replanned),
+        (ReplannedBounds, replanned_bounds))
 
     # ------------------------------------------------------------------ drawing
     def keypoints(self, indices: np.ndarray, t_ns: np.ndarray, features: Sequence[ImageFeatures]) -> None:
