@@ -28,8 +28,11 @@ LSMR on the plain Jacobian does not converge; the solve therefore runs in precon
 variables y, x = x_ref + M y with M M^T = (J^T J)^-1 from one sparse factorisation (see
 `_Preconditioner`), in which the Jacobian is orthogonal at x_ref. The problem is nearly linear
 (odometry, compass and relative heading are linear, the azimuth nearly so at survey scale), so
-a handful of iterations converge; the factorisation is refreshed once if the first call runs
-out of evaluations far from its start (a long mission's dead reckoning is metres off).
+a handful of iterations converge. The factorisation is exact only where it was made: from a
+long mission's dead reckoning (metres off) each step is taken with a factor made where it
+starts, as long as each step still halves the cost (Gauss-Newton with a trust region),
+then one call converges near the solution (`STEP_NFEV`, `REFRESH_NFEV`); the factor is remade
+when an outlier round changes the links.
 
 Outliers. A false registration gives a camera link whose residual is many sigma. A link's
 normalised residual is the larger |r| of its two rows at the solution. Links above `gate_sigma`
@@ -93,8 +96,18 @@ GATE_SIGMA = 3.0
 MAX_ROUNDS = 30
 #: In one round, links go out only if their residual is at least this fraction of the worst.
 WORST_FRACTION = 0.5
-#: Function evaluations of one least_squares call before the preconditioner is refactorised
-#: at the current states (the first call from dead reckoning travels far), and in all.
+#: Function evaluations of one least_squares call, with the preconditioner factorised where it
+#: starts: STEP_NFEV (one step) while each step still cuts the cost FAR_REDUCTION-fold or more
+#: (far from the solution, where the factor goes stale within a step), then REFRESH_NFEV.
+#: MAX_NFEV: in all.
+STEP_NFEV = 2
+FAR_REDUCTION = 2.0
+#: least_squares' gtol on the gradient (J M)^T r in the preconditioned variables: J M nearly
+#: orthogonal makes it the Gauss-Newton step in units of the CRLB, so below 1e-6 no state would
+#: move by a millionth of its std. (Each call starts at y = 0, where the relative xtol test
+#: cannot fire: a call started at the optimum would otherwise spend its evaluations on
+#: rejected steps.)
+GTOL = 1e-6
 REFRESH_NFEV = 8
 MAX_NFEV = 200
 
@@ -362,20 +375,20 @@ class SlamProblem:
 
 class _Preconditioner:
     """The change of variables x = x_ref + M y with M M^T = (J0^T J0)^-1, J0 the whitened
-    Jacobian at the start: in y the Jacobian J M is orthogonal at the start and nearly so near
-    it, so the LSMR solves inside 'trf' converge in a few iterations. (Column scaling alone
-    leaves the information's 1e12 span of scales: short camera links against odometry, and
-    the scale of the whole graph held by odometry only; LSMR then needs thousands of
-    iterations per step.)
+    Jacobian at x_ref: in y the Jacobian J M is orthogonal at x_ref and nearly so near it, so
+    the LSMR solves inside 'trf' converge in a few iterations. (Column scaling alone leaves the
+    information's 1e12 span of scales, short camera links against odometry and the scale of
+    the whole graph held by odometry only: LSMR then needed thousands of iterations per step.)
 
     A = J0^T J0 is equilibrated (A_s = D A D, D = diag(A)^-1/2) and factorised by SuperLU
     without pivoting in symmetric mode: Q^T A_s Q = L U with U = diag(U) L^T, so
-    A_s = R^T R with R = diag(U)^-1/2 U Q^T, and M = D R^-1 = D Q U^-1 diag(U)^1/2.
+    A_s = R^T R with R = diag(U)^-1/2 U Q^T, and M = D R^-1 = D Q U^-1 diag(U)^1/2; U^-1 and
+    U^-T are SuperLU triangular solves (a triangular matrix is its own LU, factorised as is).
+    When no entry of A couples a position to a heading (the world-frame camera model) the xy
+    and theta blocks are factorised apart: less fill, and M is block diagonal.
     """
 
     def __init__(self, J0: sp.csr_matrix):
-        from scipy.sparse.linalg import splu
-
         A = (J0.T @ J0).tocsc()
         diag = A.diagonal()
         free = np.flatnonzero(diag <= 0)
@@ -383,30 +396,57 @@ class _Preconditioner:
             nodes = np.unique(free // 3)
             raise ValueError(f"{len(free)} state(s) have no measurement (nodes {nodes[:10].tolist()}"
                              f"{' ...' if len(nodes) > 10 else ''}): the pose graph does not determine them")
-        self.d = 1.0 / np.sqrt(diag)
-        As = (sp.diags(self.d) @ A @ sp.diags(self.d)).tocsc()
-        try:
-            lu = splu(As, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options=dict(SymmetricMode=True))
-        except RuntimeError as exc:             # "Factor is exactly singular"
-            raise ValueError(f"the pose graph's information is singular ({exc}): some direction of "
-                             "the graph is not observed") from None
-        pivots = lu.U.diagonal()
-        if not np.array_equal(lu.perm_r, lu.perm_c) or not np.all(pivots > 0):
-            raise ValueError("the pose graph's information is not positive definite: some direction "
-                             "of the graph is not observed")
-        self.q = lu.perm_c
-        self.sqrt_pivots = np.sqrt(pivots)
-        # U^-1 and U^-T by SuperLU's triangular solves (a triangular matrix is its own LU).
-        self.U = splu(lu.U.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                      options=dict(SymmetricMode=True))
+        dof = np.arange(A.shape[0])
+        xy, th = dof[dof % 3 != 2], dof[dof % 3 == 2]
+        coupled = A[xy][:, th].nnz > 0
+        self.blocks = [(dof, _Factor(A, dof))] if coupled else [(xy, _Factor(A, xy)), (th, _Factor(A, th))]
 
     def apply(self, y: np.ndarray) -> np.ndarray:
         """M y."""
-        return self.d * self.U.solve(self.sqrt_pivots * y)[self.q]
+        out = np.empty_like(y)
+        for idx, f in self.blocks:
+            out[idx] = f.apply(y[idx])
+        return out
 
     def apply_t(self, u: np.ndarray) -> np.ndarray:
         """M^T u."""
+        out = np.empty_like(u)
+        for idx, f in self.blocks:
+            out[idx] = f.apply_t(u[idx])
+        return out
+
+
+class _Factor:
+    """M_b of one diagonal block A[idx, idx] (see _Preconditioner)."""
+
+    def __init__(self, A: sp.csc_matrix, idx: np.ndarray):
+        from scipy.sparse.linalg import splu
+
+        Ab = A[idx][:, idx]
+        self.d = 1.0 / np.sqrt(Ab.diagonal())
+        As = (sp.diags(self.d) @ Ab @ sp.diags(self.d)).tocsc()
+        del Ab
+        try:
+            lu = splu(As, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        except RuntimeError as exc:             # "Factor is exactly singular"
+            raise ValueError(f"the pose graph's information is singular ({exc}): some direction of "
+                             "the graph is not observed") from None
+        del As
+        perm_r, perm_c = lu.perm_r, lu.perm_c
+        U = lu.U                                 # one export of the factor (CSC)
+        del lu                                   # free SuperLU's L and U before the next factorisation
+        pivots = U.diagonal()
+        if not np.array_equal(perm_r, perm_c) or not np.all(pivots > 0):
+            raise ValueError("the pose graph's information is not positive definite: some direction "
+                             "of the graph is not observed")
+        self.q = perm_c
+        self.sqrt_pivots = np.sqrt(pivots)
+        self.U = splu(U, permc_spec="NATURAL", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+
+    def apply(self, y: np.ndarray) -> np.ndarray:
+        return self.d * self.U.solve(self.sqrt_pivots * y)[self.q]
+
+    def apply_t(self, u: np.ndarray) -> np.ndarray:
         w = np.empty_like(u)
         w[self.q] = self.d * u
         return self.sqrt_pivots * self.U.solve(w, trans="T")
@@ -420,10 +460,8 @@ def solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, start: np.
     start : (n, 3) initial states (default graph.states, e.g. the dead reckoning).
     gate_sigma : leave out camera links whose normalised residual exceeds it, and re-solve
         (math.inf: no gate, one solve); see the module docstring. max_rounds : solves at most.
-    xtol, ftol : passed to scipy.optimize.least_squares. The weakest direction (the scale of
-        the graph) changes the cost least: at 1e-8 a 1000-node plan stopped 0.19 sigma short of
-        the optimum, at 1e-10 within 1e-7 sigma. max_nfev : function evaluations in all
-        (default MAX_NFEV).
+    xtol, ftol : passed to scipy.optimize.least_squares (a call usually ends first on GTOL).
+        max_nfev : function evaluations in all (default MAX_NFEV).
 
     Raises ValueError for measurements that do not fit the graph, or a graph that does not
     determine every state.
@@ -457,19 +495,27 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
     readmitted = np.zeros(k, dtype=bool)       # links that came back once (no second return)
     budget = max_nfev if max_nfev is not None else MAX_NFEV
     iterations = nfev = rounds = factorisations = 0
-    pre: _Preconditioner | None = None
     while True:                                         # outlier rounds
         problem = SlamProblem(graph, z, model, ~removed)
-        while True:                                     # least_squares calls, re-preconditioned
-            if pre is None:
-                pre = _Preconditioner(problem.jacobian(x.ravel()))
-                factorisations += 1
-            sol, x = _least_squares(problem, pre, x, xtol, ftol, min(REFRESH_NFEV, budget - nfev))
-            iterations += int(sol.njev or 0)
-            nfev += int(sol.nfev)
-            if sol.status != 0 or nfev >= budget:
+        # A new set of links: M of the old set would leave about 2 x (links changed) slow
+        # LSMR iterations. From dead reckoning the first calls are short: M is exact only
+        # where it was factorised, and the strong camera rows' change over a long step leaks
+        # into the weak directions (the graph's scale) it amplifies; refactorised near the
+        # solution, a call converges in a few evaluations.
+        short = rounds == 0          # one step per factorisation while far (from dead reckoning)
+        while True:                                     # least_squares calls, each re-preconditioned
+            pre = None                                  # one factor in memory at a time
+            pre = _Preconditioner(problem.jacobian(x.ravel()))
+            factorisations += 1
+            before = float(0.5 * np.sum(problem.residuals(x.ravel()) ** 2))
+            last, x = _least_squares(problem, pre, x, xtol, ftol,
+                                     min(STEP_NFEV if short else REFRESH_NFEV, budget - nfev))
+            iterations += last.njev
+            nfev += last.nfev
+            short = short and last.cost < before / FAR_REDUCTION
+            if last.status != 0 or nfev >= budget:
                 break
-            pre = None      # out of evaluations: far from where M was factorised, refresh it
+        pre = None
         rounds += 1
         residual = camera_residuals(graph, z, model, x)
         worst = np.max(np.abs(residual), axis=1) if k else np.zeros(0)
@@ -484,17 +530,29 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
         removed = (removed & ~back) | new
     x = x.copy()
     x[:, 2] = wrap_angle(x[:, 2])
-    return SlamSolution(states=x, success=bool(sol.status > 0), status=int(sol.status), message=str(sol.message),
-                        iterations=iterations, function_evaluations=nfev, cost=float(sol.cost),
+    return SlamSolution(states=x, success=last.status > 0, status=last.status, message=last.message,
+                        iterations=iterations, function_evaluations=nfev, cost=last.cost,
                         dof=int(problem.m - x.size), time_s=time.perf_counter() - t0,
                         cpu_s=time.process_time() - c0, rounds=rounds, factorisations=factorisations,
                         camera_residual=residual, outliers=np.flatnonzero(removed), gate_sigma=float(gate_sigma))
 
 
+@dataclass(frozen=True)
+class _Call:
+    """What the solve keeps of one least_squares call (not its Jacobian operator, which holds
+    the factor)."""
+
+    status: int
+    message: str
+    cost: float
+    njev: int
+    nfev: int
+
+
 def _least_squares(problem: SlamProblem, pre: _Preconditioner, x: np.ndarray, xtol: float, ftol: float,
-                   max_nfev: int) -> tuple[Any, np.ndarray]:
+                   max_nfev: int) -> tuple[_Call, np.ndarray]:
     """One scipy.optimize.least_squares ('trf', LSMR) call in the preconditioned variables
-    y, x = x_ref + M y, from y = 0; returns its result and the states (n, 3)."""
+    y, x = x_ref + M y, from y = 0; returns its figures and the states (n, 3)."""
     from scipy.sparse.linalg import LinearOperator
 
     x_ref = x.ravel().copy()
@@ -512,8 +570,9 @@ def _least_squares(problem: SlamProblem, pre: _Preconditioner, x: np.ndarray, xt
     # the variables' scale, so that the first trust region can hold it.
     step = float(np.linalg.norm(pre.apply_t(problem.jacobian(x_ref).T @ problem.residuals(x_ref))))
     sol = least_squares(residuals, np.zeros(x_ref.size), jac=jacobian, method="trf", tr_solver="lsmr",
-                        x_scale=max(step, 1e-9), xtol=xtol, ftol=ftol, gtol=1e-8, max_nfev=max(1, max_nfev))
-    return sol, (x_ref + pre.apply(sol.x)).reshape(-1, 3)
+                        x_scale=max(step, 1e-9), xtol=xtol, ftol=ftol, gtol=GTOL, max_nfev=max(1, max_nfev))
+    call = _Call(int(sol.status), str(sol.message), float(sol.cost), int(sol.njev or 0), int(sol.nfev))
+    return call, (x_ref + pre.apply(sol.x)).reshape(-1, 3)
 
 
 def solve_dead_reckoned(graph: PoseGraph, bearing_body_rad: np.ndarray, relative_heading_rad: np.ndarray,
