@@ -2,7 +2,7 @@
 
 No file formats, images or viewers here: `replay` builds on this package, never the reverse.
 """
-from .design import PlanResult, SweepResult, best_plan, evaluate_plan, pareto_front, sweep
+from .design import Budget, PlanResult, SweepResult, best_plan, evaluate_plan, pareto_front, sweep
 from .fisher import fisher_information
 from .geometry import arc_length, path_length, wrap_angle
 from .graph import PoseGraph, planned_graph, predicted_camera_links, predicted_links
@@ -24,6 +24,8 @@ __all__ = [
     # survey design (crlb.survey, crlb.design)
     "PLAN_AREA_DEFINITION", "PlanResult", "SweepResult", "best_plan", "boustrophedon", "boustrophedon_waypoints",
     "evaluate_plan", "extend_boustrophedon", "pareto_front", "plan_area", "sweep",
+    # endurance budgets (crlb.design)
+    "Budget",
     # re-planning (crlb.pattern, crlb.replan)
     "Replan", "SurveyPattern", "estimate_pattern", "replan",
 ]

@@ -1,10 +1,21 @@
 """Survey design by CRLB: (d, h) sweeps of boustrophedon plans (paper §II.D, §III.A).
 
-For a fixed node count (the energy / image budget), every cell (d, h) of a grid
+For a fixed node count (the paper's image budget), every cell (d, h) of a grid
 is a plan: its maximum node xy standard deviation (crlb.metrics) and its
 coverage area (crlb.survey.plan_area). The best plan under an uncertainty
 budget is the one covering the largest area within it; the Pareto front is the
 set of plans no other plan beats on both area and uncertainty.
+
+Endurance budgets (`Budget`, the paper's future work): a mission time T at speed
+v, or an energy E at power P (T = 3600 E / P), lets the vehicle fly a path of
+length v T whatever the spacings; each plan then takes as many images as fit on
+it, n = floor(path / d) + 1 (`Budget.nodes`), optionally capped by a storage
+limit. The count follows the plans' geometry: n nodes spaced d span (n - 1) d of
+path (crlb.survey), the images at both ends of it, so (n - 1) d is the longest
+multiple of d within the budget (n = path / d would leave one spacing of the
+budget unflown, and n = path / d + 1 is the same rule when d divides the path).
+Halving d then doubles n - 1 over the same path, and with (n - 1) d = path the
+area L h (k - 1), k = (path + h) / (L + h), depends only on h and the path.
 
 `evaluate_plan` is pure (numbers and a frozen SensorModel in, a frozen record
 out), so a sweep can be mapped by any engine (`map_fn=` a
@@ -19,6 +30,7 @@ import math
 import os
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -30,6 +42,83 @@ from .survey import boustrophedon, plan_area, resolve_line_length
 
 ProgressFn = Callable[[int, int], None]
 MapFn = Callable[[Callable, Iterable], Iterator]
+
+
+#: Slack on path / d before rounding down (a path that is a whole number of spacings).
+_ROUND_SLACK = 1e-9
+NODE_RULE = ("n = floor(path / d) + 1 images, the (n - 1) d of path flown the longest multiple of d "
+             "within the budget's path, capped by max_images if given")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """An endurance budget: the path a vehicle can fly (metres), and what sets it.
+
+    kind : "duration" (duration_s at speed_mps) or "energy" (energy_wh at power_w and speed_mps;
+        duration_s = 3600 energy_wh / power_w). path_m = speed_mps * duration_s.
+    max_images : storage limit on the images of a plan (None: no limit).
+    """
+
+    kind: Literal["duration", "energy"]
+    duration_s: float
+    speed_mps: float
+    energy_wh: float | None = None
+    power_w: float | None = None
+    max_images: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("duration_s", "speed_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"Budget.{name} must be positive and finite, got {v!r}")
+        if self.kind not in ("duration", "energy"):
+            raise ValueError(f"Budget.kind must be 'duration' or 'energy', got {self.kind!r}")
+        if self.max_images is not None and (int(self.max_images) != self.max_images or self.max_images < 2):
+            raise ValueError(f"Budget.max_images must be an integer of at least 2, got {self.max_images!r}")
+
+    @staticmethod
+    def for_duration(duration_s: float, speed_mps: float, max_images: int | None = None) -> Budget:
+        """A mission time of duration_s seconds at speed_mps."""
+        return Budget("duration", float(duration_s), float(speed_mps), max_images=max_images)
+
+    @staticmethod
+    def for_energy(energy_wh: float, power_w: float, speed_mps: float, max_images: int | None = None) -> Budget:
+        """energy_wh watt-hours drawn at power_w watts (hotel load and propulsion at speed_mps)."""
+        for name, v in (("energy_wh", energy_wh), ("power_w", power_w)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"Budget.{name} must be positive and finite, got {v!r}")
+        return Budget("energy", 3600.0 * energy_wh / power_w, float(speed_mps), float(energy_wh), float(power_w),
+                      max_images)
+
+    @property
+    def path_m(self) -> float:
+        """Path length the budget allows, metres."""
+        return self.speed_mps * self.duration_s
+
+    def nodes(self, d: float) -> int:
+        """Images of a plan spaced d metres along the path (NODE_RULE); below 2 the plan cannot
+        be flown."""
+        if not (math.isfinite(d) and d > 0):
+            raise ValueError(f"spacing d must be positive, got {d!r}")
+        n = math.floor(self.path_m / d + _ROUND_SLACK) + 1
+        return min(n, self.max_images) if self.max_images is not None else n
+
+    def limited_by(self, d: float) -> str:
+        """What sets the image count at spacing d: "path" or "images" (the storage limit)."""
+        n = math.floor(self.path_m / d + _ROUND_SLACK) + 1
+        return "images" if self.max_images is not None and n > self.max_images else "path"
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "duration_s": self.duration_s, "speed_mps": self.speed_mps,
+                "energy_wh": self.energy_wh, "power_w": self.power_w, "max_images": self.max_images,
+                "path_length_m": self.path_m, "node_rule": NODE_RULE}
+
+    def describe(self) -> str:
+        """One line: the budget and the path it allows."""
+        what = (f"{self.duration_s:g} s" if self.kind == "duration"
+                else f"{self.energy_wh:g} Wh at {self.power_w:g} W ({self.duration_s:g} s)")
+        cap = f", at most {self.max_images} images" if self.max_images is not None else ""
+        return f"{self.kind} budget {what} at {self.speed_mps:g} m/s: {self.path_m:.4g} m of path{cap}"
 
 
 @dataclass(frozen=True)
@@ -92,11 +181,13 @@ class SweepResult:
 
     d, h: grid values, metres. max_std_m, max_det_std_m, mean_std_m: metres (NaN
     where a plan could not be evaluated); area_m2: m^2; camera_links: counts.
+    nodes: the fixed node count, or None for a sweep under an endurance `budget`,
+    whose plans have `node_counts` images (per column d).
     """
 
     d: np.ndarray
     h: np.ndarray
-    nodes: int
+    nodes: int | None
     line_length: float | None
     width: float | None
     model: SensorModel
@@ -106,30 +197,46 @@ class SweepResult:
     area_m2: np.ndarray
     camera_links: np.ndarray
     status: np.ndarray
+    budget: Budget | None = None
+
+    @property
+    def node_counts(self) -> np.ndarray:
+        """(len(h), len(d)) images of each plan: the fixed count, or the budget's per d."""
+        if self.budget is None:
+            return np.full((len(self.h), len(self.d)), int(self.nodes or 0), dtype=np.int64)
+        row = np.array([self.budget.nodes(float(d)) for d in self.d], dtype=np.int64)
+        return np.broadcast_to(row, (len(self.h), len(self.d))).copy()
 
     def plan(self, i_h: int, i_d: int) -> PlanResult:
         """The plan of cell (row i_h, column i_d)."""
+        n = int(self.node_counts[i_h, i_d])
         L = self.line_length if self.line_length is not None else float("nan")
         if self.width is not None:
             try:
-                L = resolve_line_length(self.d[i_d], self.h[i_h], self.nodes, None, self.width)
+                L = resolve_line_length(self.d[i_d], self.h[i_h], n, None, self.width)
             except ValueError:
                 L = float("nan")
-        return PlanResult(float(self.d[i_d]), float(self.h[i_h]), self.nodes, float(L),
+        return PlanResult(float(self.d[i_d]), float(self.h[i_h]), n, float(L),
                           float(self.max_std_m[i_h, i_d]), float(self.mean_std_m[i_h, i_d]),
                           float(self.max_det_std_m[i_h, i_d]), float(self.area_m2[i_h, i_d]),
                           int(self.camera_links[i_h, i_d]), str(self.status[i_h, i_d]))
 
 
-def _cell(dh: tuple[float, float], nodes: int, model: SensorModel, line_length: float | None,
+def _cell(dhn: tuple[float, float, int], model: SensorModel, line_length: float | None,
           width: float | None) -> PlanResult:
-    return evaluate_plan(dh[0], dh[1], nodes, model, line_length=line_length, width=width)
+    d, h, n = dhn
+    if n < 2:       # an endurance budget too short for two images at this spacing
+        nan = float("nan")
+        return PlanResult(d, h, n, nan, nan, nan, nan, nan, 0, "infeasible")
+    return evaluate_plan(d, h, n, model, line_length=line_length, width=width)
 
 
-def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int, model: SensorModel,
+def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int | None, model: SensorModel,
           line_length: float | None = None, width: float | None = None,
-          progress: ProgressFn | None = None, map_fn: MapFn | None = None) -> SweepResult:
-    """Evaluate every (d, h) plan of the grid at a fixed node count.
+          progress: ProgressFn | None = None, map_fn: MapFn | None = None,
+          budget: Budget | None = None) -> SweepResult:
+    """Evaluate every (d, h) plan of the grid at a fixed node count, or under an endurance
+    `budget` (nodes None): each plan then has budget.nodes(d) images.
 
     progress(done, total) is called after each cell. map_fn(func, cells) maps
     the pure per-cell function (default: the builtin map, in this process);
@@ -142,14 +249,17 @@ def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int, mode
         raise ValueError("the (d, h) grid is empty")
     if np.any(d <= 0) or np.any(h <= 0):
         raise ValueError("spacings d and h must be positive")
-    if nodes < 2:
+    if (nodes is None) == (budget is None):
+        raise ValueError("give exactly one of nodes and budget")
+    if nodes is not None and nodes < 2:
         raise ValueError(f"nodes must be at least 2, got {nodes!r}")
+    counts = [budget.nodes(float(dv)) for dv in d] if budget is not None else [int(nodes or 0)] * len(d)
     if width is None:      # fail early on a bad trackline length, not inside every cell
-        resolve_line_length(float(d[0]), float(h[0]), nodes, line_length, None)
+        resolve_line_length(float(d[0]), float(h[0]), max(counts[0], 2), line_length, None)
     elif line_length is not None:
         raise ValueError("give exactly one of line_length and width")
-    cells = [(float(dv), float(hv)) for hv in h for dv in d]      # row-major: rows h, columns d
-    func = functools.partial(_cell, nodes=nodes, model=model, line_length=line_length, width=width)
+    cells = [(float(dv), float(hv), n) for hv in h for dv, n in zip(d, counts)]   # rows h, columns d
+    func = functools.partial(_cell, model=model, line_length=line_length, width=width)
     results = []
     mapper = map if map_fn is None else map_fn
     total = len(cells)
@@ -162,9 +272,9 @@ def sweep(d_values: Iterable[float], h_values: Iterable[float], nodes: int, mode
     def grid(attr: str, dtype: type = float) -> np.ndarray:
         return np.array([getattr(r, attr) for r in results], dtype=dtype).reshape(shape)
 
-    return SweepResult(d, h, int(nodes), line_length, width, model, grid("max_std_m"),
+    return SweepResult(d, h, None if nodes is None else int(nodes), line_length, width, model, grid("max_std_m"),
                        grid("max_det_std_m"), grid("mean_std_m"), grid("area_m2"),
-                       grid("camera_links", int), grid("status", object))
+                       grid("camera_links", int), grid("status", object), budget)
 
 
 def best_plan(result: SweepResult, max_std: float, margin: int = 0) -> PlanResult | None:
@@ -242,18 +352,20 @@ def process_map(jobs: int, chunksize: int = 4) -> Iterator[MapFn]:
 
 def plan_at(result: SweepResult, d: float, h: float, model: SensorModel,
             line_length: float | None = None, width: float | None = None) -> PlanResult:
-    """The plan (d, h) metres: the sweep's cell when it is on the grid, else evaluated."""
+    """The plan (d, h) metres: the sweep's cell when it is on the grid, else evaluated (with the
+    sweep's node count, or its budget's at d)."""
     i = np.flatnonzero(np.isclose(result.h, h, rtol=0, atol=1e-9))
     j = np.flatnonzero(np.isclose(result.d, d, rtol=0, atol=1e-9))
     if i.size and j.size:
         return result.plan(int(i[0]), int(j[0]))
-    return evaluate_plan(d, h, result.nodes, model, line_length=line_length, width=width)
+    n = result.budget.nodes(d) if result.budget is not None else int(result.nodes or 0)
+    return _cell((float(d), float(h), n), model, line_length, width)
 
 
 def footprint_area_m2(plan: PlanResult, model: SensorModel) -> float:
     """Area (m^2) of the union of the plan's camera footprints: the general definition used for
     flown surveys (crlb.metrics), to compare a plan with them. NaN for an infeasible plan."""
-    if not math.isfinite(plan.line_length):
+    if not math.isfinite(plan.line_length) or plan.nodes < 2:
         return float("nan")
     states = boustrophedon(plan.d, plan.h, plan.nodes, line_length=plan.line_length)
     return footprint_union_area(states[:, :2], model.c_thresh)
