@@ -1,11 +1,12 @@
 """`survey-replay design`: the paper's survey design tool (§II.D, §III.A, Fig. 6/7).
 
 Sweeps boustrophedon spacings (d along-track, h cross-track) at a fixed node
-count, computes each plan's CRLB max std and coverage area, picks the plan with
-the largest area within an uncertainty budget, and writes a contour picture
-(PNG) and the numbers (JSON). Options take metres and degrees; with
---normalised, lengths (d, h, line length, width, max std, marks) are in units of
-the scene depth, as in the paper's Fig. 5/6.
+count, or under an endurance budget (a mission time or an energy: each plan then
+flies the path the budget allows, with as many images as fit on it), computes each
+plan's CRLB max std and coverage area, picks the plan with the largest area within
+an uncertainty budget, and writes a contour picture (PNG) and the numbers (JSON).
+Options take metres and degrees; with --normalised, lengths (d, h, line length,
+width, max std, marks) are in units of the scene depth, as in the paper's Fig. 5/6.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from crlb.design import SweepResult, best_plan, pareto_front, plan_at, process_map, sweep
+from crlb.design import Budget, SweepResult, best_plan, pareto_front, plan_at, process_map, sweep
 from crlb.sensors import DEG, SensorModel
 
 from ..errors import UsageError
@@ -25,6 +26,8 @@ from .argtypes import fov_deg, integer_at_least, non_negative, number, positive
 
 SCHEMA = "survey-replay/design/1"
 MAX_CELLS = 20_000      # a typo in STEP should not start a day-long sweep
+MAX_PLAN_NODES = 200_000   # nor a budget of a week at d = 1 cm (one such plan takes minutes)
+DEFAULT_NODES = 1060    # the Saratoga survey
 
 
 # ----------------------------------------------------------------------------- option parsing
@@ -73,8 +76,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="altitude / stand-off z, metres (default 1.5, the Saratoga survey)")
     g.add_argument("--fov", type=fov_deg, default=40.0, metavar="DEG",
                    help="camera field of view, degrees (default 40); C_thresh = 2 z tan(FOV/2)")
-    g.add_argument("--nodes", type=node_count, default=1060, metavar="N",
-                   help="node (image) count, fixed over the sweep (default 1060)")
+    count = g.add_mutually_exclusive_group()
+    count.add_argument("--nodes", type=node_count, metavar="N",
+                       help=f"node (image) count, fixed over the sweep (default {DEFAULT_NODES} without a "
+                            "budget)")
+    count.add_argument("--duration-s", type=positive, metavar="T",
+                       help="endurance budget: mission time, s; each plan flies --speed x T metres of path with "
+                            "n = floor(path / d) + 1 images")
+    count.add_argument("--energy-wh", type=positive, metavar="E",
+                       help="endurance budget: energy, Wh, drawn at --power-w (mission time 3600 E / P)")
+    g.add_argument("--power-w", type=positive, metavar="P",
+                   help="power drawn at survey speed, W (with --energy-wh)")
+    g.add_argument("--max-images", type=node_count, metavar="N",
+                   help="storage limit: at most N images per plan (with --duration-s or --energy-wh)")
     size = g.add_mutually_exclusive_group()
     size.add_argument("--line-length", type=positive, metavar="M",
                       help="trackline length L, metres (default 30 m)")
@@ -137,12 +151,34 @@ def _model(args: argparse.Namespace) -> SensorModel:
         raise UsageError(str(exc)) from None
 
 
+def _budget(args: argparse.Namespace) -> Budget | None:
+    """The endurance budget of the options, or None for a fixed node count (UsageError naming
+    the option for a combination that does not make one)."""
+    if args.power_w is not None and args.energy_wh is None:
+        raise UsageError("--power-w needs --energy-wh (the energy it draws)")
+    if args.energy_wh is not None and args.power_w is None:
+        raise UsageError("--energy-wh needs --power-w (the power drawn at survey speed) to make a mission time")
+    if args.max_images is not None and args.duration_s is None and args.energy_wh is None:
+        raise UsageError("--max-images limits the images of a budgeted sweep: give --duration-s or --energy-wh "
+                         "(with a fixed count, use --nodes)")
+    try:
+        if args.duration_s is not None:
+            return Budget.for_duration(args.duration_s, args.speed, args.max_images)
+        if args.energy_wh is not None:
+            return Budget.for_energy(args.energy_wh, args.power_w, args.speed, args.max_images)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     from ..output.design_plot import render_design
     from ..output.design_report import design_document, summary_lines, write_design_json
     from ..output.progress import ProgressBars
 
     model = _model(args)
+    budget = _budget(args)
+    nodes = None if budget is not None else (args.nodes or DEFAULT_NODES)
     scale = args.scene_depth if args.normalised else 1.0          # option units -> metres
     if args.width:
         line_length_m, width_m = None, args.width * scale
@@ -156,14 +192,18 @@ def run(args: argparse.Namespace) -> int:
     total = d_m.size * h_m.size
     if total > MAX_CELLS:
         raise UsageError(f"--d and --h make {total} plans (limit {MAX_CELLS}); use larger steps")
+    if budget is not None and budget.nodes(float(d_m.min())) > MAX_PLAN_NODES:
+        raise UsageError(f"--d {args.d.min():g}: the budget's {budget.path_m:.4g} m of path make plans of "
+                         f"{budget.nodes(float(d_m.min()))} images (limit {MAX_PLAN_NODES}); use a larger --d START, "
+                         "--max-images or a shorter budget")
 
     def run_sweep(progress: Callable[[int, int], None]) -> SweepResult:
         if args.jobs > 1:
             with process_map(args.jobs, chunksize=max(1, min(8, total // (8 * args.jobs)))) as pmap:
-                return sweep(d_m, h_m, args.nodes, model, line_length=line_length_m, width=width_m,
-                             progress=progress, map_fn=pmap)
-        return sweep(d_m, h_m, args.nodes, model, line_length=line_length_m, width=width_m,
-                     progress=progress)
+                return sweep(d_m, h_m, nodes, model, line_length=line_length_m, width=width_m,
+                             progress=progress, map_fn=pmap, budget=budget)
+        return sweep(d_m, h_m, nodes, model, line_length=line_length_m, width=width_m,
+                     progress=progress, budget=budget)
 
     try:
         with ProgressBars(args.quiet) as bars:
@@ -174,8 +214,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     best = best_plan(result, budget_m, margin=args.margin) if budget_m is not None else None
     if not np.any(np.nan_to_num(result.area_m2) > 0):
+        more = "a longer budget" if budget is not None else "more --nodes"
         print("survey-replay: warning: no plan of the grid has a path longer than one trackline, so "
-              "every coverage area is 0 (L h (k - 1) with k < 1); use more --nodes or a shorter "
+              f"every coverage area is 0 (L h (k - 1) with k < 1); use {more} or a shorter "
               "--line-length", file=sys.stderr)
     if args.json:
         write_design_json(args.json, design_document(

@@ -1,5 +1,6 @@
 """The design tool's picture (paper Fig. 6/7): max std over the (d, h) grid, coverage area
-contours, the uncertainty budget, C_thresh, marked plans and the best plan."""
+contours, the uncertainty budget, C_thresh, marked plans and the best plan. Under an endurance
+budget the title names it and a top axis gives each spacing's image count."""
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -20,6 +21,41 @@ def render_design(path: str | Path, result: SweepResult, model: SensorModel, mar
     Lengths metres; `normalised` draws them in units of the scene depth."""
     return write_atomic(path, lambda tmp: _plot(tmp, result, model, marks, best, budget_m, normalised,
                                                 line_length_m, width_m))
+
+
+def design_title(result: SweepResult, model: SensorModel, normalised: bool, line_length_m: float | None,
+                 width_m: float | None) -> str:
+    """The picture's title: the node count or the endurance budget (its kind, the path it allows
+    and the node rule), the survey size and camera, and how to read the colours and marks."""
+    s = model.scene_depth if normalised else 1.0
+    size = (f"L = {line_length_m / s:g}" + ("" if normalised else " m")) if line_length_m else \
+        (f"width {width_m / s:g}" + ("" if normalised else " m"))
+    b = result.budget
+    what = f"{result.nodes} nodes" if b is None else \
+        b.describe().replace(" budget", " budget,", 1) + ", n = floor(path / d) + 1"
+    return (f"Boustrophedon design: {what}\n{size}, scene depth {model.scene_depth:g} m, "
+            f"FOV {np.degrees(model.fov):g}°\ncolour: max std (log); white lines: coverage area"
+            + (" (scene depths²)" if normalised else " (m²)") + "; marks: name, max std, area"
+            + (", n" if b is not None else ""))
+
+
+def _count_ticks(D: np.ndarray, d_to_n, n_to_d) -> list[float]:
+    """Node counts (1, 2, 5 x 10^k) for the top axis of a budgeted sweep, at least 7 % of the
+    axis apart in d (n = path / d + 1 crowds at small d)."""
+    lo, hi = float(D.min()), float(D.max())
+    n_hi, n_lo = float(d_to_n(lo)), float(d_to_n(hi))
+    if not (np.isfinite(n_hi) and n_lo > 1 and hi > lo):
+        return []
+    exps = range(int(np.floor(np.log10(n_lo))), int(np.ceil(np.log10(n_hi))) + 1)
+    cands = sorted({m * 10.0 ** e for e in exps for m in (1, 2, 5) if n_lo <= m * 10.0 ** e <= n_hi})
+    chosen: list[float] = []
+    last_d = None
+    for n in cands:                         # from few images (large d) to many (small d)
+        d = float(n_to_d(n))
+        if last_d is None or abs(last_d - d) >= 0.07 * (hi - lo):
+            chosen.append(n)
+            last_d = d
+    return chosen
 
 
 def _plot(path: Path, result: SweepResult, model: SensorModel, marks: Mapping[str, PlanResult],
@@ -97,9 +133,11 @@ def _plot(path: Path, result: SweepResult, model: SensorModel, marks: Mapping[st
         return dict(xytext=(8 if x <= mid else -8, dy), textcoords="offset points",
                     ha="left" if x <= mid else "right")
 
+    budget = result.budget
     for name, p in marks.items():
         ax.plot(p.d / s, p.h / s, "o", ms=7, mfc="white", mec="black", clip_on=False, zorder=5)
-        ax.annotate(f"{name}\n{p.max_std_m / s:.3g}, {p.area_m2 / s ** 2:.4g}", (p.d / s, p.h / s),
+        count = f", n {p.nodes}" if budget is not None else ""
+        ax.annotate(f"{name}\n{p.max_std_m / s:.3g}, {p.area_m2 / s ** 2:.4g}{count}", (p.d / s, p.h / s),
                     **offset(p.d / s, 4), fontsize=8, color="black",
                     bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
     if best is not None:
@@ -117,12 +155,23 @@ def _plot(path: Path, result: SweepResult, model: SensorModel, marks: Mapping[st
         legend.append(Line2D([], [], color="black", marker="o", mfc="white", ls="", label="marked plans"))
     ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8,
               frameon=False)
-    size = (f"L = {line_length_m / s:g}" + ("" if normalised else " m")) if line_length_m else \
-        (f"width {width_m / s:g}" + ("" if normalised else " m"))
-    ax.set_title(f"Boustrophedon design: {result.nodes} nodes, {size}, scene depth {z:g} m, "
-                 f"FOV {np.degrees(model.fov):g}°\ncolour: max std (log); white lines: coverage area"
-                 + (" (scene depths²)" if normalised else " (m²)")
-                 + "; marks: name, max std, area", fontsize=10)
+    if budget is not None:   # the images each spacing gets, on a top axis
+        path_m = budget.path_m
+
+        def d_to_n(x: np.ndarray) -> np.ndarray:
+            x = np.asarray(x, dtype=float)
+            return np.where(x > 0, path_m / np.maximum(x * s, 1e-12) + 1, np.inf)
+
+        def n_to_d(n: np.ndarray) -> np.ndarray:
+            n = np.asarray(n, dtype=float)
+            return np.where(n > 1, path_m / np.maximum(n - 1, 1e-12) / s, np.inf)
+
+        top = ax.secondary_xaxis("top", functions=(d_to_n, n_to_d))
+        top.set_xticks(_count_ticks(D, d_to_n, n_to_d))
+        top.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:.0f}"))
+        top.tick_params(labelsize=8)
+        top.set_xlabel("images n of each plan", fontsize=8, labelpad=2)
+    ax.set_title(design_title(result, model, normalised, line_length_m, width_m), fontsize=10)
     ax.set_xlabel("d, along-track node spacing" + unit)
     ax.set_ylabel("h, cross-track trackline spacing" + unit)
     fig.tight_layout()

@@ -41,13 +41,19 @@ def design_document(result: SweepResult, model: SensorModel, *, fov_deg: float,
                     budget_m: float | None, margin: int, best: PlanResult | None,
                     front: list[PlanResult], marks: Mapping[str, PlanResult]) -> dict[str, Any]:
     """The JSON document of a sweep: camera, model, survey, grid, arrays (rows h, columns d;
-    null where a plan cannot be flown), best plan, Pareto front and marks."""
+    null where a plan cannot be flown), best plan, Pareto front and marks. Under an endurance
+    budget `survey.nodes` is the grid of node counts (rows h, columns d) and `survey.budget`
+    says what set them; with a fixed count it is that count and `budget` is null."""
+    b = result.budget
+    nodes: Any = result.node_counts.tolist() if b is not None else result.nodes
     return {
         "schema": SCHEMA,
         "camera": {"fov_deg": fov_deg, "scene_depth_m": model.scene_depth, "c_thresh_m": model.c_thresh},
         "model": {**model_dict(model), "area_definition": PLAN_AREA_DEFINITION,
                   "footprint_area_definition": FOOTPRINT_AREA_DEFINITION},
-        "survey": {"pattern": "boustrophedon", "nodes": result.nodes, "line_length_m": line_length_m,
+        "survey": {"pattern": "boustrophedon", "nodes": nodes, "budget": None if b is None else b.to_dict(),
+                   "limited_by": None if b is None else [b.limited_by(float(d)) for d in result.d],
+                   "line_length_m": line_length_m,
                    "width_m": width_m, "normalised_options": bool(normalised),
                    "units": "metres; divide by camera.scene_depth_m (areas by its square) for the "
                             "paper's normalised axes"},
@@ -72,8 +78,15 @@ def summary_lines(result: SweepResult, model: SensorModel, *, fov_deg: float, bu
                   margin: int, best: PlanResult | None, marks: Mapping[str, PlanResult]) -> list[str]:
     """What the design tool prints: C_thresh, the grid's range of max std, the best plan
     within the budget and every marked plan."""
+    b = result.budget
+    if b is None:
+        plans = f"{result.d.size} x {result.h.size} plans of {result.nodes} nodes"
+    else:
+        n = result.node_counts[0]
+        plans = (f"{result.d.size} x {result.h.size} plans under a {b.describe()}: "
+                 f"{int(n.min())} to {int(n.max())} images (n = floor(path / d) + 1)")
     lines = [f"C_thresh = {model.c_thresh:.4f} m (scene depth {model.scene_depth:g} m, FOV {fov_deg:g} deg); "
-             f"{result.d.size} x {result.h.size} plans of {result.nodes} nodes"]
+             + plans]
     if np.isfinite(result.max_std_m).any():
         lines.append(f"max std over the grid: {np.nanmin(result.max_std_m):.4g} .. "
                      f"{np.nanmax(result.max_std_m):.4g} m")
@@ -83,8 +96,8 @@ def summary_lines(result: SweepResult, model: SensorModel, *, fov_deg: float, bu
         else:
             robust = f" (and its neighbours within {margin} steps)" if margin else ""
             lines.append(f"best within max std {budget_m:g} m{robust}: d = {best.d:.4g} m, h = {best.h:.4g} m, "
-                         f"area {best.area_m2:.2f} m^2, max std {best.max_std_m:.4f} m")
+                         f"{best.nodes} nodes, area {best.area_m2:.2f} m^2, max std {best.max_std_m:.4f} m")
     for name, p in marks.items():
-        lines.append(f"mark {name}: d = {p.d:.4g} m, h = {p.h:.4g} m, area {p.area_m2:.2f} m^2, "
+        lines.append(f"mark {name}: d = {p.d:.4g} m, h = {p.h:.4g} m, {p.nodes} nodes, area {p.area_m2:.2f} m^2, "
                      f"max std {p.max_std_m:.4f} m, max det std {p.max_det_std_m:.4f} m")
     return lines
