@@ -18,6 +18,10 @@ demo: $(STAMP)
 	    --d 0.1:1.3:0.05 --h 0.1:1.5:0.05 --max-std 0.05 --jobs 2 \
 	    --mark G=0.2,0.5 --mark H=0.45,0.3 --mark I=0.5,0.6 \
 	    --png out/design.png --json out/design.json
+	$(BIN)/survey-replay design --scene-depth 1.5 --fov 40 --duration-s 1059 --line-length 30 \
+	    --d 0.1:1.3:0.05 --h 0.1:1.5:0.05 --max-std 0.06 --jobs 2 \
+	    --mark G=0.2,0.5 --mark H=0.45,0.3 --mark I=0.5,0.6 \
+	    --png out/design-duration.png --json out/design-duration.json
 
 test: $(STAMP) lint
 	$(BIN)/python -m pytest -q
