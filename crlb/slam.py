@@ -64,7 +64,11 @@ links land beyond 3 sigma). `heading_reference` gives the heading the graph itse
 the maximum-likelihood headings of the compass and relative-heading factors alone, which in
 the world-frame model are exactly the heading part of the solution (headings and positions
 decouple). Between linked nodes its error is that of the relative headings; its common part
-is the compass averaged over the nodes tied to node 0, sigma_h / sqrt(n).
+is the compass averaged over the nodes tied to node 0, sigma_h / sqrt(n). That error (about
+0.1 deg on the sample mission) is what the world-frame model leaves out: its bound takes the
+azimuth as world-referenced, so across the radial direction it is far tighter than any
+registration-based estimate can be (docs/model.md). The body-frame model ("body") uses the
+bearing as measured and counts the heading's uncertainty.
 
 The gauge. The origin is node 0's position (the dead reckoning's start), anchored with the
 model's information as in crlb.fisher. The model also anchors theta_0 (information 1e6, about
