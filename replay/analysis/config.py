@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 from urllib.parse import urlparse
 
 from ..errors import ConfigError
@@ -86,6 +87,9 @@ class AnalysisConfig:
     for feature extraction and matching. node_period_s: analyse the navigation alone, with
     a node every this many seconds and no images (None: a node per image).
     mosaic_resolution_m: metres per pixel of the seabed photomosaic (None: no mosaic).
+    camera_frame: the model's camera azimuth, "world" (the paper's: the ENU direction
+    between the two images) or "body" (the bearing in the first image's body frame, what a
+    registration measures); docs/model.md.
     """
 
     log: Path
@@ -97,12 +101,15 @@ class AnalysisConfig:
     workers: int = DEFAULT_WORKERS
     mosaic_resolution_m: float | None = DEFAULT_MOSAIC_RESOLUTION_M
     node_period_s: float | None = None
+    camera_frame: Literal["world", "body"] = "world"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log", Path(self.log))
         m = self.mosaic_resolution_m
         if m is not None and not (math.isfinite(m) and 0.001 <= m <= 1.0):
             raise ConfigError("mosaic_resolution_m", f"must be between 0.001 and 1 m per pixel, got {m}")
+        if self.camera_frame not in ("world", "body"):
+            raise ConfigError("camera_frame", f"{self.camera_frame!r}: use 'world' or 'body'")
         t = self.featureless_threshold
         if t is not None and not (math.isfinite(t) and t >= 0):
             raise ConfigError("featureless_threshold", f"must be zero or positive, got {t}")

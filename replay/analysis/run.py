@@ -1,7 +1,8 @@
 """`survey-replay LOG` as data flow: stage after stage, each once (docs/architecture.md).
 
     read log + features -> dead reckoning -> camera -> texture -> vision links
-      -> crlb flown -> featureless + re-plan -> crlb re-planned -> mosaic [-> design sweep]
+      -> crlb flown -> slam [-> ground truth] -> featureless + re-plan -> crlb re-planned
+      -> mosaic (on the SLAM poses) [-> design sweep]
       -> Analysis
 
 A navigation-only analysis (`AnalysisConfig.node_period_s`) goes through the same stages:
@@ -37,14 +38,17 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     links = stage(S.MATCH, S.match_images, texture, trajectory, cam, config, stage.observer)
     bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape,
                    data.navigation_only)
+    slam = stage(S.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
+    truth = (stage(S.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
+             if data.survey.ground_truth is not None else None)
     replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)
     replanned_bounds = stage("crlb re-planned", S.bound_replanned, replanned, cam)
-    mosaic = stage(S.MOSAIC, S.build_mosaic, log, config, data, trajectory, bounds, texture, cam, stage.observer)
+    mosaic = stage(S.MOSAIC, S.build_mosaic, log, config, data, trajectory, slam, texture, cam, stage.observer)
     suggestion = None
     if config.suggest_max_std_m is not None:
         suggestion = stage(S.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                            trajectory.graph.n_nodes, replanned, stage.observer)
-    return Analysis(config, data, trajectory, cam, texture, links, bounds, replanned,
+    return Analysis(config, data, trajectory, cam, texture, links, bounds, slam, truth, replanned,
                     replanned_bounds, mosaic, suggestion)
 
 

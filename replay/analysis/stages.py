@@ -11,16 +11,20 @@ import math
 import numpy as np
 
 from crlb import SensorModel, estimate_pattern, evaluate, replan
+from crlb.consistency import consistency
 from crlb.design import best_plan, sweep
+from crlb.geometry import wrap_angle
 from crlb.graph import separated
 from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.metrics import Evaluation
 from crlb.replan import cross_track
+from crlb.slam import expected_false_alarms, solve_dead_reckoned
 
 from ..errors import ConfigError, MissingDataError
 from ..logs.logfile import LogFile
 from ..logs.samples import SurveyLog, log_time_ns
 from ..navigation import FlownTrajectory, dead_reckon
+from ..navigation.ground_truth import truth_at_nodes
 from ..vision import (
     FeatureExtractor,
     ImageFeatures,
@@ -35,12 +39,27 @@ from ..vision.store import FeatureStore, FeatureView
 from .config import MAX_NAVIGATION_NODES, AnalysisConfig
 from .model_sources import camera_info, field_of_view, model_from_config, mount_yaw, noise_sources, scene_depth
 from .observers import Observer
-from .results import Camera, FlownBounds, LogData, NodeTexture, Replanned, ReplannedBounds, SeabedMosaic, Suggestion
+from .results import (
+    Camera,
+    FlownBounds,
+    GroundTruth,
+    LogData,
+    NodeTexture,
+    Replanned,
+    ReplannedBounds,
+    SeabedMosaic,
+    SlamEstimate,
+    Suggestion,
+)
 
 READ = "read log + features"
 MATCH = "vision links"
 SWEEP = "design sweep"
 MOSAIC = "mosaic"
+SLAM = "slam"
+GROUND_TRUTH = "ground truth"
+#: A warning when more links than this many times the expected false alarms are outliers.
+OUTLIER_EXCESS = 3.0
 
 
 def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogData:
@@ -120,9 +139,9 @@ def dead_reckoning(data: LogData, config: AnalysisConfig) -> FlownTrajectory:
 
 
 def base_model(config: AnalysisConfig) -> SensorModel:
-    """The sensor model before the log's camera is known: defaults, the configured noise and
-    the configured FOV (if any)."""
-    return model_from_config(config.model, config.camera.fov_deg)
+    """The sensor model before the log's camera is known: defaults, the configured noise, the
+    configured FOV (if any) and the camera measurement's frame."""
+    return model_from_config(config.model, config.camera.fov_deg).with_(camera_frame=config.camera_frame)
 
 
 def camera(data: LogData, trajectory: FlownTrajectory, config: AnalysisConfig) -> Camera:
@@ -212,6 +231,57 @@ def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
                        int(np.count_nonzero(~ok)), tuple(warnings))
 
 
+def estimate_slam(trajectory: FlownTrajectory, links: MeasuredLinks, bounds: FlownBounds,
+                  cam: Camera) -> SlamEstimate:
+    """The maximum-likelihood estimate of the flown graph of the bound (odometry, compass and
+    the measured links with their sigma; crlb.slam), started from dead reckoning, with the
+    3-sigma outlier gate. MissingDataError (exit 4) if the graph does not determine it."""
+    graph = bounds.graph
+    ok = separated(trajectory.graph.positions, links.links)     # the links of the bound's graph
+    try:
+        sol, ref = solve_dead_reckoned(graph, links.bearing_body[ok], links.rel_heading[ok], cam.model)
+    except ValueError as exc:
+        raise MissingDataError(f"cannot solve the flown pose graph: {exc}") from None
+    expected = expected_false_alarms(len(graph.camera_links), sol.gate_sigma)
+    warnings = []
+    if not sol.success:
+        warnings.append(f"SLAM: the solve stopped without converging ({sol.message}, "
+                        f"{sol.function_evaluations} evaluations); the estimate may be short of the optimum")
+    q = len(sol.outliers)
+    if q > max(OUTLIER_EXCESS * expected, 3):
+        warnings.append(f"SLAM: {q} of {len(graph.camera_links)} camera links are beyond "
+                        f"{sol.gate_sigma:g} sigma (at most {expected:.1f} expected under the model): false "
+                        f"registrations, or registration noise above the model's sigma (chi2 per degree "
+                        f"of freedom {sol.chi2_per_dof:.2f} without them)")
+    return SlamEstimate(sol, graph.camera_links.copy(), ref, cam.model.camera_frame, expected, tuple(warnings))
+
+
+def compare_ground_truth(data: LogData, trajectory: FlownTrajectory, bounds: FlownBounds,
+                         slam: SlamEstimate) -> GroundTruth | None:
+    """Dead reckoning and the SLAM estimate against the log's ground truth (None without a
+    ground_truth topic): errors with the gauge at node 0, NEES against the flown CRLB."""
+    series = data.survey.ground_truth
+    if series is None:
+        return None
+    truth = truth_at_nodes(series, trajectory.t)
+    covered = np.all(np.isfinite(truth), axis=1)
+    cov = bounds.measured.cov[:, :2, :2]
+    bound = np.sqrt(np.trace(cov, axis1=1, axis2=2))
+    topic = data.survey.roles.ground_truth or "ground truth"
+    dr, est = trajectory.graph.states, slam.states
+    h_slam = np.where(covered, wrap_angle(est[:, 2] - truth[:, 2]), np.nan)
+    h_dr = np.where(covered, wrap_angle(dr[:, 2] - truth[:, 2]), np.nan)
+    if not covered[0]:
+        return GroundTruth(topic, truth, covered, None, None, bound, h_slam, h_dr,
+                           note=f"{topic} has no pose at node 0 (t = {trajectory.t[0]:.3f} s), the anchor: "
+                                "the gauge cannot be aligned, so no errors are reported")
+    if covered.sum() < 2:
+        return GroundTruth(topic, truth, covered, None, None, bound, h_slam, h_dr,
+                           note=f"{topic} covers only node 0: nothing to compare")
+    return GroundTruth(topic, truth, covered, consistency(est, truth, cov), consistency(dr, truth, cov),
+                       bound, h_slam, h_dr)
+
+
 def _aspect_note(shape: tuple[int, int] | None, cam: Camera) -> str:
     """Why a 4:3 image sees less across track than the circular footprint model assumes: the
     FOV spans the image width, which lies at the mount yaw psi from body forward, so across
@@ -282,9 +352,10 @@ def _evaluate(graph, model: SensorModel, what: str, camera_mask: np.ndarray | No
 
 
 def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory: FlownTrajectory,
-                 bounds: FlownBounds, texture: NodeTexture, cam: Camera, observer: Observer) -> SeabedMosaic | None:
+                 slam: SlamEstimate, texture: NodeTexture, cam: Camera, observer: Observer) -> SeabedMosaic | None:
     """The seabed photomosaic: the images read a second time, decoded at about the mosaic's
-    resolution, placed at the dead-reckoned node poses with the node's altitude (the scene
+    resolution, placed at the SLAM estimate's node poses (the best estimate the run has:
+    dead reckoning corrected by every registration) with the node's altitude (the scene
     depth where unknown), blended latest on top; the measured links' photometric agreement.
     None when the mosaic is off or no image was decoded."""
     from ..mosaic import MosaicBuilder, MosaicParams, footprint_polygons, reduction_for
@@ -295,18 +366,18 @@ def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory
         return None
     width = shape[1]
     k = reduction_for(width, cam.c_thresh_m, resolution)
-    graph = bounds.graph
+    states = slam.states
     node_of = {int(img): i for i, img in enumerate(trajectory.image_index)}
     depth = np.where(np.isfinite(trajectory.altitude) & (trajectory.altitude > 0), trajectory.altitude,
                      cam.scene_depth_m)
-    builder = MosaicBuilder(cam.model.fov, cam.mount_yaw_rad, graph.camera_links,
+    builder = MosaicBuilder(cam.model.fov, cam.mount_yaw_rad, slam.links,
                             MosaicParams(resolution_m=resolution))
     total = len(data.survey.image_t)
 
     def sink(index: int, t_s: float, image: np.ndarray | None) -> None:
         node = node_of.get(index)
         if node is not None:
-            builder.add(node, image, graph.states[node], float(depth[node]))
+            builder.add(node, image, states[node], float(depth[node]))
         observer.stage_progress(MOSAIC, index + 1, total)
 
     try:
@@ -315,9 +386,9 @@ def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory
         builder.canvas.close()
         raise
     f = texture.featureless
-    footprints = footprint_polygons(graph.states[f], depth[f], cam.model.fov, (shape[1], shape[0]),
+    footprints = footprint_polygons(states[f], depth[f], cam.model.fov, (shape[1], shape[0]),
                                     cam.mount_yaw_rad)
-    return SeabedMosaic(builder.finish(), resolution, k, "dead reckoning", footprints)
+    return SeabedMosaic(builder.finish(), resolution, k, "SLAM", footprints)
 
 
 def suggest_plan(max_std_m: float, cam: Camera, nodes: int, replanned: Replanned,

@@ -47,7 +47,7 @@ FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images":
          "heading_units": "--heading-units", "fov_deg": "--fov", "scene_depth_m": "--scene-depth",
          "mount_yaw_deg": "--camera-yaw", "featureless_threshold": "--featureless-threshold",
          "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "node_period_s": "--node-period",
-         "rrd": "--rrd", "connect": "--connect",
+         "rrd": "--rrd", "connect": "--connect", "camera_frame": "--camera-frame",
          "mosaic_resolution_m": "--mosaic-resolution", "rrd_images": "--rrd-images", **MODEL_FLAGS}
 
 
@@ -79,6 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "velocity vector, e.g. /dvl:velocity.mean (any message type)")
     for role in ("heading", "images", "altitude"):
         t.add_argument(f"--{role}", metavar="TOPIC", help=f"topic to use as {role} (default: detected)")
+    t.add_argument("--ground-truth", metavar="TOPIC",
+                   help="topic with the true poses (geometry_msgs Pose/Odometry types) to check the SLAM "
+                   "estimate and the bound against (default: detected, e.g. /ground_truth/pose)")
     t.add_argument("--frame", choices=("enu", "ned"), default="enu",
                    help="world/body convention of the log (default enu: ROS REP 103)")
     t.add_argument("--heading-units", choices=("deg", "rad"), default="deg",
@@ -100,6 +103,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "the plan covering most area within M metres max std")
     m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
                    help="feature-extraction threads (default 2)")
+    m.add_argument("--camera-frame", choices=("world", "body"), default="world",
+                   help="camera azimuth of the model: world (the paper's, default) or body (the bearing "
+                   "a registration measures, relative to the heading); see docs/model.md")
     m.add_argument("--node-period", type=positive, metavar="S",
                    help="analyse the navigation alone (no images): a node every S seconds; the "
                    "dead-reckoning bound and the bound every predicted camera link would give")
@@ -121,14 +127,15 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
     dvl, dvl_field = args.dvl if args.dvl is not None else (None, None)
     try:
         topics = TopicSelection(dvl=dvl, dvl_field=dvl_field, heading=args.heading, images=args.images,
-                                altitude=args.altitude, frame=args.frame, heading_units=args.heading_units)
+                                altitude=args.altitude, ground_truth=args.ground_truth, frame=args.frame,
+                                heading_units=args.heading_units)
         camera = CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth, mount_yaw_deg=args.camera_yaw)
         model = ModelConfig(sigma_v_mps=args.sigma_v_mps, sigma_h_deg=args.sigma_h_deg,
                             camera_sigma0_deg=args.camera_sigma0_deg, gamma_exponent=args.gamma_exponent)
         config = AnalysisConfig(log=Path(args.log), topics=topics, camera=camera, model=model,
                                 featureless_threshold=args.featureless_threshold,
                                 suggest_max_std_m=args.suggest_max_std, workers=args.workers,
-                                node_period_s=args.node_period,
+                                node_period_s=args.node_period, camera_frame=args.camera_frame,
                                 mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution)
         outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
                                connect=args.connect, png=not args.no_png, quiet=args.quiet,

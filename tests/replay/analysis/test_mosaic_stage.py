@@ -31,8 +31,8 @@ def run(tmp_path_factory):
 
 def test_mosaic_of_the_run_is_the_seabed(run) -> None:
     """With the true poses given to the stage, the mosaic is the simulated seabed: this checks
-    the second read (image order, node mapping, depth, FOV) apart from dead-reckoning drift
-    (several cm after 90 s at 1.2 cm/s, more than a mosaic pixel)."""
+    the second read (image order, node mapping, depth, FOV) apart from the estimate's error
+    (dead reckoning drifts several cm after 90 s at 1.2 cm/s, more than a mosaic pixel)."""
     from dataclasses import replace
 
     from replay.analysis import stages as S
@@ -42,9 +42,9 @@ def test_mosaic_of_the_run_is_the_seabed(run) -> None:
     cfg = MissionConfig(nodes=60, line_length=4, h=0.5, image_size=(320, 240), seed=6)
     plan = plan_mission(cfg)
     truth = np.asarray(plan.img_pose)[a.trajectory.image_index]
-    bounds = replace(a.bounds, graph=replace(a.bounds.graph, states=truth))
+    slam = replace(a.slam, solution=replace(a.slam.solution, states=truth))
     with open_log(path) as log:
-        m = S.build_mosaic(log, a.config, a.log, a.trajectory, bounds, a.texture, a.camera, Observer())
+        m = S.build_mosaic(log, a.config, a.log, a.trajectory, slam, a.texture, a.camera, Observer())
     with m.mosaic:
         assert m.mosaic.n_drawn == a.trajectory.graph.n_nodes and m.mosaic.n_empty == 0
         pic = m.mosaic.picture()
@@ -58,7 +58,7 @@ def test_mosaic_of_the_run_is_the_seabed(run) -> None:
         # and with every true link scored, the images agree where the poses are right
         assert np.nanmedian(m.mosaic.quality.ncc) > 0.9
     # Dead reckoning: placed where it drifted, the cross-track links disagree more.
-    assert a.mosaic.pose_source == "dead reckoning"
+    assert a.mosaic.pose_source == "SLAM"
     assert np.nanmedian(a.mosaic.mosaic.quality.ncc) < np.nanmedian(m.mosaic.quality.ncc)
 
 
