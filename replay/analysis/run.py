@@ -16,25 +16,34 @@ the observer, during) the run.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from ..logs.logfile import LogFile
 from . import stages as S
 from .config import AnalysisConfig
 from .observers import Observer
-from .results import Analysis
+from .results import Analysis, LogData
+
+if TYPE_CHECKING:
+    from ..vision import MeasuredLinks
 
 R = TypeVar("R")
 
 
-def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None = None) -> Analysis:
-    """Analyse an open survey log; user problems raise `replay.errors` exceptions."""
+def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None = None, *,
+                 read_log: Callable[..., LogData] = S.read_log,
+                 match_images: Callable[..., MeasuredLinks] = S.match_images) -> Analysis:
+    """Analyse an open survey log; user problems raise `replay.errors` exceptions.
+
+    read_log, match_images: the implementations of the read and matching stages (same
+    arguments and results as `stages.read_log` / `stages.match_images`), e.g. the ones that run
+    on a cluster's workers (`replay.distributed.mission`)."""
     stage = _Stages(observer or Observer())
-    data = stage(S.READ, S.read_log, log, config, stage.observer)
+    data = stage(S.READ, read_log, log, config, stage.observer)
     trajectory = stage("dead reckoning", S.dead_reckoning, data, config)
     cam = stage("camera", S.camera, data, trajectory, config)
     texture = stage("texture", S.node_texture, data, trajectory, config)
-    links = stage(S.MATCH, S.match_images, texture, trajectory, cam, config, stage.observer)
+    links = stage(S.MATCH, match_images, texture, trajectory, cam, config, stage.observer)
     bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape,
                    data.navigation_only)
     replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)

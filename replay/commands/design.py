@@ -113,6 +113,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--json", metavar="PATH", help="write the grid, arrays, best plan, Pareto front, marks")
     o.add_argument("--jobs", type=_jobs, default=1, metavar="N",
                    help="worker processes for the sweep (default 1)")
+    from ..distributed.cluster import add_cluster_options  # --scheduler ADDRESS | --workers N (dask)
+
+    add_cluster_options(o)
     o.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -151,6 +154,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--d and --h make {total} plans (limit {MAX_CELLS}); use larger steps")
 
     def run_sweep(progress: Callable[[int, int], None]) -> SweepResult:
+        from ..distributed.cluster import ClusterSpec
+
+        cluster = ClusterSpec.from_args(args)
+        if cluster is not None:      # chunks of cells on a dask cluster: the same arrays
+            from ..distributed.cluster import connect
+            from ..distributed.sweep import DaskMap
+
+            with connect(cluster) as client:
+                return sweep(d_m, h_m, args.nodes, model, line_length=line_length_m, width=width_m,
+                             progress=progress, map_fn=DaskMap(client))
         if args.jobs > 1:
             with process_map(args.jobs, chunksize=max(1, min(8, total // (8 * args.jobs)))) as pmap:
                 return sweep(d_m, h_m, args.nodes, model, line_length=line_length_m, width=width_m,

@@ -125,17 +125,20 @@ class McapSource(LogSource):
                 f"({type(exc).__name__}: {exc}); kept the {n} messages read before it")
 
     # ------------------------------------------------------------ messages
-    def messages(self, names: set[str]) -> Iterator[tuple[str, int, Any]]:
+    def messages(self, names: set[str], start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[tuple[str, int, Any]]:
         names = {t.name for t in self.topics if t.name in names and t.decodable}
         if not names:
             return
         self._file.seek(0)
         if self.summary is not None:
-            it = make_reader(self._file).iter_messages(topics=sorted(names), log_time_order=True)
+            # the chunk indexes take the reader straight to the chunks of [start_ns, end_ns)
+            it = make_reader(self._file).iter_messages(topics=sorted(names), log_time_order=True,
+                                                       starting_at=start_ns, ending_before=end_ns)
         else:
             # log_time_order=True would sort the whole file in memory: read in file order.
-            it = NonSeekingReader(self._file).iter_messages(topics=sorted(names),
-                                                            log_time_order=False)
+            it = NonSeekingReader(self._file).iter_messages(topics=sorted(names), log_time_order=False,
+                                                            starting_at=start_ns, ending_before=end_ns)
         # Decode each message ourselves with the library's decoders (what iter_decoded_messages
         # does) so that one undecodable message is skipped and counted, not fatal.
         factories = _factories()

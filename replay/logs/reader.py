@@ -112,9 +112,15 @@ class _ImagePipe:
 
 def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selection: TopicSelection,
                   image_sink: Callable[[int, float, np.ndarray | None], None] | None,
-                  progress: Callable[[int, int], None] | None, image_reduce: int) -> SurveyLog:
+                  progress: Callable[[int, int], None] | None, image_reduce: int,
+                  image_pipe: Any = None) -> SurveyLog:
     """Read `src`'s messages of the chosen roles in log-time order into a SurveyLog (see
-    `replay.logs.open.LogFile.read`, which checks the roles first)."""
+    `replay.logs.open.LogFile.read`, which checks the roles first).
+
+    image_pipe: what decodes the images in place of the reader's own threads, for images decoded
+    elsewhere (on a cluster's workers, `replay.distributed.mission`): `payload(msg)`,
+    `submit(index, t_s, payload)`, `finish()`, `abort()`, and after `finish` the per-image `ok`
+    list, the `errors` {reason: count} and the decoded `shape` (h, w) or None."""
     frame, heading_units = selection.frame, selection.heading_units
     by_name = {t.name: t for t in topics}
     warnings: list[str] = []
@@ -139,6 +145,8 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     transforms: list[StaticTransform] = []
     pipe = _ImagePipe(image_sink, image_reduce) if image_sink is not None and img_type else None
     payload_of = C.compressed_payload if img_type == T.COMPRESSED else C.raw_payload
+    if image_pipe is not None and img_type:
+        pipe, payload_of = image_pipe, image_pipe.payload
     head_cov = head_type in C.HEADING_COVARIANCE_TYPES
 
     # topic -> handlers; one topic may serve several roles (Odometry: DVL and heading)

@@ -90,7 +90,8 @@ class RosbagSource(LogSource):
                     self.warnings.append(f"{self.path}: could not add definitions of "
                                          f"{sorted(missing)}: {exc}")
 
-    def messages(self, names: set[str]) -> Iterator[tuple[str, int, Any]]:
+    def messages(self, names: set[str], start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[tuple[str, int, Any]]:
         conns = [c for c in self._reader.connections if c.topic in names
                  and c.msgtype in self._reader.typestore.fielddefs]
         if not conns:
@@ -100,7 +101,7 @@ class RosbagSource(LogSource):
             return conn.topic, t_ns, self._reader.deserialize(raw, conn.msgtype)
 
         yield from self.tolerant(
-            self._reader.messages(connections=conns), decode,
+            self._reader.messages(connections=conns, start=start_ns, stop=end_ns), decode,
             lambda n, exc: (f"{self.path}: bag damaged or truncated after {n} messages "
                             f"({type(exc).__name__}: {exc}); kept what was read"))
 

@@ -26,8 +26,10 @@ class SourceTopic:
 
 class LogSource:
     """Base class: `format`, `path`, `start_ns`, `end_ns`, `size_bytes`, `topics`, `warnings`,
-    `messages(names)` yielding (topic, log_time_ns, decoded message) in log-time order; damage
-    stops the iteration and adds a warning instead of raising."""
+    `messages(names, start_ns, end_ns)` yielding (topic, log_time_ns, decoded message) in log-time
+    order, optionally only those logged in [start_ns, end_ns) (through the file's index: a slice
+    of a long log for one worker); damage stops the iteration and adds a warning instead of
+    raising."""
 
     format: str = ""
     path: str = ""
@@ -39,7 +41,8 @@ class LogSource:
         self.topics: list[SourceTopic] = []
         self.warnings: list[str] = []
 
-    def messages(self, names: set[str]) -> Iterator[tuple[str, int, Any]]:
+    def messages(self, names: set[str], start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[tuple[str, int, Any]]:
         raise NotImplementedError
 
     def close(self) -> None:

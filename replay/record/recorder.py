@@ -29,11 +29,14 @@ IMAGE_MAX_WIDTH = 320        # px: recorded image width (keeps a 1,000-image .rr
 JPEG_QUALITY = 80
 
 
-def encode_image(gray: np.ndarray | None, max_width: int = IMAGE_MAX_WIDTH,
+def encode_image(gray: np.ndarray | bytes | None, max_width: int = IMAGE_MAX_WIDTH,
                  quality: int = JPEG_QUALITY) -> bytes | None:
-    """Downscale a uint8 image to at most `max_width` px wide and JPEG-encode it."""
+    """Downscale a uint8 image to at most `max_width` px wide and JPEG-encode it. Bytes are an
+    image this function already encoded elsewhere (on a cluster's worker) and pass unchanged."""
     import cv2
 
+    if isinstance(gray, bytes):
+        return gray
     if gray is None or gray.size == 0:
         return None
     h, w = gray.shape[:2]

@@ -388,6 +388,79 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     """
     if min_inliers is not None:
         params = MatchParams(**{**params.__dict__, "min_inliers": int(min_inliers)})
+    search = search_candidates(features, positions, model, margin_m=margin_m, params=params,
+                               headings=headings, guided=guided, footprint_m=footprint_m,
+                               drift_var=drift_var, drift_k=drift_k, max_margin_m=max_margin_m)
+    cand = search.candidates
+
+    def feats(i: int) -> ImageFeatures:
+        f = features[i]
+        return ImageFeatures.empty() if f is None else f
+
+    size = 32
+    chunks = [slice(k, min(k + size, len(cand))) for k in range(0, len(cand), size)]
+    candidate_inliers = np.zeros(len(cand), np.int64)
+    keep_idx: list[int] = []
+    ms: list[PairMatch] = []
+    done_pairs = 0
+
+    def chunk(rows: slice) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
+        inl, found = match_candidates(feats, cand[rows], search.pair_margin[rows], search.states,
+                                      search.footprint_m, params, camera_yaw)
+        return inl, [(rows.start + k, m) for k, m in found]
+
+    def done(rows: slice, res: tuple[np.ndarray, list[tuple[int, PairMatch]]]) -> None:
+        nonlocal done_pairs
+        inl, found = res
+        candidate_inliers[rows] = inl
+        keep_idx.extend(k for k, _ in found)
+        ms.extend(m for _, m in found)
+        done_pairs = rows.stop
+        if on_links is not None and found:
+            on_links(cand[[k for k, _ in found]])
+        if progress is not None:
+            progress(done_pairs, len(cand))
+
+    if workers > 1 and len(chunks) > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            # A bounded window of chunks in flight, in candidate order: deterministic, and the
+            # features of the images being matched stay in the store's cache.
+            window = 4 * workers
+            pending = deque(pool.submit(chunk, c) for c in chunks[:window])
+            for k, c in enumerate(chunks):
+                res = pending.popleft().result()
+                if k + window < len(chunks):
+                    pending.append(pool.submit(chunk, chunks[k + window]))
+                done(c, res)
+    else:
+        for c in chunks:
+            done(c, chunk(c))
+    return assemble_links(search, candidate_inliers, keep_idx, ms, model)
+
+
+@dataclass(frozen=True)
+class CandidateSearch:
+    """The pairs `measure_links` tries and how: candidates (c, 2) node pairs i < j sorted by
+    (i, j), each with its own search margin pair_margin (c,) m; states (n, 3) [x, y, theta]
+    (ENU m, rad) for guided matching, or None; footprint_m the footprint width of the prior, m;
+    margin_m and radius_m the base margin and the search radius, m."""
+
+    candidates: np.ndarray
+    pair_margin: np.ndarray
+    states: np.ndarray | None
+    footprint_m: float
+    margin_m: float
+    radius_m: float
+
+
+def search_candidates(features: Sequence[ImageFeatures], positions: np.ndarray, model: SensorModel,
+                      margin_m: float | None = None, params: MatchParams = MatchParams(),
+                      headings: np.ndarray | None = None, guided: bool = True,
+                      footprint_m: float | None = None, drift_var: np.ndarray | None = None,
+                      drift_k: float = 3.0, max_margin_m: float | None = None) -> CandidateSearch:
+    """The candidate pairs of `measure_links` (same arguments): pairs of usable images (read, at
+    least params.min_matches keypoints) closer than C_thresh + their margin. Reads only the
+    per-image numbers of `features` (ok, keypoint counts), never the features themselves."""
     ok, counts, _ = feature_numbers(features)
     pos = np.asarray(positions, dtype=float)
     n = len(ok)
@@ -422,13 +495,22 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         dist = np.linalg.norm(pos[cand[:, 1], :2] - pos[cand[:, 0], :2], axis=1)
         keep = dist < model.c_thresh + pair_margin
         cand, pair_margin = cand[keep], pair_margin[keep]
+    return CandidateSearch(np.asarray(cand, np.int64).reshape(-1, 2), np.asarray(pair_margin, float), states,
+                           foot, margin, radius)
 
-    def feats(i: int) -> ImageFeatures:
-        f = features[i]
-        return ImageFeatures.empty() if f is None else f
+
+def match_candidates(features_of: Callable[[int], ImageFeatures], pairs: np.ndarray, pair_margin: np.ndarray,
+                     states: np.ndarray | None, footprint_m: float, params: MatchParams = MatchParams(),
+                     camera_yaw: float = 0.0) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
+    """Register each pair (i, j) of `pairs` (k, 2), features_of(node) giving a node's features:
+    ((k,) int32 inliers of each pair's best fit, 0 if none; [(row, PairMatch)] of the rows that
+    are links). Guided by `states` (`CandidateSearch`) when given. Only links keep their
+    PairMatch, so memory stays O(links), not O(candidates). Each pair depends on its two
+    images alone: any split of the pairs gives the same result."""
+    foot = float(footprint_m)
 
     def one(i: int, j: int, m_ij: float) -> PairMatch | None:
-        fa, fb = feats(i), feats(j)
+        fa, fb = features_of(i), features_of(j)
         gate = 2.0 * m_ij + 0.1 * foot
         if states is not None and np.all(np.isfinite(states[[i, j]])):
             sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij, camera_yaw=camera_yaw)
@@ -445,51 +527,24 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
             return m
         return fit_pair(fa, fb, params, camera_yaw=camera_yaw)
 
-    def chunk(rows: slice) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
-        # Keep a PairMatch only for links: memory stays O(links), not O(candidates).
-        inl = np.zeros(rows.stop - rows.start, np.int32)
-        found = []
-        for k in range(rows.start, rows.stop):
-            m = one(int(cand[k, 0]), int(cand[k, 1]), float(pair_margin[k]))
-            inl[k - rows.start] = 0 if m is None else m.inliers
-            if is_link(m, params):
-                found.append((k, m))
-        return inl, found
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    inl = np.zeros(len(pairs), np.int32)
+    found = []
+    for k in range(len(pairs)):
+        m = one(int(pairs[k, 0]), int(pairs[k, 1]), float(pair_margin[k]))
+        inl[k] = 0 if m is None else m.inliers
+        if is_link(m, params):
+            found.append((k, m))
+    return inl, found
 
-    size = 32
-    chunks = [slice(k, min(k + size, len(cand))) for k in range(0, len(cand), size)]
-    candidate_inliers = np.zeros(len(cand), np.int64)
-    keep_idx: list[int] = []
-    ms: list[PairMatch] = []
-    done_pairs = 0
 
-    def done(rows: slice, res: tuple[np.ndarray, list[tuple[int, PairMatch]]]) -> None:
-        nonlocal done_pairs
-        inl, found = res
-        candidate_inliers[rows] = inl
-        keep_idx.extend(k for k, _ in found)
-        ms.extend(m for _, m in found)
-        done_pairs = rows.stop
-        if on_links is not None and found:
-            on_links(cand[[k for k, _ in found]])
-        if progress is not None:
-            progress(done_pairs, len(cand))
-
-    if workers > 1 and len(chunks) > 1:
-        with ThreadPoolExecutor(workers) as pool:
-            # A bounded window of chunks in flight, in candidate order: deterministic, and the
-            # features of the images being matched stay in the store's cache.
-            window = 4 * workers
-            pending = deque(pool.submit(chunk, c) for c in chunks[:window])
-            for k, c in enumerate(chunks):
-                res = pending.popleft().result()
-                if k + window < len(chunks):
-                    pending.append(pool.submit(chunk, chunks[k + window]))
-                done(c, res)
-    else:
-        for c in chunks:
-            done(c, chunk(c))
-
+def assemble_links(search: CandidateSearch, candidate_inliers: np.ndarray, keep_idx: Sequence[int],
+                   matches: Sequence[PairMatch], model: SensorModel) -> MeasuredLinks:
+    """MeasuredLinks from the search and the matches of its candidates: candidate_inliers (c,)
+    per candidate, keep_idx the candidate rows that are links (in candidate order) and matches
+    their PairMatch."""
+    cand, foot, ms = search.candidates, search.footprint_m, list(matches)
+    keep_idx = list(keep_idx)
     links = cand[keep_idx] if keep_idx else np.zeros((0, 2), np.int64)
     overlap = np.array([m.overlap for m in ms], dtype=float)
     gamma = np.array([m.gamma for m in ms], dtype=float)
@@ -506,5 +561,5 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         sigma=np.asarray(sigma, dtype=float),
         rotation_sigma=np.array([m.rotation_sigma for m in ms], dtype=float),
         candidates=np.asarray(cand, np.int64).reshape(-1, 2),
-        candidate_inliers=candidate_inliers,
-        margin_m=margin, radius_m=radius)
+        candidate_inliers=np.asarray(candidate_inliers, np.int64),
+        margin_m=search.margin_m, radius_m=search.radius_m)

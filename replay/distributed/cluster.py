@@ -1,0 +1,101 @@
+"""The cluster a command runs on: a scheduler's address (`--scheduler tcp://HOST:8786`, started
+with `dask scheduler` and `dask worker ADDRESS`) or a LocalCluster of `--workers N` processes on
+this machine, one thread each (the analysis is CPU-bound numpy/OpenCV: a process per core).
+
+dask is an optional extra: `require_dask` turns its absence into a one-line usage error (exit 2)
+naming the option and the install command, and nothing imports dask before it is needed.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from ..commands.argtypes import integer_at_least
+from ..errors import UsageError
+
+INSTALL_HINT = "pip install 'survey-replay[dask]'"
+CONNECT_TIMEOUT_S = 10.0
+
+
+def add_cluster_options(group: argparse._ArgumentGroup, *, workers: bool = True) -> None:
+    """--scheduler ADDRESS and (with `workers`) --workers N, mutually exclusive."""
+    g = group.add_mutually_exclusive_group() if workers else group
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the dask.distributed cluster of this scheduler (e.g. tcp://10.0.0.5:8786; "
+                        f"needs {INSTALL_HINT})")
+    if workers:
+        g.add_argument("--workers", type=integer_at_least(1, "worker count"), metavar="N",
+                       help=f"run on a local dask cluster of N worker processes (needs {INSTALL_HINT})")
+
+
+def require_dask(option: str) -> None:
+    """UsageError (exit 2) when dask.distributed cannot be imported."""
+    try:
+        import dask  # noqa: F401
+        import distributed  # noqa: F401
+    except ImportError:
+        raise UsageError(f"{option} needs dask.distributed, which is not installed: {INSTALL_HINT}") from None
+
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """Where to run: a scheduler address, or a LocalCluster of `workers` processes (one
+    thread each; `processes=False` keeps them as threads of this process, for tests)."""
+
+    scheduler: str | None = None
+    workers: int | None = None
+    processes: bool = True
+
+    @staticmethod
+    def from_args(args: argparse.Namespace) -> ClusterSpec | None:
+        """The cluster of --scheduler / --workers, or None when neither is given (dask checked)."""
+        scheduler, workers = getattr(args, "scheduler", None), getattr(args, "workers", None)
+        if scheduler is None and workers is None:
+            return None
+        require_dask("--scheduler" if scheduler is not None else "--workers")
+        return ClusterSpec(scheduler=scheduler, workers=workers)
+
+
+def dashboard_link(client: Any) -> str | None:
+    """The dashboard's address, or None when the scheduler serves none (no bokeh)."""
+    try:
+        info = client.scheduler_info()
+        if "dashboard" not in info.get("services", {}):
+            return None
+        return str(client.dashboard_link)
+    except Exception:
+        return None
+
+
+def total_threads(client: Any) -> int:
+    """Worker threads of the cluster (at least 1)."""
+    try:
+        return max(1, sum(int(n) for n in client.nthreads().values()))
+    except Exception:
+        return 1
+
+
+@contextlib.contextmanager
+def connect(spec: ClusterSpec) -> Iterator[Any]:
+    """A distributed.Client on the spec's cluster (started here for --workers, closed after).
+    UsageError (exit 2) when the scheduler cannot be reached."""
+    require_dask("--scheduler" if spec.scheduler is not None else "--workers")
+    from distributed import Client, LocalCluster
+
+    if spec.scheduler is not None:
+        try:
+            client = Client(spec.scheduler, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise UsageError(f"--scheduler {spec.scheduler}: cannot reach the dask scheduler ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:160]}); start one with `dask scheduler` and "
+                             "`dask worker ADDRESS`, or check the address") from None
+        with client:
+            yield client
+        return
+    with LocalCluster(n_workers=spec.workers or 1, threads_per_worker=1, processes=spec.processes,
+                      dashboard_address=":0", silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        yield client
