@@ -1,6 +1,7 @@
 """Command line of survey-replay (exit codes: docs/exit-codes.md): argument parsing and dispatch only.
 
     survey-replay LOG [options]          # same as: survey-replay analyze LOG
+    survey-replay batch LOG... --out DIR [--scheduler ADDRESS | --workers N]
     survey-replay info LOG
     survey-replay design [options]
     survey-replay simulate OUT [options]
@@ -18,6 +19,7 @@ from .output.native_stderr import filtered_native_stderr
 
 COMMANDS = {
     "analyze": ("replay.commands.analyze", "analyse a survey log: flown vs re-planned CRLB, recording, report"),
+    "batch": ("replay.commands.batch", "analyse a campaign of logs on a dask cluster (survey-replay[dask])"),
     "info": ("replay.commands.info", "show a log's format, duration, topics and detected roles"),
     "design": ("replay.commands.design", "sweep boustrophedon spacings (d, h) and pick a survey plan"),
     "simulate": ("replay.commands.simulate", "write a synthetic survey log (MCAP, ROS 1 bag, ROS 2 bag)"),

@@ -53,16 +53,25 @@ FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images":
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", metavar="LOG", help="survey log: .mcap, ROS 1 .bag, or ROS 2 bag directory")
+    add_analysis_options(parser)
+
+
+def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = True) -> None:
+    """The options of one analysis. single_log False (`survey-replay batch`): without --out,
+    --rrd PATH, --spawn, --connect and the thread count, which the batch decides per mission."""
     o = parser.add_argument_group("outputs")
-    o.add_argument("--out", metavar="DIR", type=Path,
-                   help="output directory (default: beside the log); files are named after the log")
-    rrd = o.add_mutually_exclusive_group()
-    rrd.add_argument("--rrd", metavar="PATH", type=Path, help="save the Rerun recording here "
-                     "(default: DIR/<log>.rrd)")
-    rrd.add_argument("--no-rrd", action="store_true", help="do not save a Rerun recording")
-    o.add_argument("--spawn", action="store_true", help="open a Rerun viewer and stream to it live")
-    o.add_argument("--connect", metavar="URL", help="stream live to a running Rerun viewer "
-                   "(e.g. rerun+http://127.0.0.1:9876/proxy)")
+    if single_log:
+        o.add_argument("--out", metavar="DIR", type=Path,
+                       help="output directory (default: beside the log); files are named after the log")
+        rrd = o.add_mutually_exclusive_group()
+        rrd.add_argument("--rrd", metavar="PATH", type=Path, help="save the Rerun recording here "
+                         "(default: DIR/<log>.rrd)")
+        rrd.add_argument("--no-rrd", action="store_true", help="do not save a Rerun recording")
+        o.add_argument("--spawn", action="store_true", help="open a Rerun viewer and stream to it live")
+        o.add_argument("--connect", metavar="URL", help="stream live to a running Rerun viewer "
+                       "(e.g. rerun+http://127.0.0.1:9876/proxy)")
+    else:
+        o.add_argument("--no-rrd", action="store_true", help="do not save the Rerun recordings")
     o.add_argument("--no-png", action="store_true", help="do not write the summary PNG")
     o.add_argument("--rrd-images", type=rrd_images, default=ImageBudget().count, metavar="all|N|none",
                    help=f"images the recording keeps: all, none, or N: the first N, then every k-th and "
@@ -98,8 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--suggest-max-std", type=positive, metavar="M",
                    help="also sweep (d, h) at this mission's scene depth and node count and print "
                    "the plan covering most area within M metres max std")
-    m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
-                   help="feature-extraction threads (default 2)")
+    if single_log:
+        m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
+                       help="feature-extraction threads (default 2)")
+        from ..distributed.cluster import add_cluster_options
+
+        add_cluster_options(m, workers=False)     # --scheduler: one huge mission on a dask cluster
     m.add_argument("--node-period", type=positive, metavar="S",
                    help="analyse the navigation alone (no images): a node every S seconds; the "
                    "dead-reckoning bound and the bound every predicted camera link would give")
@@ -127,12 +140,12 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
                             camera_sigma0_deg=args.camera_sigma0_deg, gamma_exponent=args.gamma_exponent)
         config = AnalysisConfig(log=Path(args.log), topics=topics, camera=camera, model=model,
                                 featureless_threshold=args.featureless_threshold,
-                                suggest_max_std_m=args.suggest_max_std, workers=args.workers,
+                                suggest_max_std_m=args.suggest_max_std, workers=getattr(args, "workers", 2),
                                 node_period_s=args.node_period,
                                 mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution)
-        outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
-                               connect=args.connect, png=not args.no_png, quiet=args.quiet,
-                               rrd_images=args.rrd_images)
+        outputs = OutputConfig(out_dir=args.out, rrd=getattr(args, "rrd", None), record=not args.no_rrd,
+                               spawn=getattr(args, "spawn", False), connect=getattr(args, "connect", None),
+                               png=not args.no_png, quiet=args.quiet, rrd_images=args.rrd_images)
     except ConfigError as exc:
         raise for_command_line(exc) from None
     return config, outputs
