@@ -195,10 +195,12 @@ class Outcome:
     timings: dict[str, float]
 
 
-def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> Outcome:
+def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
+                stages: dict[str, Any] | None = None) -> Outcome:
     """Analyse a log and write every output: the recording streams during the run, then the
     CSVs, the summary PNG, the recording's report text, and the report JSON last (it carries
-    every stage's timing, the recording's included)."""
+    every stage's timing, the recording's included). stages: other implementations of the read
+    and matching stages (`run_analysis`'s keywords; a cluster's, replay.distributed.mission)."""
     from ..output.csvs import write_nodes_csv, write_waypoints_csv
     from ..output.report import final_report, report_body, write_report
     from ..output.tables import report_markdown
@@ -224,7 +226,8 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
         try:
             with ProgressBars(outputs.quiet) as bars:
                 try:
-                    analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]))
+                    analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]),
+                                            **(stages or {}))
                 except ConfigError as exc:
                     raise for_command_line(exc) from None
             if paths.mosaic_png is not None:
@@ -260,7 +263,19 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
 
 def run(args: argparse.Namespace) -> int:
     config, outputs = configs_from_args(args)
-    outcome = analyse_log(config, outputs)
+    from ..distributed.cluster import ClusterSpec
+
+    cluster = ClusterSpec.from_args(args)        # --scheduler: read and match on a dask cluster
+    if cluster is not None:
+        from ..distributed.cluster import connect
+        from ..distributed.mission import ClusterStages
+
+        with connect(cluster) as client:
+            on_cluster = ClusterStages(client, ImageBudget(outputs.rrd_images),
+                                       record=outputs.record or outputs.spawn or outputs.connect is not None)
+            outcome = analyse_log(config, outputs, stages=on_cluster.stages())
+    else:
+        outcome = analyse_log(config, outputs)
     if not outputs.quiet:
         from rich.console import Console
 

@@ -10,6 +10,7 @@ import dataclasses
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -125,7 +126,8 @@ class LogFile:
     def read(self, selection: TopicSelection | None = None, *,
              image_sink: Callable[[int, float, np.ndarray | None], None] | None = None,
              progress: Callable[[int, int], None] | None = None,
-             image_reduce: int = 1, images: bool = True) -> SurveyLog:
+             image_reduce: int = 1, images: bool = True, source: LogSource | None = None,
+             image_pipe: Any = None) -> SurveyLog:
         """Read the log in one streaming pass (log-time order) into a SurveyLog.
 
         DVL velocities (body FLU, m/s), headings (ENU yaw, rad), altitude (m) and ground truth
@@ -137,7 +139,8 @@ class LogFile:
         sensor_msgs/CameraInfo topic and the static transforms are kept (`camera_infos`,
         `static_transforms`), with the first image's frame_id. A ConfigError names a role
         whose named topic is absent or of the wrong type; MissingDataError (exit 4) a needed
-        role without a topic.
+        role without a topic. `source` and `image_pipe` read through another source and decode
+        the images elsewhere (`replay.logs.reader.stream_survey`; a cluster's workers).
         """
         if image_reduce not in (1, 2, 4, 8):
             raise ValueError(f"image_reduce {image_reduce!r}: use 1, 2, 4 or 8")
@@ -150,7 +153,8 @@ class LogFile:
         if not images:
             roles.images = roles.camera_info = None
             set_topic_roles(topics, roles)
-        return stream_survey(self.source, topics, roles, selection, image_sink, progress, image_reduce)
+        return stream_survey(source or self.source, topics, roles, selection, image_sink, progress, image_reduce,
+                             image_pipe=image_pipe)
 
 
     def read_images(self, selection: TopicSelection | None,

@@ -55,6 +55,25 @@ class _Clock:
         return (ns - self.t0) / 1e9
 
 
+def decode_payload(payload: tuple, reduce: int, scaler: Callable) -> tuple[np.ndarray | None, str | None]:
+    """(grey uint8 image, None), or (None, the reason it cannot be decoded)."""
+    try:
+        return C.decode_image(payload, reduce, scaler), None
+    except C.ImageError as exc:
+        return None, str(exc)
+    except Exception as exc:  # OpenCV errors on hostile data
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def image_payload(msg: Any, msgtype: str) -> tuple:
+    """What `decode_payload` decodes, taken from an image message of `msgtype`; an unreadable
+    message gives a payload that decodes to its reason."""
+    try:
+        return C.compressed_payload(msg) if msgtype == T.COMPRESSED else C.raw_payload(msg)
+    except Exception as exc:
+        return ("raw", f"unreadable ({exc})", 0, 0, 0, False, np.zeros(0, np.uint8))
+
+
 class _ImagePipe:
     """Decode images in worker threads (OpenCV releases the GIL), hand them to the sink in order."""
 
@@ -69,12 +88,7 @@ class _ImagePipe:
         self.scaler = C.Mono16Scaler()
 
     def _decode(self, payload: tuple):
-        try:
-            return C.decode_image(payload, self.reduce, self.scaler), None
-        except C.ImageError as exc:
-            return None, str(exc)
-        except Exception as exc:  # OpenCV errors on hostile data
-            return None, f"{type(exc).__name__}: {exc}"
+        return decode_payload(payload, self.reduce, self.scaler)
 
     def submit(self, index: int, t: float, payload: tuple) -> None:
         self.pending.append((index, t, self.pool.submit(self._decode, payload)))
