@@ -34,7 +34,9 @@ class Observer:
         stage's package)."""
 
     def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
-        """Image `index` of the log (grey uint8, None if undecodable), stamped t_ns (ns)."""
+        """Image `index` of the log (grey uint8, None if undecodable), stamped t_ns (ns). On a
+        cluster (replay.distributed.mission) the recording's JPEG bytes, made on a worker, for
+        the images the recording keeps, and None for the others."""
 
     def image_features(self, index: int, t_ns: int, features: ImageFeatures) -> None:
         """The ORB features of image `index` (soon after its `image_read`, in image order)."""

@@ -265,7 +265,8 @@ def run(args: argparse.Namespace) -> int:
     config, outputs = configs_from_args(args)
     from ..distributed.cluster import ClusterSpec
 
-    cluster = ClusterSpec.from_args(args)        # --scheduler: read and match on a dask cluster
+    # --scheduler: read and match on a dask cluster (--workers here is the feature threads)
+    cluster = ClusterSpec.from_args(args, workers_option=False)
     if cluster is not None:
         from ..distributed.cluster import connect
         from ..distributed.mission import ClusterStages

@@ -70,8 +70,8 @@ def run(args: argparse.Namespace) -> int:
     from ..output.files import probe_writable, refuse_inputs
     from ..output.progress import ProgressBars
 
-    spec = ClusterSpec.from_args(args) or ClusterSpec(workers=None)   # default: a LocalCluster, one worker per core
-    if spec.scheduler is None and spec.workers is None:
+    spec = ClusterSpec.from_args(args)
+    if spec is None:                     # default: a LocalCluster of one worker per core
         import os
 
         from ..distributed.cluster import require_dask

@@ -51,9 +51,11 @@ class ClusterSpec:
     processes: bool = True
 
     @staticmethod
-    def from_args(args: argparse.Namespace) -> ClusterSpec | None:
-        """The cluster of --scheduler / --workers, or None when neither is given (dask checked)."""
-        scheduler, workers = getattr(args, "scheduler", None), getattr(args, "workers", None)
+    def from_args(args: argparse.Namespace, workers_option: bool = True) -> ClusterSpec | None:
+        """The cluster of --scheduler / --workers, or None when neither is given (dask checked).
+        workers_option False: the command's --workers is something else (analyze's threads)."""
+        scheduler = getattr(args, "scheduler", None)
+        workers = getattr(args, "workers", None) if workers_option else None
         if scheduler is None and workers is None:
             return None
         require_dask("--scheduler" if scheduler is not None else "--workers")

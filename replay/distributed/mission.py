@@ -265,7 +265,8 @@ class ClusterStages:
 
         src = log.source
         count = max(1, min(n_images, max(2 * total_threads(self.client), math.ceil(n_images / IMAGES_PER_SLICE))))
-        edges = np.linspace(src.start_ns, src.end_ns + 1, count + 1).astype(np.int64)
+        start, stop = int(src.start_ns), int(src.end_ns) + 1       # Python ints: a hostile stamp cannot overflow
+        edges = [start + (stop - start) * k // count for k in range(count + 1)]
         shift = _mono16_shift(log, topic, msgtype)
         path = str(Path(log.path).resolve())      # the workers open it themselves (a shared filesystem)
         return [SliceSpec(path, topic, msgtype, None if k == 0 else int(edges[k]),

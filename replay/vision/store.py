@@ -20,7 +20,7 @@ import os
 import tempfile
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import overload
 
@@ -215,10 +215,10 @@ class FeatureView(Sequence[ImageFeatures]):
         j = int(self.index[i])
         return ImageFeatures.empty() if j < 0 else self.store[j]
 
-    def _numbers(self, name: str, default: np.ndarray) -> np.ndarray:
+    def _numbers(self, name: str, default: Callable[[], np.ndarray]) -> np.ndarray:
         src = getattr(self.store, name, None)
         if src is None:
-            return default
+            return default()         # only then read every image: a store has the numbers
         values = np.asarray(src)
         out = np.zeros(len(self.index), values.dtype)
         ok = self.index >= 0
@@ -227,15 +227,15 @@ class FeatureView(Sequence[ImageFeatures]):
 
     @property
     def ok(self) -> np.ndarray:
-        return self._numbers("ok", np.array([f.ok for f in self], dtype=bool))
+        return self._numbers("ok", lambda: np.array([f.ok for f in self], dtype=bool))
 
     @property
     def counts(self) -> np.ndarray:
-        return self._numbers("counts", np.array([f.n for f in self], dtype=np.int64))
+        return self._numbers("counts", lambda: np.array([f.n for f in self], dtype=np.int64))
 
     @property
     def density(self) -> np.ndarray:
-        return self._numbers("density", np.array([f.density for f in self], dtype=float))
+        return self._numbers("density", lambda: np.array([f.density for f in self], dtype=float))
 
 
 def feature_numbers(features: Sequence[ImageFeatures]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
