@@ -53,16 +53,25 @@ FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images":
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", metavar="LOG", help="survey log: .mcap, ROS 1 .bag, or ROS 2 bag directory")
+    add_analysis_options(parser)
+
+
+def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = True) -> None:
+    """The options of one analysis. single_log False (`survey-replay batch`): without --out,
+    --rrd PATH, --spawn, --connect and the thread count, which the batch decides per mission."""
     o = parser.add_argument_group("outputs")
-    o.add_argument("--out", metavar="DIR", type=Path,
-                   help="output directory (default: beside the log); files are named after the log")
-    rrd = o.add_mutually_exclusive_group()
-    rrd.add_argument("--rrd", metavar="PATH", type=Path, help="save the Rerun recording here "
-                     "(default: DIR/<log>.rrd)")
-    rrd.add_argument("--no-rrd", action="store_true", help="do not save a Rerun recording")
-    o.add_argument("--spawn", action="store_true", help="open a Rerun viewer and stream to it live")
-    o.add_argument("--connect", metavar="URL", help="stream live to a running Rerun viewer "
-                   "(e.g. rerun+http://127.0.0.1:9876/proxy)")
+    if single_log:
+        o.add_argument("--out", metavar="DIR", type=Path,
+                       help="output directory (default: beside the log); files are named after the log")
+        rrd = o.add_mutually_exclusive_group()
+        rrd.add_argument("--rrd", metavar="PATH", type=Path, help="save the Rerun recording here "
+                         "(default: DIR/<log>.rrd)")
+        rrd.add_argument("--no-rrd", action="store_true", help="do not save a Rerun recording")
+        o.add_argument("--spawn", action="store_true", help="open a Rerun viewer and stream to it live")
+        o.add_argument("--connect", metavar="URL", help="stream live to a running Rerun viewer "
+                       "(e.g. rerun+http://127.0.0.1:9876/proxy)")
+    else:
+        o.add_argument("--no-rrd", action="store_true", help="do not save the Rerun recordings")
     o.add_argument("--no-png", action="store_true", help="do not write the summary PNG")
     o.add_argument("--rrd-images", type=rrd_images, default=ImageBudget().count, metavar="all|N|none",
                    help=f"images the recording keeps: all, none, or N: the first N, then every k-th and "
@@ -101,8 +110,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--suggest-max-std", type=positive, metavar="M",
                    help="also sweep (d, h) at this mission's scene depth and node count and print "
                    "the plan covering most area within M metres max std")
-    m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
-                   help="feature-extraction threads (default 2)")
+    if single_log:
+        m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
+                       help="feature-extraction threads (default 2)")
+        from ..distributed.cluster import add_cluster_options
+
+        add_cluster_options(m, workers=False)     # --scheduler: one huge mission on a dask cluster
     m.add_argument("--camera-frame", choices=("world", "body"), default="world",
                    help="camera azimuth of the model: world (the paper's, default) or body (the bearing "
                    "a registration measures, relative to the heading); see docs/model.md")
@@ -134,12 +147,12 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
                             camera_sigma0_deg=args.camera_sigma0_deg, gamma_exponent=args.gamma_exponent)
         config = AnalysisConfig(log=Path(args.log), topics=topics, camera=camera, model=model,
                                 featureless_threshold=args.featureless_threshold,
-                                suggest_max_std_m=args.suggest_max_std, workers=args.workers,
+                                suggest_max_std_m=args.suggest_max_std, workers=getattr(args, "workers", 2),
                                 node_period_s=args.node_period, camera_frame=args.camera_frame,
                                 mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution)
-        outputs = OutputConfig(out_dir=args.out, rrd=args.rrd, record=not args.no_rrd, spawn=args.spawn,
-                               connect=args.connect, png=not args.no_png, quiet=args.quiet,
-                               rrd_images=args.rrd_images)
+        outputs = OutputConfig(out_dir=args.out, rrd=getattr(args, "rrd", None), record=not args.no_rrd,
+                               spawn=getattr(args, "spawn", False), connect=getattr(args, "connect", None),
+                               png=not args.no_png, quiet=args.quiet, rrd_images=args.rrd_images)
     except ConfigError as exc:
         raise for_command_line(exc) from None
     return config, outputs
@@ -189,10 +202,12 @@ class Outcome:
     timings: dict[str, float]
 
 
-def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> Outcome:
+def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
+                stages: dict[str, Any] | None = None) -> Outcome:
     """Analyse a log and write every output: the recording streams during the run, then the
     CSVs, the summary PNG, the recording's report text, and the report JSON last (it carries
-    every stage's timing, the recording's included)."""
+    every stage's timing, the recording's included). stages: other implementations of the read
+    and matching stages (`run_analysis`'s keywords; a cluster's, replay.distributed.mission)."""
     from ..output.csvs import write_nodes_csv, write_waypoints_csv
     from ..output.report import final_report, report_body, write_report
     from ..output.tables import report_markdown
@@ -218,7 +233,8 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
         try:
             with ProgressBars(outputs.quiet) as bars:
                 try:
-                    analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]))
+                    analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]),
+                                            **(stages or {}))
                 except ConfigError as exc:
                     raise for_command_line(exc) from None
             if paths.mosaic_png is not None:
@@ -254,7 +270,20 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None) -> 
 
 def run(args: argparse.Namespace) -> int:
     config, outputs = configs_from_args(args)
-    outcome = analyse_log(config, outputs)
+    from ..distributed.cluster import ClusterSpec
+
+    # --scheduler: read and match on a dask cluster (--workers here is the feature threads)
+    cluster = ClusterSpec.from_args(args, workers_option=False)
+    if cluster is not None:
+        from ..distributed.cluster import connect
+        from ..distributed.mission import ClusterStages
+
+        with connect(cluster) as client:
+            on_cluster = ClusterStages(client, ImageBudget(outputs.rrd_images),
+                                       record=outputs.record or outputs.spawn or outputs.connect is not None)
+            outcome = analyse_log(config, outputs, stages=on_cluster.stages())
+    else:
+        outcome = analyse_log(config, outputs)
     if not outputs.quiet:
         from rich.console import Console
 

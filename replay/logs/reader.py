@@ -55,6 +55,25 @@ class _Clock:
         return (ns - self.t0) / 1e9
 
 
+def decode_payload(payload: tuple, reduce: int, scaler: Callable) -> tuple[np.ndarray | None, str | None]:
+    """(grey uint8 image, None), or (None, the reason it cannot be decoded)."""
+    try:
+        return C.decode_image(payload, reduce, scaler), None
+    except C.ImageError as exc:
+        return None, str(exc)
+    except Exception as exc:  # OpenCV errors on hostile data
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def image_payload(msg: Any, msgtype: str) -> tuple:
+    """What `decode_payload` decodes, taken from an image message of `msgtype`; an unreadable
+    message gives a payload that decodes to its reason."""
+    try:
+        return C.compressed_payload(msg) if msgtype == T.COMPRESSED else C.raw_payload(msg)
+    except Exception as exc:
+        return ("raw", f"unreadable ({exc})", 0, 0, 0, False, np.zeros(0, np.uint8))
+
+
 class _ImagePipe:
     """Decode images in worker threads (OpenCV releases the GIL), hand them to the sink in order."""
 
@@ -69,12 +88,7 @@ class _ImagePipe:
         self.scaler = C.Mono16Scaler()
 
     def _decode(self, payload: tuple):
-        try:
-            return C.decode_image(payload, self.reduce, self.scaler), None
-        except C.ImageError as exc:
-            return None, str(exc)
-        except Exception as exc:  # OpenCV errors on hostile data
-            return None, f"{type(exc).__name__}: {exc}"
+        return decode_payload(payload, self.reduce, self.scaler)
 
     def submit(self, index: int, t: float, payload: tuple) -> None:
         self.pending.append((index, t, self.pool.submit(self._decode, payload)))
@@ -112,9 +126,15 @@ class _ImagePipe:
 
 def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selection: TopicSelection,
                   image_sink: Callable[[int, float, np.ndarray | None], None] | None,
-                  progress: Callable[[int, int], None] | None, image_reduce: int) -> SurveyLog:
+                  progress: Callable[[int, int], None] | None, image_reduce: int,
+                  image_pipe: Any = None) -> SurveyLog:
     """Read `src`'s messages of the chosen roles in log-time order into a SurveyLog (see
-    `replay.logs.open.LogFile.read`, which checks the roles first)."""
+    `replay.logs.open.LogFile.read`, which checks the roles first).
+
+    image_pipe: what decodes the images in place of the reader's own threads, for images decoded
+    elsewhere (on a cluster's workers, `replay.distributed.mission`): `payload(msg)`,
+    `submit(index, t_s, payload)`, `finish()`, `abort()`, and after `finish` the per-image `ok`
+    list, the `errors` {reason: count} and the decoded `shape` (h, w) or None."""
     frame, heading_units = selection.frame, selection.heading_units
     by_name = {t.name: t for t in topics}
     warnings: list[str] = []
@@ -139,6 +159,8 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     transforms: list[StaticTransform] = []
     pipe = _ImagePipe(image_sink, image_reduce) if image_sink is not None and img_type else None
     payload_of = C.compressed_payload if img_type == T.COMPRESSED else C.raw_payload
+    if image_pipe is not None and img_type:
+        pipe, payload_of = image_pipe, image_pipe.payload
     head_cov = head_type in C.HEADING_COVARIANCE_TYPES
 
     # topic -> handlers; one topic may serve several roles (Odometry: DVL and heading)
