@@ -194,6 +194,9 @@ _REDUCED = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
             4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
 
 
+MAX_ASPECT_RATIO = 8.0     # wider than any machine-vision sensor (line-scan cameras are not survey cameras)
+
+
 class ImageError(ValueError):
     """An image message that cannot be turned into pixels (reason in the message)."""
 
@@ -244,8 +247,19 @@ def decode_image(payload: tuple, reduce: int = 1, scaler: Callable | None = None
     """Grayscale uint8 (H, W) from an image payload; ImageError with the reason when impossible.
 
     `reduce` (1, 2, 4, 8) shrinks the image by that factor at decode time (JPEG DCT scaling via
-    OpenCV's IMREAD_REDUCED_*, area averaging otherwise).
+    OpenCV's IMREAD_REDUCED_*, area averaging otherwise). An image more than MAX_ASPECT_RATIO
+    times wider than high (or higher than wide) is refused: no survey camera has that shape, and
+    a corrupted JPEG header that claims it (8 x 60000 px) would make a footprint kilometres long.
     """
+    img = _decode_pixels(payload, reduce, scaler)
+    h, w = img.shape[:2]
+    if max(h, w) > MAX_ASPECT_RATIO * max(min(h, w), 1):
+        raise ImageError(f"decoded size {w}x{h} px is not a camera image (aspect ratio beyond "
+                         f"{MAX_ASPECT_RATIO:g}:1; a corrupted header?)")
+    return img
+
+
+def _decode_pixels(payload: tuple, reduce: int, scaler: Callable | None) -> np.ndarray:
     if payload[0] == "compressed":
         _, fmt, data = payload
         if data.size == 0:

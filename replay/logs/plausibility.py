@@ -80,8 +80,11 @@ def gate_survey(log: SurveyLog) -> SurveyLog:
 
     dvl = log.dvl
     dvl_t = drop_times(dvl.t, f"{roles.dvl}", "dvl_time_implausible")
-    speed = np.linalg.norm(np.nan_to_num(dvl.velocity, nan=0.0, posinf=np.inf, neginf=np.inf), axis=1)
-    fast = np.asarray(dvl.valid, bool) & (speed > MAX_DVL_SPEED_MPS)
+    v = np.abs(np.nan_to_num(dvl.velocity, nan=0.0, posinf=np.inf, neginf=np.inf))
+    # One component beyond the limit is too fast already; the others' norm then cannot overflow.
+    too_fast_component = (v > MAX_DVL_SPEED_MPS).any(axis=1)
+    speed = np.linalg.norm(np.where(too_fast_component[:, None], 0.0, v), axis=1)
+    fast = np.asarray(dvl.valid, bool) & (too_fast_component | (speed > MAX_DVL_SPEED_MPS))
     valid = np.asarray(dvl.valid, bool) & ~fast
     if fast.any():
         stats["dvl_too_fast"] = int(fast.sum())

@@ -155,3 +155,18 @@ def test_sink_error_propagates_once(tmp_path):
     with pytest.raises(RuntimeError, match="sink failed"):
         read_survey(p, image_sink=sink)
     assert calls == [0, 1, 2]
+
+
+def test_a_jpeg_whose_header_claims_a_sliver_is_refused():
+    """A corrupted JPEG frame header (SOF0 height 60000, width 8): OpenCV decodes the sliver, the
+    gate refuses it before a footprint 7500 times its width reaches the mosaic."""
+    ok, buf = cv2.imencode(".jpg", RNG.integers(0, 256, (480, 640), dtype=np.uint8))
+    data = bytearray(buf.tobytes())
+    sof = data.find(b"\xff\xc0")
+    data[sof + 5:sof + 9] = (60000).to_bytes(2, "big") + (8).to_bytes(2, "big")
+    with pytest.raises(C.ImageError, match="8x60000 px is not a camera image"):
+        C.decode_image(("compressed", "jpeg", np.frombuffer(bytes(data), np.uint8)))
+    square = np.zeros(8 * 64, np.uint8)      # 8:1 exactly is still a camera (64 x 8 raw mono8)
+    assert C.decode_image(("raw", "mono8", 8, 64, 64, False, square)).shape == (8, 64)
+    with pytest.raises(C.ImageError, match="aspect ratio"):
+        C.decode_image(("raw", "mono8", 2, 64, 64, False, np.zeros(128, np.uint8)))

@@ -86,6 +86,16 @@ def test_dvl_faster_than_any_vehicle_is_marked_invalid_not_removed():
     assert any("3 DVL velocities faster than 10 m/s" in w for w in s.warnings)
 
 
+def test_the_largest_float_velocity_is_too_fast_without_overflow():
+    t = np.arange(0.0, 10.0)
+    v = np.tile([1.0, 0.0, 0.0], (10, 1))
+    v[2] = [1.7976931348623157e308] * 3        # its squared norm overflows float64
+    v[5] = [8.0, 8.0, 0.0]                     # every component plausible, the norm (11.3 m/s) is not
+    with np.errstate(all="raise"):
+        s = gate_survey(survey(t, v))
+    assert list(np.flatnonzero(~s.dvl.valid)) == [2, 5] and s.stats == {"dvl_too_fast": 2}
+
+
 def test_altitudes_beyond_dvl_range_are_dropped_from_dvl_and_altitude_topic():
     t = np.arange(0.0, 10.0)
     dvl_alt = np.full(10, 4.0)
