@@ -34,6 +34,7 @@ from ..analysis import stages as S
 from ..analysis.config import AnalysisConfig
 from ..analysis.observers import Observer
 from ..analysis.results import Camera, LogData, NodeTexture
+from ..logs.image_pipe import ImageTally
 from ..logs.logfile import LogFile
 from ..logs.samples import log_time_ns
 from ..logs.source import LogSource
@@ -116,19 +117,16 @@ class DistributedFeatures(Sequence[ImageFeatures]):
         self.slices = []
 
 
-class _SummaryImages:
+class _SummaryImages(ImageTally):
     """The image pipe of the driver's read (`stream_survey`'s `image_pipe`): the images were
     decoded on the workers; here their results are taken in stream order and the decoded-size
-    rule of the local reader applied (an image whose size differs from the topic's first
-    decoded one is dropped and counted)."""
+    rule of the local reader applied (`ImageTally.record`)."""
 
     def __init__(self) -> None:
+        super().__init__()
         self.errors_of: list[str | None] = []     # per image, from the workers
         self.shape_of: list[tuple[int, int]] = []
         self.t_s: list[float] = []
-        self.ok: list[bool] = []
-        self.errors: dict[str, int] = {}
-        self.shape: tuple[int, int] | None = None
         self.dropped: set[int] = set()
 
     @staticmethod
@@ -137,16 +135,9 @@ class _SummaryImages:
 
     def submit(self, index: int, t: float, payload: object) -> None:
         self.t_s.append(t)
-        err, shape = self.errors_of[index], self.shape_of[index]
-        if err is None and self.shape is not None and shape != self.shape:
-            err = (f"decoded size {shape[1]}x{shape[0]} differs from the topic's "
-                   f"{self.shape[1]}x{self.shape[0]}")
+        err = self.errors_of[index]
+        if not self.record(self.shape_of[index], err) and err is None:
             self.dropped.add(index)
-        if err is not None:
-            self.errors[err] = self.errors.get(err, 0) + 1
-        elif self.shape is None:
-            self.shape = shape
-        self.ok.append(err is None)
 
     def finish(self) -> None:
         pass
@@ -213,7 +204,7 @@ def _mono16_shift(log: LogFile, topic: str, msgtype: str) -> int | None:
     """The 16-bit shift the local reader sets on the topic's first image that reaches it."""
     from ..logs import convert as C
     from ..logs import types as T
-    from ..logs.reader import decode_payload, image_payload
+    from ..logs.image_pipe import decode_payload, image_payload
 
     if msgtype == T.COMPRESSED:
         return None

@@ -4,7 +4,7 @@ per-image numbers travel (`SliceSummary`).
 
 Each worker opens the log itself and reads the image topic over [start_ns, end_ns) through the
 file's index (MCAP chunk indexes; rosbags' start/stop for bags), decoding each image exactly as
-the single-process reader does (`replay.logs.reader.decode_payload`, the 16-bit shift of the
+the single-process reader does (`replay.logs.image_pipe.decode_payload`, the 16-bit shift of the
 whole topic given by the driver) and extracting its features with the same `FeatureExtractor`.
 Feature arrays are kept in the dtypes `FeatureStore` keeps, so a pair matched here sees the
 same numbers as a pair matched from the store.
@@ -119,8 +119,8 @@ class SliceSummary:
 def read_slice(spec: SliceSpec) -> SliceImages:
     """Read, decode and extract the features of the slice's images (runs on a worker)."""
     from ..logs import convert as C
+    from ..logs.image_pipe import decode_payload, image_payload
     from ..logs.logfile import open_log
-    from ..logs.reader import decode_payload, image_payload
     from ..record.recorder import encode_image
     from ..vision.features import FeatureExtractor
 

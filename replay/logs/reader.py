@@ -9,9 +9,7 @@ no image is kept.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -19,13 +17,13 @@ import numpy as np
 from . import convert as C
 from . import types as T
 from .camera_meta import Intrinsics, StaticTransform, transforms_from_message
+from .image_pipe import ImagePipe, image_payload
 from .plausibility import gate_survey
 from .samples import AltitudeSeries, DvlSeries, HeadingSeries, PoseSeries, Roles, SurveyLog, TopicInfo
 from .selection import TopicSelection
 from .source import LogSource
 
 STAMP_TOLERANCE_S = 60.0       # header stamps further than this from log time: another clock
-IMAGE_QUEUE = 6                # images decoding ahead of the sink (bounds memory)
 PROGRESS_EVERY = 256
 
 
@@ -55,186 +53,110 @@ class _Clock:
         return (ns - self.t0) / 1e9
 
 
-def decode_payload(payload: tuple, reduce: int, scaler: Callable) -> tuple[np.ndarray | None, str | None]:
-    """(grey uint8 image, None), or (None, the reason it cannot be decoded)."""
-    try:
-        return C.decode_image(payload, reduce, scaler), None
-    except C.ImageError as exc:
-        return None, str(exc)
-    except Exception as exc:  # OpenCV errors on hostile data
-        return None, f"{type(exc).__name__}: {exc}"
+class _Collector:
+    """The values of one read, per role, as the messages arrive (lists, turned into series
+    once the read is done), with one handler per topic role."""
 
+    def __init__(self, by_name: dict[str, TopicInfo], roles: Roles, selection: TopicSelection,
+                 pipe: Any, payload_of: Callable[[Any], tuple]) -> None:
+        self.roles, self.frame, self.heading_units = roles, selection.frame, selection.heading_units
+        self.dvl_type = by_name[roles.dvl].msgtype
+        self.head_type = by_name[roles.heading].msgtype
+        self.gt_type = by_name[roles.ground_truth].msgtype if roles.ground_truth else None
+        self.head_cov = self.head_type in C.HEADING_COVARIANCE_TYPES
+        self.pipe, self.payload_of = pipe, payload_of
+        self.stats = {"dvl_nonfinite": 0, "dvl_invalid": 0, "dvl_water_track": 0, "heading_missing": 0,
+                      "images_undecodable": 0, "altitude_invalid": 0}
+        # DVL: time, velocity, covariance, lock, altitude, good beams, water track
+        self.dvl: tuple[list, ...] = ([], [], [], [], [], [], [])
+        self.hd_t: list[float] = []
+        self.hd_y: list[float] = []
+        self.hd_s: list[float] = []
+        self.al_t: list[float] = []
+        self.al_v: list[float] = []
+        self.gt_t: list[float] = []
+        self.gt_p: list[tuple] = []
+        self.im_t: list[float] = []
+        self.image_frame: list[str] = []
+        self.infos: dict[str, Intrinsics] = {}
+        self.transforms: list[StaticTransform] = []
 
-def image_payload(msg: Any, msgtype: str) -> tuple:
-    """What `decode_payload` decodes, taken from an image message of `msgtype`; an unreadable
-    message gives a payload that decodes to its reason."""
-    try:
-        return C.compressed_payload(msg) if msgtype == T.COMPRESSED else C.raw_payload(msg)
-    except Exception as exc:
-        return ("raw", f"unreadable ({exc})", 0, 0, 0, False, np.zeros(0, np.uint8))
+    def handlers(self, topics: list[TopicInfo]) -> dict[str, list[Callable[[Any, float], None]]]:
+        """topic -> its handlers; one topic may serve several roles (Odometry: DVL and heading)."""
+        roles = self.roles
+        out: dict[str, list] = {}
+        out.setdefault(roles.dvl, []).append(self.on_dvl)
+        out.setdefault(roles.heading, []).append(self.on_heading)
+        if roles.images:
+            out.setdefault(roles.images, []).append(self.on_image)
+        # The first message of every CameraInfo topic (the camera stage matches one to the images
+        # by namespace or frame_id) and the static transforms (the camera mount).
+        for t in topics:
+            if t.msgtype == T.CAMERA_INFO and t.count > 0:
+                out.setdefault(t.name, []).append(self.camera_info_handler(t.name))
+        if roles.tf_static:
+            out.setdefault(roles.tf_static, []).append(self.on_tf_static)
+        if roles.altitude and roles.altitude != roles.dvl:
+            out.setdefault(roles.altitude, []).append(self.on_range)
+        if roles.ground_truth:
+            out.setdefault(roles.ground_truth, []).append(self.on_gt)
+        return out
 
-
-class _ImagePipe:
-    """Decode images in worker threads (OpenCV releases the GIL), hand them to the sink in order."""
-
-    def __init__(self, sink: Callable, reduce: int) -> None:
-        self.sink = sink
-        self.reduce = reduce
-        self.pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="img")
-        self.pending: deque = deque()
-        self.ok: list[bool] = []
-        self.errors: dict[str, int] = {}
-        self.shape: tuple[int, int] | None = None
-        self.scaler = C.Mono16Scaler()
-
-    def _decode(self, payload: tuple):
-        return decode_payload(payload, self.reduce, self.scaler)
-
-    def submit(self, index: int, t: float, payload: tuple) -> None:
-        self.pending.append((index, t, self.pool.submit(self._decode, payload)))
-        while self.pending and (len(self.pending) > IMAGE_QUEUE or self.pending[0][2].done()):
-            self._deliver()
-
-    def _deliver(self) -> None:
-        index, t, fut = self.pending.popleft()
-        img, err = fut.result()
-        if err is None and self.shape is not None and tuple(img.shape[:2]) != self.shape:
-            # A camera does not change size mid-mission; a corrupted header (or another camera
-            # on the topic) would break the footprint model: dropped and counted.
-            err = (f"decoded size {img.shape[1]}x{img.shape[0]} differs from the topic's "
-                   f"{self.shape[1]}x{self.shape[0]}")
-            img = None
-        if err is not None:
-            self.errors[err] = self.errors.get(err, 0) + 1
-        elif self.shape is None:
-            self.shape = (int(img.shape[0]), int(img.shape[1]))
-        self.ok.append(img is not None)
-        self.sink(index, t, img)
-
-    def finish(self) -> None:
-        try:
-            while self.pending:
-                self._deliver()
-        finally:
-            self.abort()
-
-    def abort(self) -> None:
-        """Drop what is still decoding (after an error: the sink is not called again)."""
-        self.pending.clear()
-        self.pool.shutdown(wait=True, cancel_futures=True)
-
-
-def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selection: TopicSelection,
-                  image_sink: Callable[[int, float, np.ndarray | None], None] | None,
-                  progress: Callable[[int, int], None] | None, image_reduce: int,
-                  image_pipe: Any = None) -> SurveyLog:
-    """Read `src`'s messages of the chosen roles in log-time order into a SurveyLog (see
-    `replay.logs.open.LogFile.read`, which checks the roles first).
-
-    image_pipe: what decodes the images in place of the reader's own threads, for images decoded
-    elsewhere (on a cluster's workers, `replay.distributed.mission`): `payload(msg)`,
-    `submit(index, t_s, payload)`, `finish()`, `abort()`, and after `finish` the per-image `ok`
-    list, the `errors` {reason: count} and the decoded `shape` (h, w) or None."""
-    frame, heading_units = selection.frame, selection.heading_units
-    by_name = {t.name: t for t in topics}
-    warnings: list[str] = []
-    clock = _Clock(src.start_ns, warnings)
-    stats = {"dvl_nonfinite": 0, "dvl_invalid": 0, "dvl_water_track": 0, "heading_missing": 0,
-             "images_undecodable": 0, "altitude_invalid": 0}
-
-    dvl_type = by_name[roles.dvl].msgtype
-    layout = roles.dvl_layout
-    head_type = by_name[roles.heading].msgtype
-    img_type = by_name[roles.images].msgtype if roles.images else None
-    alt_from_dvl = roles.altitude is not None and roles.altitude == roles.dvl
-    gt_type = by_name[roles.ground_truth].msgtype if roles.ground_truth else None
-
-    dv_t, dv_v, dv_c, dv_lock, dv_alt, dv_ngb, dv_water = [], [], [], [], [], [], []
-    hd_t, hd_y, hd_s = [], [], []
-    al_t, al_v = [], []
-    gt_t, gt_p = [], []
-    im_t: list[float] = []
-    image_frame: list[str] = []
-    infos: dict[str, Intrinsics] = {}
-    transforms: list[StaticTransform] = []
-    pipe = _ImagePipe(image_sink, image_reduce) if image_sink is not None and img_type else None
-    payload_of = C.compressed_payload if img_type == T.COMPRESSED else C.raw_payload
-    if image_pipe is not None and img_type:
-        pipe, payload_of = image_pipe, image_pipe.payload
-    head_cov = head_type in C.HEADING_COVARIANCE_TYPES
-
-    # topic -> handlers; one topic may serve several roles (Odometry: DVL and heading)
-    def on_dvl(msg, t):
-        v, cov, lock, alt, ngb, water = C.dvl_values(msg, dvl_type, layout)
-        for series, value in ((dv_t, t), (dv_v, v), (dv_c, cov), (dv_lock, lock), (dv_alt, alt),
-                              (dv_ngb, ngb), (dv_water, water)):
-            series.append(value)
-
-    def keep_finite(t: float, value: float, times: list, values: list, dropped: str) -> None:
+    def _keep_finite(self, t: float, value: float, times: list, values: list, dropped: str) -> None:
         if math.isfinite(value):
             times.append(t)
             values.append(value)
         else:
-            stats[dropped] += 1
+            self.stats[dropped] += 1
 
-    def on_heading(msg, t):
-        n = len(hd_t)
-        keep_finite(t, C.heading_yaw(msg, head_type, frame, heading_units), hd_t, hd_y, "heading_missing")
-        if head_cov and len(hd_t) > n:
-            hd_s.append(C.heading_sigma(msg, head_type))
+    def on_dvl(self, msg: Any, t: float) -> None:
+        values = C.dvl_values(msg, self.dvl_type, self.roles.dvl_layout)
+        for series, value in zip(self.dvl, (t, *values)):
+            series.append(value)
 
-    def on_image(msg, t):
-        idx = len(im_t)
-        im_t.append(t)
-        if not image_frame:
+    def on_heading(self, msg: Any, t: float) -> None:
+        n = len(self.hd_t)
+        self._keep_finite(t, C.heading_yaw(msg, self.head_type, self.frame, self.heading_units),
+                          self.hd_t, self.hd_y, "heading_missing")
+        if self.head_cov and len(self.hd_t) > n:
+            self.hd_s.append(C.heading_sigma(msg, self.head_type))
+
+    def on_image(self, msg: Any, t: float) -> None:
+        idx = len(self.im_t)
+        self.im_t.append(t)
+        if not self.image_frame:
             header = getattr(msg, "header", None)
-            image_frame.append(str(header.frame_id) if header is not None else "")
-        if pipe is not None:
-            try:
-                payload = payload_of(msg)
-            except Exception as exc:
-                payload = ("raw", f"unreadable ({exc})", 0, 0, 0, False, np.zeros(0, np.uint8))
-            pipe.submit(idx, t, payload)
+            self.image_frame.append(str(header.frame_id) if header is not None else "")
+        if self.pipe is not None:
+            self.pipe.submit(idx, t, self.payload_of(msg))
 
-    def on_range(msg, t):
-        keep_finite(t, C.range_value(msg), al_t, al_v, "altitude_invalid")
+    def on_range(self, msg: Any, t: float) -> None:
+        self._keep_finite(t, C.range_value(msg), self.al_t, self.al_v, "altitude_invalid")
 
-    def on_gt(msg, t):
-        gt_t.append(t)
-        gt_p.append(C.pose_values(msg, gt_type, frame))
+    def on_gt(self, msg: Any, t: float) -> None:
+        self.gt_t.append(t)
+        self.gt_p.append(C.pose_values(msg, self.gt_type, self.frame))
 
-    def on_camera_info(topic: str):
-        def keep_first(msg, t):
-            if topic not in infos:
+    def camera_info_handler(self, topic: str) -> Callable[[Any, float], None]:
+        def keep_first(msg: Any, t: float) -> None:
+            if topic not in self.infos:
                 try:
-                    infos[topic] = Intrinsics.from_message(topic, msg)
+                    self.infos[topic] = Intrinsics.from_message(topic, msg)
                 except (AttributeError, TypeError, ValueError):
-                    stats["camera_info_unreadable"] = stats.get("camera_info_unreadable", 0) + 1
+                    self.stats["camera_info_unreadable"] = self.stats.get("camera_info_unreadable", 0) + 1
         return keep_first
 
-    def on_tf_static(msg, t):
+    def on_tf_static(self, msg: Any, t: float) -> None:
         try:
-            transforms.extend(transforms_from_message(msg))
+            self.transforms.extend(transforms_from_message(msg))
         except (AttributeError, TypeError, ValueError):
-            stats["tf_static_unreadable"] = stats.get("tf_static_unreadable", 0) + 1
+            self.stats["tf_static_unreadable"] = self.stats.get("tf_static_unreadable", 0) + 1
 
-    handlers: dict[str, list] = {}
-    handlers.setdefault(roles.dvl, []).append(on_dvl)
-    handlers.setdefault(roles.heading, []).append(on_heading)
-    if roles.images:
-        handlers.setdefault(roles.images, []).append(on_image)
-    # The first message of every CameraInfo topic (the camera stage matches one to the images
-    # by namespace or frame_id) and the static transforms (the camera mount).
-    for t in topics:
-        if t.msgtype == T.CAMERA_INFO and t.count > 0:
-            handlers.setdefault(t.name, []).append(on_camera_info(t.name))
-    if roles.tf_static:
-        handlers.setdefault(roles.tf_static, []).append(on_tf_static)
-    if roles.altitude and not alt_from_dvl:
-        handlers.setdefault(roles.altitude, []).append(on_range)
-    if roles.ground_truth:
-        handlers.setdefault(roles.ground_truth, []).append(on_gt)
-    total = sum(by_name[n].count for n in handlers)
+
+def _read_messages(src: LogSource, clock: _Clock, handlers: dict[str, list], total: int,
+                   progress: Callable[[int, int], None] | None, pipe: Any) -> None:
+    """Hand every message of the handlers' topics, in log-time order, to its handlers; the
+    image pipe is drained at the end (aborted on an error)."""
     done = 0
     try:
         for topic, log_ns, msg in src.messages(set(handlers)):
@@ -252,9 +174,13 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         pipe.finish()
     if progress is not None:
         progress(done, total)
-    warnings[:0] = [*src.warnings, *roles.warnings]
 
-    # ---- DVL arrays, validity, frame
+
+def _dvl_series(c: _Collector, warnings: list[str]) -> DvlSeries:
+    """The DVL samples with their validity (finite, bottom lock, three good beams, not water
+    track) and velocities in the body frame FLU, counted in `c.stats`, warned in `warnings`."""
+    dv_t, dv_v, dv_c, dv_lock, dv_alt, dv_ngb, dv_water = c.dvl
+    roles, stats = c.roles, c.stats
     k = len(dv_t)
     vel = np.array(dv_v, dtype=float).reshape(k, 3)
     cov = np.array(dv_c, dtype=float).reshape(k, 3, 3)
@@ -262,7 +188,7 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     valid = finite.copy()
     lock = np.array([x if x is not None else True for x in dv_lock], dtype=bool)
     has_lock = any(x is not None for x in dv_lock)
-    native_marine = dvl_type == T.DVL and layout is None
+    native_marine = c.dvl_type == T.DVL and roles.dvl_layout is None
     if has_lock:
         if native_marine and not lock.any() and k:
             # marine_acoustic_msgs has no lock flag; drivers that never set
@@ -283,8 +209,7 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     stats["dvl_nonfinite"] = int((~finite).sum())
     stats["dvl_water_track"] = int(water.sum())
     stats["dvl_invalid"] = int((~valid).sum())
-    alt = np.array(dv_alt, dtype=float)
-    if frame == "ned":
+    if c.frame == "ned":
         vel = vel * C.FRD_TO_FLU
         cov = cov * np.outer(C.FRD_TO_FLU, C.FRD_TO_FLU)
     vel[~finite] = np.nan
@@ -297,51 +222,94 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     if k and stats["dvl_invalid"]:
         warnings.append(f"{roles.dvl}: {stats['dvl_invalid']} of {k} DVL velocities invalid "
                         "(no bottom lock, too few beams or not finite)")
-    dvl_series = DvlSeries(np.array(dv_t, dtype=float), vel, cov, valid, alt)
+    return DvlSeries(np.array(dv_t, dtype=float), vel, cov, valid, np.array(dv_alt, dtype=float))
 
-    if stats["heading_missing"]:
-        warnings.append(f"{roles.heading}: {stats['heading_missing']} heading messages without a usable "
+
+def _heading_series(c: _Collector, warnings: list[str]) -> HeadingSeries:
+    if c.stats["heading_missing"]:
+        warnings.append(f"{c.roles.heading}: {c.stats['heading_missing']} heading messages without a usable "
                         "orientation (none, zero, non-unit or not finite), skipped")
-    hd_sigma = np.array(hd_s, dtype=float) if head_cov else None
-    heading_series = HeadingSeries(np.array(hd_t, dtype=float), np.array(hd_y, dtype=float), hd_sigma)
+    sigma = np.array(c.hd_s, dtype=float) if c.head_cov else None
+    return HeadingSeries(np.array(c.hd_t, dtype=float), np.array(c.hd_y, dtype=float), sigma)
 
-    altitude_series = None
-    if alt_from_dvl:
-        m = np.isfinite(alt)
-        altitude_series = AltitudeSeries(dvl_series.t[m], alt[m])
-    elif roles.altitude:
-        altitude_series = AltitudeSeries(np.array(al_t, dtype=float), np.array(al_v, dtype=float))
-        if stats["altitude_invalid"]:
-            warnings.append(f"{roles.altitude}: {stats['altitude_invalid']} ranges out of limits, "
-                            "skipped")
-    gt_series = None
-    if roles.ground_truth:
-        p = np.array(gt_p, dtype=float).reshape(-1, 3)
-        gt_series = PoseSeries(np.array(gt_t, dtype=float), p[:, :2], p[:, 2])
 
-    n_img = len(im_t)
-    if pipe is not None:
-        image_ok = np.array(pipe.ok, dtype=bool)
-        stats["images_undecodable"] = int((~image_ok).sum())
-        for reason, count in sorted(pipe.errors.items()):
-            warnings.append(f"{roles.images}: {count} image(s) undecodable, skipped ({reason})")
-    else:
-        image_ok = np.ones(n_img, dtype=bool)
-    for role, arr in (("dvl", dv_t), ("heading", hd_t), ("images", im_t)):
-        if len(arr) == 0 and getattr(roles, role):
-            warnings.append(f"{getattr(roles, role)}: no usable {role} messages were read")
+def _altitude_series(c: _Collector, dvl: DvlSeries, warnings: list[str]) -> AltitudeSeries | None:
+    """The altitude role's series: the DVL's own altitudes when the role is the DVL topic."""
+    roles = c.roles
+    if not roles.altitude:
+        return None
+    if roles.altitude == roles.dvl:
+        m = np.isfinite(dvl.altitude)
+        return AltitudeSeries(dvl.t[m], dvl.altitude[m])
+    if c.stats["altitude_invalid"]:
+        warnings.append(f"{roles.altitude}: {c.stats['altitude_invalid']} ranges out of limits, skipped")
+    return AltitudeSeries(np.array(c.al_t, dtype=float), np.array(c.al_v, dtype=float))
+
+
+def _image_ok(c: _Collector, warnings: list[str]) -> np.ndarray:
+    """Per image, decoded or not (all True when the images were not decoded in this read)."""
+    if c.pipe is None:
+        return np.ones(len(c.im_t), dtype=bool)
+    image_ok = np.array(c.pipe.ok, dtype=bool)
+    c.stats["images_undecodable"] = int((~image_ok).sum())
+    for reason, count in sorted(c.pipe.errors.items()):
+        warnings.append(f"{c.roles.images}: {count} image(s) undecodable, skipped ({reason})")
+    return image_ok
+
+
+def _empty_and_unreadable(c: _Collector, warnings: list[str]) -> None:
+    for role, arr in (("dvl", c.dvl[0]), ("heading", c.hd_t), ("images", c.im_t)):
+        if len(arr) == 0 and getattr(c.roles, role):
+            warnings.append(f"{getattr(c.roles, role)}: no usable {role} messages were read")
     for kind in ("camera_info_unreadable", "tf_static_unreadable"):
-        if stats.get(kind):
-            warnings.append(f"{stats[kind]} {kind.split('_unreadable')[0]} message(s) could not be read, skipped")
+        if c.stats.get(kind):
+            warnings.append(f"{c.stats[kind]} {kind.split('_unreadable')[0]} message(s) could not be read, skipped")
 
+
+def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selection: TopicSelection,
+                  image_sink: Callable[[int, float, np.ndarray | None], None] | None,
+                  progress: Callable[[int, int], None] | None, image_reduce: int,
+                  image_pipe: Any = None) -> SurveyLog:
+    """Read `src`'s messages of the chosen roles in log-time order into a SurveyLog (see
+    `replay.logs.open.LogFile.read`, which checks the roles first), gated for plausibility
+    (`replay.logs.plausibility`).
+
+    image_pipe: what decodes the images in place of the reader's own threads, for images decoded
+    elsewhere (on a cluster's workers, `replay.distributed.mission`): `payload(msg)`,
+    `submit(index, t_s, payload)`, `finish()`, `abort()`, and after `finish` the per-image `ok`
+    list, the `errors` {reason: count} and the decoded `shape` (h, w) or None."""
+    by_name = {t.name: t for t in topics}
+    img_type = by_name[roles.images].msgtype if roles.images else None
+    pipe: Any = None
+    payload_of: Callable[[Any], tuple] = lambda msg: image_payload(msg, img_type or "")
+    if image_pipe is not None and img_type:
+        pipe, payload_of = image_pipe, image_pipe.payload
+    elif image_sink is not None and img_type:
+        pipe = ImagePipe(image_sink, image_reduce)
+    warnings: list[str] = []
+    c = _Collector(by_name, roles, selection, pipe, payload_of)
+    handlers = c.handlers(topics)
+    _read_messages(src, _Clock(src.start_ns, warnings), handlers, sum(by_name[n].count for n in handlers),
+                   progress, pipe)
+    warnings[:0] = [*src.warnings, *roles.warnings]
+
+    dvl = _dvl_series(c, warnings)
+    heading = _heading_series(c, warnings)
+    altitude = _altitude_series(c, dvl, warnings)
+    truth = None
+    if roles.ground_truth:
+        p = np.array(c.gt_p, dtype=float).reshape(-1, 3)
+        truth = PoseSeries(np.array(c.gt_t, dtype=float), p[:, :2], p[:, 2])
+    image_ok = _image_ok(c, warnings)
+    _empty_and_unreadable(c, warnings)
     return gate_survey(SurveyLog(
         path=src.path, format=src.format, t0_ns=src.start_ns,
-        duration_s=max(0.0, (src.end_ns - src.start_ns) / 1e9), roles=roles, frame=frame,
-        dvl=dvl_series, heading=heading_series, image_t=np.array(im_t, dtype=float),
-        image_ok=image_ok, altitude=altitude_series, ground_truth=gt_series, topics=topics,
+        duration_s=max(0.0, (src.end_ns - src.start_ns) / 1e9), roles=roles, frame=selection.frame,
+        dvl=dvl, heading=heading, image_t=np.array(c.im_t, dtype=float),
+        image_ok=image_ok, altitude=altitude, ground_truth=truth, topics=topics,
         warnings=warnings, image_shape=pipe.shape if pipe else None, image_reduce=image_reduce,
-        images_decoded=pipe is not None, stats=stats, camera_infos=tuple(infos.values()),
-        static_transforms=tuple(transforms), image_frame_id=image_frame[0] if image_frame else None))
+        images_decoded=pipe is not None, stats=c.stats, camera_infos=tuple(c.infos.values()),
+        static_transforms=tuple(c.transforms), image_frame_id=c.image_frame[0] if c.image_frame else None))
 
 
 def stream_images(src: LogSource, topics: list[TopicInfo], roles: Roles,
@@ -350,16 +318,11 @@ def stream_images(src: LogSource, topics: list[TopicInfo], roles: Roles,
     and handing it to `image_sink(index, t_s, image_or_None)` in stream order (the same
     indices as SurveyLog.image_t; t_s from the log time). Returns the number of images."""
     img_type = {t.name: t for t in topics}[roles.images].msgtype
-    payload_of = C.compressed_payload if img_type == T.COMPRESSED else C.raw_payload
-    pipe = _ImagePipe(image_sink, image_reduce)
+    pipe = ImagePipe(image_sink, image_reduce)
     n = 0
     try:
         for _, log_ns, msg in src.messages({roles.images}):
-            try:
-                payload = payload_of(msg)
-            except Exception as exc:
-                payload = ("raw", f"unreadable ({exc})", 0, 0, 0, False, np.zeros(0, np.uint8))
-            pipe.submit(n, (log_ns - src.start_ns) / 1e9, payload)
+            pipe.submit(n, (log_ns - src.start_ns) / 1e9, image_payload(msg, img_type))
             n += 1
     except BaseException:
         pipe.abort()

@@ -167,14 +167,7 @@ bool velocity_valid
 int64 status
 string form
 """
-WL_BEAM_MSG = """\
-int64 id
-float64 velocity
-float64 distance
-float64 rssi
-float64 nsd
-bool valid
-"""
+WL_BEAM_MSG = A50_BEAM_MSG     # the ROS 2 driver kept the ROS 1 beam definition
 WL_BEAM = "dvl_msgs/msg/DVLBeam"
 
 
