@@ -58,6 +58,109 @@ def _count_ticks(D: np.ndarray, d_to_n, n_to_d) -> list[float]:
     return chosen
 
 
+_LABEL_BOX = dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0)
+
+
+def _draw_std_and_area(fig, ax, D: np.ndarray, H: np.ndarray, std: np.ma.MaskedArray, area: np.ma.MaskedArray,
+                       budget_m: float | None, s: float, normalised: bool, legend: list) -> None:
+    """Filled log contours of the max std, white contours of the area, the budget's contour in red."""
+    from matplotlib import colors, patheffects, ticker
+    from matplotlib.lines import Line2D
+
+    unit = " (scene depths)" if normalised else " (m)"
+    if not (std.count() and D.size >= 2 and H.size >= 2):
+        if std.count():
+            mesh = ax.pcolormesh(D, H, std, shading="nearest", cmap="viridis", norm=colors.LogNorm())
+            fig.colorbar(mesh, ax=ax, label="max node std" + unit)
+        return
+    lo, hi = float(std.min()), float(std.max())
+    if hi <= lo * 1.0001:
+        hi = lo * 1.01
+    levels = np.geomspace(lo, hi, 16)
+    cf = ax.contourf(D, H, std, levels=levels, norm=colors.LogNorm(lo, hi), cmap="viridis", extend="neither")
+    cb = fig.colorbar(cf, ax=ax, pad=0.02)
+    cb.set_label("max node std, 1-sigma semi-major axis" + unit)
+    cb.locator = ticker.LogLocator(subs=(1.0, 1.5, 2.0, 3.0, 5.0, 7.0))
+    cb.formatter = ticker.FuncFormatter(lambda v, _: f"{v:.3g}")
+    cb.minorticks_off()
+    cb.update_ticks()
+    if area.count():
+        a_levels = ticker.MaxNLocator(8).tick_values(float(area.min()), float(area.max()))
+        a_levels = a_levels[(a_levels > area.min()) & (a_levels < area.max())]
+        if a_levels.size:
+            halo = [patheffects.withStroke(linewidth=2.2, foreground="black")]
+            cs = ax.contour(D, H, area, levels=a_levels, colors="white", linewidths=1.0)
+            cs.set(path_effects=halo)
+            labels = ax.clabel(cs, fmt=lambda v: f"{v:g}" + ("" if normalised else " m²"), fontsize=8)
+            for t in labels:
+                t.set_path_effects(halo)
+    if budget_m is not None and lo < budget_m / s < hi:
+        ax.contour(D, H, std, levels=[budget_m / s], colors="red", linewidths=2.0)
+        legend.append(Line2D([], [], color="red", lw=2.0,
+                             label=f"max std = budget {budget_m / s:g}" + ("" if normalised else " m")))
+
+
+def _draw_c_thresh(ax, D: np.ndarray, H: np.ndarray, ct: float, normalised: bool) -> None:
+    """The grid sets the view; C_thresh is drawn as a line only inside it (else a note)."""
+    ct_text = f"C_thresh = {ct:.3g}" + ("" if normalised else " m")
+    if D.size >= 2 and H.size >= 2:
+        ax.set_xlim(D.min(), D.max())
+        ax.set_ylim(H.min(), H.max())
+    if H.min() <= ct <= H.max():
+        ax.axhline(ct, color="orange", ls="--", lw=1.5)
+        ax.annotate("h = " + ct_text, (D.min(), ct), xytext=(4, 4), textcoords="offset points",
+                    color="darkorange", fontsize=9, fontweight="bold", bbox=_LABEL_BOX)
+    else:
+        where = "above" if ct > H.max() else "below"
+        ax.annotate(f"h = {ct_text} is {where} the grid", (0.01, 0.99 if where == "above" else 0.01),
+                    xycoords="axes fraction", va="top" if where == "above" else "bottom",
+                    color="darkorange", fontsize=9, fontweight="bold", bbox=_LABEL_BOX)
+    if D.min() < ct < D.max():
+        ax.axvline(ct, color="orange", ls=":", lw=1.2)
+        ax.annotate("d = C_thresh", (ct, H.max()), xytext=(4, -14), textcoords="offset points",
+                    color="darkorange", fontsize=8, bbox=_LABEL_BOX)
+
+
+def _draw_marks(ax, D: np.ndarray, marks: Mapping[str, PlanResult], best: PlanResult | None, s: float,
+                normalised: bool, with_counts: bool) -> None:
+    """The marked plans and the best plan, labelled with max std and area (and image count)."""
+    mid = 0.5 * (D.min() + D.max())
+
+    def offset(x: float, dy: int) -> dict:    # keep labels inside the axes
+        return dict(xytext=(8 if x <= mid else -8, dy), textcoords="offset points",
+                    ha="left" if x <= mid else "right")
+
+    for name, p in marks.items():
+        ax.plot(p.d / s, p.h / s, "o", ms=7, mfc="white", mec="black", clip_on=False, zorder=5)
+        count = f", n {p.nodes}" if with_counts else ""
+        ax.annotate(f"{name}\n{p.max_std_m / s:.3g}, {p.area_m2 / s ** 2:.4g}{count}", (p.d / s, p.h / s),
+                    **offset(p.d / s, 4), fontsize=8, color="black", bbox=_LABEL_BOX)
+    if best is not None:
+        ax.plot(best.d / s, best.h / s, "*", ms=16, mfc="red", mec="white", clip_on=False, zorder=5)
+        ax.annotate(f"best: {best.area_m2 / s ** 2:.4g}" + ("" if normalised else " m²"),
+                    (best.d / s, best.h / s), **offset(best.d / s, -14), fontsize=9,
+                    color="red", fontweight="bold", bbox=_LABEL_BOX)
+
+
+def _draw_count_axis(ax, D: np.ndarray, path_m: float, s: float) -> None:
+    """A top axis with the images n = path / d + 1 that each along-track spacing d gets."""
+    from matplotlib import ticker
+
+    def d_to_n(x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        return np.where(x > 0, path_m / np.maximum(x * s, 1e-12) + 1, np.inf)
+
+    def n_to_d(n: np.ndarray) -> np.ndarray:
+        n = np.asarray(n, dtype=float)
+        return np.where(n > 1, path_m / np.maximum(n - 1, 1e-12) / s, np.inf)
+
+    top = ax.secondary_xaxis("top", functions=(d_to_n, n_to_d))
+    top.set_xticks(_count_ticks(D, d_to_n, n_to_d))
+    top.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:.0f}"))
+    top.tick_params(labelsize=8)
+    top.set_xlabel("images n of each plan", fontsize=8, labelpad=2)
+
+
 def _plot(path: Path, result: SweepResult, model: SensorModel, marks: Mapping[str, PlanResult],
           best: PlanResult | None, budget_m: float | None, normalised: bool,
           line_length_m: float | None, width_m: float | None) -> None:
@@ -65,87 +168,18 @@ def _plot(path: Path, result: SweepResult, model: SensorModel, marks: Mapping[st
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib import colors, patheffects, ticker
+    from matplotlib.lines import Line2D
 
-    z = model.scene_depth
-    s = z if normalised else 1.0
+    s = model.scene_depth if normalised else 1.0
     unit = " (scene depths)" if normalised else " (m)"
     D, H = result.d / s, result.h / s
     std = np.ma.masked_invalid(result.max_std_m / s)
     area = np.ma.masked_invalid(result.area_m2 / s ** 2)
-    from matplotlib.lines import Line2D
-
     fig, ax = plt.subplots(figsize=(9.5, 7.0), dpi=120)
     legend: list = []
-    if std.count() and D.size >= 2 and H.size >= 2:
-        lo, hi = float(std.min()), float(std.max())
-        if hi <= lo * 1.0001:
-            hi = lo * 1.01
-        levels = np.geomspace(lo, hi, 16)
-        cf = ax.contourf(D, H, std, levels=levels, norm=colors.LogNorm(lo, hi), cmap="viridis",
-                         extend="neither")
-        cb = fig.colorbar(cf, ax=ax, pad=0.02)
-        cb.set_label("max node std, 1-sigma semi-major axis" + (" (scene depths)" if normalised else " (m)"))
-        cb.locator = ticker.LogLocator(subs=(1.0, 1.5, 2.0, 3.0, 5.0, 7.0))
-        cb.formatter = ticker.FuncFormatter(lambda v, _: f"{v:.3g}")
-        cb.minorticks_off()
-        cb.update_ticks()
-        if area.count():
-            a_levels = ticker.MaxNLocator(8).tick_values(float(area.min()), float(area.max()))
-            a_levels = a_levels[(a_levels > area.min()) & (a_levels < area.max())]
-            if a_levels.size:
-                halo = [patheffects.withStroke(linewidth=2.2, foreground="black")]
-                cs = ax.contour(D, H, area, levels=a_levels, colors="white", linewidths=1.0)
-                cs.set(path_effects=halo)
-                labels = ax.clabel(cs, fmt=lambda v: f"{v:g}" + ("" if normalised else " m²"), fontsize=8)
-                for t in labels:
-                    t.set_path_effects(halo)
-        if budget_m is not None and lo < budget_m / s < hi:
-            ax.contour(D, H, std, levels=[budget_m / s], colors="red", linewidths=2.0)
-            legend.append(Line2D([], [], color="red", lw=2.0,
-                                 label=f"max std = budget {budget_m / s:g}" + ("" if normalised else " m")))
-    elif std.count():
-        mesh = ax.pcolormesh(D, H, std, shading="nearest", cmap="viridis", norm=colors.LogNorm())
-        fig.colorbar(mesh, ax=ax, label="max node std" + unit)
-    ct = model.c_thresh / s
-    ct_text = f"C_thresh = {ct:.3g}" + ("" if normalised else " m")
-    if D.size >= 2 and H.size >= 2:     # the grid sets the view; C_thresh is drawn only inside it
-        ax.set_xlim(D.min(), D.max())
-        ax.set_ylim(H.min(), H.max())
-    if H.min() <= ct <= H.max():
-        ax.axhline(ct, color="orange", ls="--", lw=1.5)
-        ax.annotate("h = " + ct_text, (D.min(), ct), xytext=(4, 4), textcoords="offset points",
-                    color="darkorange", fontsize=9, fontweight="bold",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    else:
-        where = "above" if ct > H.max() else "below"
-        ax.annotate(f"h = {ct_text} is {where} the grid", (0.01, 0.99 if where == "above" else 0.01),
-                    xycoords="axes fraction", va="top" if where == "above" else "bottom",
-                    color="darkorange", fontsize=9, fontweight="bold",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    if D.min() < ct < D.max():
-        ax.axvline(ct, color="orange", ls=":", lw=1.2)
-        ax.annotate("d = C_thresh", (ct, H.max()), xytext=(4, -14), textcoords="offset points",
-                    color="darkorange", fontsize=8, bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    mid = 0.5 * (D.min() + D.max())
-
-    def offset(x: float, dy: int) -> dict:    # keep labels inside the axes
-        return dict(xytext=(8 if x <= mid else -8, dy), textcoords="offset points",
-                    ha="left" if x <= mid else "right")
-
-    budget = result.budget
-    for name, p in marks.items():
-        ax.plot(p.d / s, p.h / s, "o", ms=7, mfc="white", mec="black", clip_on=False, zorder=5)
-        count = f", n {p.nodes}" if budget is not None else ""
-        ax.annotate(f"{name}\n{p.max_std_m / s:.3g}, {p.area_m2 / s ** 2:.4g}{count}", (p.d / s, p.h / s),
-                    **offset(p.d / s, 4), fontsize=8, color="black",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
-    if best is not None:
-        ax.plot(best.d / s, best.h / s, "*", ms=16, mfc="red", mec="white", clip_on=False, zorder=5)
-        ax.annotate(f"best: {best.area_m2 / s ** 2:.4g}" + ("" if normalised else " m²"),
-                    (best.d / s, best.h / s), **offset(best.d / s, -14), fontsize=9,
-                    color="red", fontweight="bold",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.8, lw=0))
+    _draw_std_and_area(fig, ax, D, H, std, area, budget_m, s, normalised, legend)
+    _draw_c_thresh(ax, D, H, model.c_thresh / s, normalised)
+    _draw_marks(ax, D, marks, best, s, normalised, with_counts=result.budget is not None)
     legend.append(Line2D([], [], color="orange", ls="--", lw=1.5,
                          label="C_thresh = 2 z tan(FOV/2): no cross-track links above"))
     if best is not None:
@@ -155,22 +189,8 @@ def _plot(path: Path, result: SweepResult, model: SensorModel, marks: Mapping[st
         legend.append(Line2D([], [], color="black", marker="o", mfc="white", ls="", label="marked plans"))
     ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8,
               frameon=False)
-    if budget is not None:   # the images each spacing gets, on a top axis
-        path_m = budget.path_m
-
-        def d_to_n(x: np.ndarray) -> np.ndarray:
-            x = np.asarray(x, dtype=float)
-            return np.where(x > 0, path_m / np.maximum(x * s, 1e-12) + 1, np.inf)
-
-        def n_to_d(n: np.ndarray) -> np.ndarray:
-            n = np.asarray(n, dtype=float)
-            return np.where(n > 1, path_m / np.maximum(n - 1, 1e-12) / s, np.inf)
-
-        top = ax.secondary_xaxis("top", functions=(d_to_n, n_to_d))
-        top.set_xticks(_count_ticks(D, d_to_n, n_to_d))
-        top.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:.0f}"))
-        top.tick_params(labelsize=8)
-        top.set_xlabel("images n of each plan", fontsize=8, labelpad=2)
+    if result.budget is not None:
+        _draw_count_axis(ax, D, result.budget.path_m, s)
     ax.set_title(design_title(result, model, normalised, line_length_m, width_m), fontsize=10)
     ax.set_xlabel("d, along-track node spacing" + unit)
     ax.set_ylabel("h, cross-track trackline spacing" + unit)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -72,15 +73,103 @@ def _error_strip(ax, a: Analysis) -> None:
                  f"dead reckoning RMS {gt.dead_reckoning.rms_error_m:.3g} m", fontsize=9)
 
 
+def _std_norm(flown: _Panel, replanned: _Panel) -> Any:
+    """The colour scale of both panels: logarithmic when the bounds span more than 2x (the two
+    surveys' bounds can differ by 10x and node 0's is ~0); shared, so the panels compare."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    both = np.concatenate([flown.std, replanned.std])
+    both = both[np.isfinite(both) & (both > 0)]
+    if len(both) and both.max() > 2 * np.percentile(both, 2):
+        return LogNorm(vmin=float(np.percentile(both, 2)), vmax=float(both.max()))
+    return Normalize(vmin=0.0, vmax=float(both.max()) if len(both) else 1.0)
+
+
+def _draw_panel(ax: Any, panel: _Panel, a: Analysis, norm: Any, background: tuple | None) -> Any:
+    """Mosaic, featureless regions, path, ellipses and nodes coloured by their bound; returns
+    the nodes' scatter (for the colour bar)."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.patches import Polygon
+
+    scale = a.bounds.ellipse_scale
+    if background is not None:
+        ax.imshow(background[0], extent=background[1], interpolation="nearest", zorder=0)
+    for k, region in enumerate(a.replanned.regions):
+        ax.add_patch(Polygon(region.outline_m, closed=True, facecolor=(0.9, 0.2, 0.2, 0.12),
+                             edgecolor=(0.85, 0.1, 0.1), lw=1.2, ls="--",
+                             label="featureless region" if k == 0 else None))
+    ax.plot(panel.xy[:, 0], panel.xy[:, 1], "-", color="0.6", lw=0.7, zorder=1, label="path")
+    ax.add_collection(LineCollection(ellipse_strips(panel.xy, panel.cov, scale), colors="k", lw=0.35,
+                                     alpha=0.55, zorder=2, label=f"1-sigma ellipse x{scale:g}"))
+    sc = ax.scatter(panel.xy[:, 0], panel.xy[:, 1], c=np.clip(panel.std, norm.vmin, None), cmap="plasma",
+                    norm=norm, s=9, zorder=3, edgecolors="none")
+    ax.set_title(f"{panel.label}\nmax std {np.nanmax(panel.std):.4f} m, mean {np.nanmean(panel.std):.4f} m",
+                 fontsize=9.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    return sc
+
+
+def _draw_flown_layers(ax: Any, a: Analysis, flown: _Panel, strip: bool) -> None:
+    """The flown panel's own layers: SLAM estimate, ground truth, measured links, featureless nodes."""
+    from matplotlib.collections import LineCollection
+
+    if a.slam is not None:
+        xy = a.slam.states
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=(0.0, 0.55, 0.85), lw=0.8, zorder=2, label="SLAM estimate")
+    gt = a.ground_truth
+    if strip and gt is not None:
+        truth = gt.truth[:, :2] - gt.truth[0, :2]
+        ax.plot(truth[gt.covered, 0], truth[gt.covered, 1], "--", color=(0.1, 0.6, 0.1), lw=0.8, zorder=2,
+                label="ground truth")
+    links = a.bounds.graph.camera_links
+    if len(links):
+        segs = np.stack([flown.xy[links[:, 0]], flown.xy[links[:, 1]]], axis=1)
+        ax.add_collection(LineCollection(segs, colors=[(0.1, 0.4, 0.9, 0.35)], lw=0.5, zorder=1,
+                                         label="measured links"))
+    f = a.texture.featureless
+    if f.any():
+        ax.scatter(flown.xy[f, 0], flown.xy[f, 1], s=16, facecolors="none", edgecolors="r", lw=0.6,
+                   zorder=4, label=f"featureless ({int(f.sum())})")
+
+
+def _draw_replan_layers(ax: Any, a: Analysis, flown: _Panel, replanned: _Panel) -> None:
+    """The re-planned panel's own layers: nodes without a camera, added and removed nodes."""
+    rp = a.replanned.replan
+    cam = rp.camera
+    if (~cam).any():
+        ax.scatter(replanned.xy[~cam, 0], replanned.xy[~cam, 1], s=14, facecolors="none", edgecolors="k",
+                   lw=0.6, zorder=4, label="no camera")
+    added = rp.source < 0
+    if added.any():
+        ax.scatter(replanned.xy[added, 0], replanned.xy[added, 1], marker="^", s=22, facecolors="none",
+                   edgecolors=(0.0, 0.6, 0.2), lw=0.8, zorder=4, label=f"added ({int(added.sum())})")
+    if len(rp.removed):
+        rm = flown.xy[rp.removed]
+        ax.scatter(rm[:, 0], rm[:, 1], marker="x", s=10, color="0.45", lw=0.6, zorder=2,
+                   label=f"removed ({len(rm)})")
+
+
+def _shared_legend(fig: Any, axes: list) -> None:
+    """One legend for both panels, below them."""
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    width_in = fig.get_size_inches()[0]
+    fig.legend(handles, labels, loc="outside lower center", ncol=max(1, min(len(labels), int(width_in // 2.2))),
+               fontsize=8, frameon=False, markerscale=1.5)
+
+
 def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     """Write the two-panel summary PNG of an analysis atomically to `path`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-    from matplotlib.colors import LogNorm, Normalize
-    from matplotlib.patches import Polygon
 
     b, rp = a.bounds, a.replanned.replan
     ev_rp = a.replanned_bounds.evaluation
@@ -92,92 +181,34 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     allxy = np.vstack([flown.xy, replanned.xy])
     lo, hi = allxy.min(axis=0), allxy.max(axis=0)
     pad = 0.05 * max(hi - lo) + 0.2
-    span = hi - lo + 2 * pad
-    both = np.concatenate([flown.std, replanned.std])
-    both = both[np.isfinite(both) & (both > 0)]
-    # Log colour scale: the two surveys' bounds can differ by 10x and node 0's is ~0;
-    # a shared scale keeps the panels comparable.
-    if len(both) and both.max() > 2 * np.percentile(both, 2):
-        norm = LogNorm(vmin=float(np.percentile(both, 2)), vmax=float(both.max()))
-    else:
-        norm = Normalize(vmin=0.0, vmax=float(both.max()) if len(both) else 1.0)
+    norm = _std_norm(flown, replanned)
     gt = a.ground_truth
     strip = gt is not None and gt.slam is not None and gt.dead_reckoning is not None
-    w_in, h_in = _figure_size(span)
+    w_in, h_in = _figure_size(hi - lo + 2 * pad)
     fig = plt.figure(figsize=(w_in, h_in + (ERROR_STRIP_IN if strip else 0.0)), layout="constrained")
     grid = fig.add_gridspec(2 if strip else 1, 2, height_ratios=[h_in - 2.2, ERROR_STRIP_IN - 0.4] if strip else None)
-    ax0 = fig.add_subplot(grid[0, 0])
-    axes = [ax0, fig.add_subplot(grid[0, 1], sharex=ax0, sharey=ax0)]
+    ax_f = fig.add_subplot(grid[0, 0])
+    ax_r = fig.add_subplot(grid[0, 1], sharex=ax_f, sharey=ax_f)
     ax_err = fig.add_subplot(grid[1, :]) if strip else None
-    scale = b.ellipse_scale
     background = _mosaic_background(a)
     sc = None
-    for ax, panel in zip(axes, (flown, replanned)):
-        if background is not None:
-            ax.imshow(background[0], extent=background[1], interpolation="nearest", zorder=0)
-        for k, region in enumerate(a.replanned.regions):
-            ax.add_patch(Polygon(region.outline_m, closed=True, facecolor=(0.9, 0.2, 0.2, 0.12),
-                                 edgecolor=(0.85, 0.1, 0.1), lw=1.2, ls="--",
-                                 label="featureless region" if k == 0 else None))
-        ax.plot(panel.xy[:, 0], panel.xy[:, 1], "-", color="0.6", lw=0.7, zorder=1, label="path")
-        ax.add_collection(LineCollection(ellipse_strips(panel.xy, panel.cov, scale), colors="k", lw=0.35,
-                                         alpha=0.55, zorder=2, label=f"1-sigma ellipse x{scale:g}"))
-        sc = ax.scatter(panel.xy[:, 0], panel.xy[:, 1], c=np.clip(panel.std, norm.vmin, None), cmap="plasma",
-                        norm=norm, s=9, zorder=3, edgecolors="none")
-        ax.set_title(f"{panel.label}\nmax std {np.nanmax(panel.std):.4f} m, mean {np.nanmean(panel.std):.4f} m",
-                     fontsize=9.5)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x east (m)")
-        ax.grid(True, lw=0.3, alpha=0.5)
-    ax_f, ax_r = axes
+    for ax, panel in ((ax_f, flown), (ax_r, replanned)):
+        sc = _draw_panel(ax, panel, a, norm, background)
     ax_r.tick_params(labelleft=False)
-    if a.slam is not None:
-        xy = a.slam.states
-        ax_f.plot(xy[:, 0], xy[:, 1], "-", color=(0.0, 0.55, 0.85), lw=0.8, zorder=2, label="SLAM estimate")
-    if strip:
-        truth = gt.truth[:, :2] - gt.truth[0, :2]
-        ax_f.plot(truth[gt.covered, 0], truth[gt.covered, 1], "--", color=(0.1, 0.6, 0.1), lw=0.8, zorder=2,
-                  label="ground truth")
-    links = b.graph.camera_links
-    if len(links):
-        segs = np.stack([flown.xy[links[:, 0]], flown.xy[links[:, 1]]], axis=1)
-        ax_f.add_collection(LineCollection(segs, colors=[(0.1, 0.4, 0.9, 0.35)], lw=0.5, zorder=1,
-                                           label="measured links"))
-    f = a.texture.featureless
-    if f.any():
-        ax_f.scatter(flown.xy[f, 0], flown.xy[f, 1], s=16, facecolors="none", edgecolors="r", lw=0.6,
-                     zorder=4, label=f"featureless ({int(f.sum())})")
-    cam = rp.camera
-    if (~cam).any():
-        ax_r.scatter(replanned.xy[~cam, 0], replanned.xy[~cam, 1], s=14, facecolors="none", edgecolors="k",
-                     lw=0.6, zorder=4, label="no camera")
-    added = rp.source < 0
-    if added.any():
-        ax_r.scatter(replanned.xy[added, 0], replanned.xy[added, 1], marker="^", s=22, facecolors="none",
-                     edgecolors=(0.0, 0.6, 0.2), lw=0.8, zorder=4, label=f"added ({int(added.sum())})")
-    if len(rp.removed):
-        rm = flown.xy[rp.removed]
-        ax_r.scatter(rm[:, 0], rm[:, 1], marker="x", s=10, color="0.45", lw=0.6, zorder=2,
-                     label=f"removed ({len(rm)})")
+    _draw_flown_layers(ax_f, a, flown, strip)
+    _draw_replan_layers(ax_r, a, flown, replanned)
     ax_f.set_ylabel("y north (m)")
     ax_f.set_xlim(lo[0] - pad, hi[0] + pad)
     ax_f.set_ylim(lo[1] - pad, hi[1] + pad)
-    handles, labels = [], []
-    for ax in axes:                 # one legend for both panels, below them
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    width_in = fig.get_size_inches()[0]
-    fig.legend(handles, labels, loc="outside lower center", ncol=max(1, min(len(labels), int(width_in // 2.2))),
-               fontsize=8, frameon=False, markerscale=1.5)
-    cb = fig.colorbar(sc, ax=list(axes), shrink=0.85, pad=0.01)
+    _shared_legend(fig, [ax_f, ax_r])
+    cb = fig.colorbar(sc, ax=[ax_f, ax_r], shrink=0.85, pad=0.01)
     cb.set_label("CRLB std per node (m)\n1-sigma semi-major axis")
     if ax_err is not None:
         _error_strip(ax_err, a)
     what = "navigation only, without vs with a camera" if nav else "flown vs re-planned"
     title = (f"{Path(a.config.log).name}: CRLB, {what} "
-             f"(C_thresh {a.camera.c_thresh_m:.3f} m, ellipses x{scale:g})")
+             f"(C_thresh {a.camera.c_thresh_m:.3f} m, ellipses x{b.ellipse_scale:g})")
+    width_in = fig.get_size_inches()[0]
     fig.suptitle("\n".join(textwrap.wrap(title, width=int(width_in * 9))), fontsize=11)
     try:
         return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
