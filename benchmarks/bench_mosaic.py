@@ -6,7 +6,7 @@ Budget (issue 14): the mosaic may add at most 20 % to the 10,000-image run (~150
     .venv/bin/python benchmarks/bench_mosaic.py [--sizes 1000,10000] [--resolution 0.015]
 
 Images: a lawnmower block of 1,000 images (crlb.survey.boustrophedon, d = 0.3 m, h = 0.8 m,
-20 m lines; 1.5 m altitude, 40 deg FOV) rendered once from a replay.seabed.Seabed with sensor
+20 m lines; 1.5 m altitude, 40 deg FOV) rendered once from a replay.sim.seabed.Seabed with sensor
 noise and JPEG q80, as replay.simulate writes them (held in memory, ~45 MB); the 10,000-image
 mission flies that block ten times, each time further north, so every image sits at its true
 pose relative to its neighbours (only the links across block seams see different seabed).

@@ -4,7 +4,7 @@ Frames and units: world = local ENU, metres, yaw in radians counter-clockwise fr
 Image pixels: u to the right (columns), v down (rows), origin at the centre of the top-left
 pixel, so pixel k covers [k - 0.5, k + 0.5].
 
-Camera convention (the project's, replay.seabed.render_view): with mount yaw 0, image +u
+Camera convention (the project's, replay.sim.seabed.render_view): with mount yaw 0, image +u
 points along body forward (+x, FLU) and image +v along body starboard (-y). The horizontal
 field of view spans the image width, so the footprint is C_thresh = 2 z tan(fov / 2) wide
 (crlb.sensors.SensorModel.c_thresh) and one pixel is m = C_thresh / W metres on the seabed,

@@ -14,7 +14,7 @@ NOISE_SIGMA = 1.5          # replay.simulate.render_image's sensor noise, grey l
 
 
 def direct_render(seabed: Seabed, pic: MosaicPicture, depth: float) -> np.ndarray:
-    """The seabed rendered by replay.seabed.render_view on the picture's own pixels: yaw 0 puts
+    """The seabed rendered by replay.sim.seabed.render_view on the picture's own pixels: yaw 0 puts
     image +u east and +v south (north up), and an FOV of 2 atan(r W / 2 z) makes its pixels r
     metres; its centre is the picture's centre pixel."""
     h, w = pic.gray.shape

@@ -1,4 +1,4 @@
-"""Test images for the vision tests, independent of replay.seabed: a cv2 noise texture
+"""Test images for the vision tests, independent of replay.sim.seabed: a cv2 noise texture
 over the world plane, viewed through cv2.warpAffine following the camera convention
 (docs/camera.md): +u = body forward, +v = body starboard, width = C_thresh, centre at
 ((W-1)/2, (H-1)/2)."""

@@ -1,5 +1,5 @@
 """Placement geometry: image pixel -> seabed ENU metres, checked against hand-derived cases and
-against replay.seabed.render_view (the project's camera convention) by sampling the seabed
+against replay.sim.seabed.render_view (the project's camera convention) by sampling the seabed
 raster directly at the placed points."""
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 Truths come from the rendering poses: gamma = |t_j - t_i| / C_thresh, the overlap of the
 two circular footprints by Monte Carlo (not crlb.overlap_ratio), the relative heading
 theta_j - theta_i. Images come from two independent renderers: tests/vision_helpers.py
-(cv2 noise texture through cv2.warpAffine) and replay.seabed.render_view.
+(cv2 noise texture through cv2.warpAffine) and replay.sim.seabed.render_view.
 """
 from __future__ import annotations
 
