@@ -1,5 +1,6 @@
 """ROS 1 `.bag` and ROS 2 bag (directory with metadata.yaml, sqlite3 or mcap storage) backend,
-through rosbags' AnyReader.
+through rosbags' AnyReader, or `TolerantBag` when a damaged type definition makes AnyReader
+refuse the bag.
 
 Types come from the definitions stored in the bag; types the bag does not define (ROS 2 bags
 before Iron store none) come from rosbags' typestore (ROS 2 Humble / ROS 1 Noetic) plus the
@@ -18,6 +19,7 @@ from rosbags.highlevel import AnyReader
 from ..errors import InputError
 from . import types as T
 from .source import LogSource, SourceTopic, disk_size, one_line
+from .tolerant_bag import TolerantBag
 
 
 def _count(value: object) -> int:
@@ -41,18 +43,7 @@ class RosbagSource(LogSource):
         self.size_bytes = disk_size(p)
         self._fallback = T.typestore(1 if self.format == "ros1" else 2)
         what = f"{path}: cannot open as a {self.format.upper()} bag"
-        try:
-            self._reader = AnyReader([p], default_typestore=self._fallback)
-            self._reader.open()
-        except MemoryError:
-            # rosbags sizes a read by a record's length field: a damaged one asks for gigabytes
-            raise InputError(f"{what}: a record length in the bag is damaged (it asks for more memory "
-                             "than the file holds); check that it is a complete ROS bag") from None
-        except Exception as exc:
-            hint = ("the bag is truncated or was not closed: run `rosbag reindex` on it"
-                    if self.format == "ros1" and "index" in str(exc).lower() else
-                    "check that it is a complete ROS bag")
-            raise InputError(f"{what} ({type(exc).__name__}: {one_line(exc)}); {hint}") from None
+        self._reader: Any = self._open(p, what)
         self._complete_typestore()
         r = self._reader
         try:
@@ -75,6 +66,33 @@ class RosbagSource(LogSource):
             self.topics.append(SourceTopic(name, msgtype, _count(info.msgcount), typesdict,
                                            decodable=msgtype in fielddefs))
         self.topics.sort(key=lambda t: t.name)
+
+    def _open(self, p: Path, what: str) -> Any:
+        """AnyReader on the bag; when it refuses the bag, the bag read one type definition at a
+        time (`TolerantBag`: a damaged definition loses its topic, not the bag)."""
+        try:
+            reader = AnyReader([p], default_typestore=self._fallback)
+            reader.open()
+            return reader
+        except MemoryError:
+            # rosbags sizes a read by a record's length field: a damaged one asks for gigabytes
+            raise InputError(f"{what}: a record length in the bag is damaged (it asks for more memory "
+                             "than the file holds); check that it is a complete ROS bag") from None
+        except Exception as exc:
+            refused = exc
+        try:
+            bag = TolerantBag(p, ros2=self.format == "ros2")
+        except Exception:
+            bag = None
+        if bag is None or not bag.skipped:     # not a definition problem: AnyReader's reason stands
+            if bag is not None:
+                bag.close()
+            hint = ("the bag is truncated or was not closed: run `rosbag reindex` on it"
+                    if self.format == "ros1" and "index" in str(refused).lower() else
+                    "check that it is a complete ROS bag")
+            raise InputError(f"{what} ({type(refused).__name__}: {one_line(refused)}); {hint}") from None
+        self.warnings.extend(f"{self.path}: {line}" for line in bag.skipped)
+        return bag
 
     def _complete_typestore(self) -> None:
         """Register types used by connections but not defined in the bag."""
