@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReader
+from rosbags.highlevel import AnyReader, AnyReaderError
 
 from replay.logs.logfile import open_log
 
@@ -49,9 +49,8 @@ def _damaged_ros2(path: Path) -> Path:
 def test_damaged_definition_loses_its_topic_not_the_bag(tmp_path, fmt, damage, why):
     clean = write_log(tmp_path / ("clean.bag" if fmt == "ros1" else "clean"), fmt, _log())
     bad = damage(tmp_path / ("bad.bag" if fmt == "ros1" else "bad"))
-    with pytest.raises(Exception):                           # what this reader works around
-        with AnyReader([bad]):
-            pass
+    with pytest.raises(AnyReaderError):                      # what this reader works around
+        AnyReader([bad]).open()
     with open_log(clean) as log:
         want = log.read()
         want_topics = {t.name for t in log.info().topics}
