@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, overload
+from typing import Any
 
 import numpy as np
 
@@ -42,6 +42,7 @@ from ..navigation import FlownTrajectory
 from ..record.budget import ImageBudget, ImageSelector
 from ..vision import ImageFeatures, MeasuredLinks, cumulative_drift_variance
 from ..vision.matching import assemble_links, search_candidates
+from ..vision.store import FeatureSequence
 from .slices import (
     SliceSpec,
     SliceSummary,
@@ -63,7 +64,7 @@ class NotDistributable(Exception):
     """The log cannot be read in slices with the single-process result (read it locally)."""
 
 
-class DistributedFeatures(Sequence[ImageFeatures]):
+class DistributedFeatures(FeatureSequence):
     """The features of a mission's images, held on the cluster's workers by slice: the per-image
     numbers (`ok`, `counts`, `density` as `FeatureStore` gives them) here, the arrays there.
     `store[i]` fetches one image's features from its worker (slow: for the odd consumer; the
@@ -81,18 +82,7 @@ class DistributedFeatures(Sequence[ImageFeatures]):
     def __len__(self) -> int:
         return len(self._ok)
 
-    @overload
-    def __getitem__(self, i: int) -> ImageFeatures: ...
-
-    @overload
-    def __getitem__(self, i: slice) -> list[ImageFeatures]: ...
-
-    def __getitem__(self, i: int | slice) -> ImageFeatures | list[ImageFeatures]:
-        if isinstance(i, slice):
-            return [self[k] for k in range(*i.indices(len(self)))]
-        k = int(i) + (len(self) if int(i) < 0 else 0)
-        if not 0 <= k < len(self):
-            raise IndexError(f"image {i} of {len(self)}")
+    def feature(self, k: int) -> ImageFeatures:
         if not self._ok[k] and self._counts[k] == 0:
             return ImageFeatures.empty()
         s = int(self.slice_of[k])

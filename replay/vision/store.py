@@ -40,7 +40,30 @@ def _record_bytes(k: int) -> int:
     return raw + (-raw) % 8
 
 
-class FeatureStore(Sequence[ImageFeatures]):
+class FeatureSequence(Sequence[ImageFeatures]):
+    """A Sequence of per-image features: indexing by int (negative from the end) or slice.
+    Subclasses give `__len__` and `feature(k)` for 0 <= k < len."""
+
+    def feature(self, k: int) -> ImageFeatures:
+        raise NotImplementedError
+
+    @overload
+    def __getitem__(self, index: int) -> ImageFeatures: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[ImageFeatures]: ...
+
+    def __getitem__(self, index: int | slice) -> ImageFeatures | list[ImageFeatures]:
+        n = len(self)
+        if isinstance(index, slice):
+            return [self.feature(k) for k in range(*index.indices(n))]
+        k = int(index) + (n if int(index) < 0 else 0)
+        if not 0 <= k < n:
+            raise IndexError(f"image {index} of {n}")
+        return self.feature(k)
+
+
+class FeatureStore(FeatureSequence):
     """Features of images 0..n-1 (see the module docstring). `put` each index once, in any
     order, from one thread; read from any number of threads. Close it (or use it as a context
     manager) to drop the file; indices never put read as empty features (ok False)."""
@@ -116,20 +139,7 @@ class FeatureStore(Sequence[ImageFeatures]):
     def __len__(self) -> int:
         return self._n
 
-    @overload
-    def __getitem__(self, index: int) -> ImageFeatures: ...
-
-    @overload
-    def __getitem__(self, index: slice) -> list[ImageFeatures]: ...
-
-    def __getitem__(self, index: int | slice) -> ImageFeatures | list[ImageFeatures]:
-        if isinstance(index, slice):
-            return [self[i] for i in range(*index.indices(self._n))]
-        i = int(index)
-        if i < 0:
-            i += self._n
-        if not 0 <= i < self._n:
-            raise IndexError(f"image {index} of {self._n}")
+    def feature(self, i: int) -> ImageFeatures:
         with self._lock:
             hit = self._cache.get(i)
             if hit is not None:
@@ -192,7 +202,7 @@ class FeatureStore(Sequence[ImageFeatures]):
         self.close()
 
 
-class FeatureView(Sequence[ImageFeatures]):
+class FeatureView(FeatureSequence):
     """The features of a subset of a store's images, in a given order (e.g. the nodes of a
     trajectory: view[node] = store[image_index[node]]), with the per-image numbers."""
 
@@ -203,15 +213,7 @@ class FeatureView(Sequence[ImageFeatures]):
     def __len__(self) -> int:
         return len(self.index)
 
-    @overload
-    def __getitem__(self, i: int) -> ImageFeatures: ...
-
-    @overload
-    def __getitem__(self, i: slice) -> list[ImageFeatures]: ...
-
-    def __getitem__(self, i: int | slice) -> ImageFeatures | list[ImageFeatures]:
-        if isinstance(i, slice):
-            return [self[k] for k in range(*i.indices(len(self)))]
+    def feature(self, i: int) -> ImageFeatures:
         j = int(self.index[i])
         return ImageFeatures.empty() if j < 0 else self.store[j]
 
