@@ -1,8 +1,10 @@
 """Mutational fuzz campaign against `survey-replay info` and the analysis (issue 9).
 
     .venv/bin/python benchmarks/fuzz_logs.py [--count 20] [--formats mcap,ros1,ros2]
-        [--kinds all|byte|value|KIND,...] [--seed 0] [--jobs 2] [--timeout 60] [--mem-gb 4]
-        [--rrd-fraction 0.1] [--keep DIR] [--source-args "..."] [--source FMT=PATH]
+        [--kinds all|byte|value|KIND,...] [--seed 0] [--jobs 2] [--timeout 60] [--mem-gb 8]
+        [--rss-gb 2] [--rrd-fraction 0.1] [--keep DIR] [--source-args "..."] [--source FMT=PATH]
+        [--only-failed RESULTS]
+    .venv/bin/python benchmarks/fuzz_logs.py --summarise RESULTS [RESULTS...]
 
 Source logs are written by `survey-replay simulate` (a small mission by default, about a second
 of analysis each; override with --source-args, or give a log with --source mcap=PATH). For every
@@ -13,7 +15,8 @@ format and kind, --count mutants with seeds --seed, --seed+1, ... are made by re
     python -m replay.cli MUTANT --out DIR --quiet --no-png --no-rrd   (the recording on for
                                                                        --rrd-fraction of them)
 
-in subprocesses capped at --mem-gb of address space and --timeout seconds (replay.sim.harness).
+in subprocesses capped at --mem-gb of address space and --timeout seconds (replay.sim.harness;
+a run whose peak RSS passes --rss-gb counts as out of memory).
 Each run is classified: ok, clean error by exit code (2/3/4/5, one line), traceback, timeout,
 oom, crash, unclean error, bad exit code, bad report (an exit-0 report whose flown / replanned
 max_std_m, mean_std_m or area_m2 is null or not finite), changed input (the mutant's digest
@@ -21,6 +24,10 @@ before and after). Prints the counts per format and level, the distinct failures
 exception type + innermost project frame) with a reproducing command, the first line and the last
 frames, and the CPU-time / peak-RSS spread of the runs. Results go to DIR/results.jsonl with
 --keep DIR, and the mutants behind failures are kept in DIR/failures/.
+
+After a fix, `--only-failed RESULTS` runs again only the mutants (format, kind, seed) that
+failed in an earlier campaign, with the same mutants and recording choices; `--summarise A B`
+reads both, a later file's record of a mutant replacing an earlier one's.
 """
 from __future__ import annotations
 
@@ -59,7 +66,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="first mutant seed [0]")
     p.add_argument("--jobs", type=int, default=2, help="mutants in flight (processes) [2]")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds per command [60]")
-    p.add_argument("--mem-gb", type=float, default=4.0, help="address-space cap per command, GiB [4]")
+    p.add_argument("--mem-gb", type=float, default=8.0, help="address-space cap per command, GiB [8]")
+    p.add_argument("--rss-gb", type=float, default=2.0, help="peak RSS counted as out of memory, GiB [2]")
+    p.add_argument("--only-failed", type=Path, metavar="RESULTS",
+                   help="only the mutants that failed in this earlier results.jsonl")
     p.add_argument("--rrd-fraction", type=float, default=0.1,
                    help="fraction of analyses run with the Rerun recording on [0.1]")
     p.add_argument("--keep", type=Path, metavar="DIR",
@@ -69,8 +79,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--source", action="append", default=[], metavar="FMT=PATH",
                    help="use this log as the source of a format (e.g. mcap=sample_data/mission.mcap)")
     p.add_argument("--show", type=int, default=2, help="example reproductions per distinct failure [2]")
-    p.add_argument("--summarise", type=Path, metavar="RESULTS",
-                   help="print the summary of an earlier campaign's results.jsonl and exit")
+    p.add_argument("--summarise", type=Path, nargs="+", metavar="RESULTS",
+                   help="print the summary of earlier campaigns' results.jsonl (later files' records of "
+                        "a mutant replace earlier ones) and exit")
     return p.parse_args(argv)
 
 
@@ -113,6 +124,11 @@ def uses_rrd(fmt: str, kind: str, seed: int, fraction: float) -> bool:
     return zlib.crc32(f"{fmt}:{kind}:{seed}".encode()) % 10_000 < fraction * 10_000
 
 
+def read_results(path: Path) -> list[dict]:
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
 def run_job(spec: dict) -> dict:
     """Make one mutant, run both commands on it, clean up; return a JSON-able record."""
     fmt, kind, seed = spec["format"], spec["kind"], spec["seed"]
@@ -134,7 +150,7 @@ def run_job(spec: dict) -> dict:
     rec.update(made=True, note=m.note, mutate_command=m.command())
     try:
         case = H.fuzz_log(m.path, out_dir, rrd=spec["rrd"], timeout_s=spec["timeout"],
-                          mem_bytes=spec["mem_bytes"])
+                          mem_bytes=spec["mem_bytes"], rss_limit_mb=spec["rss_limit_mb"])
         rec["case"] = case.to_dict()
         rec["failed"] = case.failed
     except Exception:
@@ -303,8 +319,11 @@ def main(argv=None) -> int:
         raise SystemExit(f"fuzz_logs: unknown formats {bad}")
     given = dict(s.split("=", 1) for s in args.source)
     if args.summarise:
-        with open(args.summarise) as f:
-            records = [json.loads(line) for line in f]
+        latest: dict[tuple, dict] = {}
+        for results in args.summarise:
+            for r in read_results(results):
+                latest[(r["format"], r["kind"], r["seed"])] = r
+        records = list(latest.values())
         records.sort(key=lambda r: (r["seed"], r["format"], r["kind"]))
         srcs = {}
         for r in records:
@@ -321,14 +340,20 @@ def main(argv=None) -> int:
         tmp = tempfile.TemporaryDirectory(prefix="fuzz_logs.")
         work = Path(tmp.name)
     sources = make_sources(work, formats, args.source_args, given)
+    only = None
+    if args.only_failed:
+        only = {(r["format"], r["kind"], r["seed"]) for r in read_results(args.only_failed) if r.get("failed")}
     specs = []
     for j in range(args.count):
         for fmt in formats:
             for kind in select_kinds(fmt, args.kinds):
                 seed = args.seed + j
+                if only is not None and (fmt, kind, seed) not in only:
+                    continue
                 specs.append({"format": fmt, "kind": kind, "seed": seed, "source": str(sources[fmt][0]),
                               "work": str(work), "rrd": uses_rrd(fmt, kind, seed, args.rrd_fraction),
                               "timeout": args.timeout, "mem_bytes": int(args.mem_gb * 1024**3),
+                              "rss_limit_mb": args.rss_gb * 1024,
                               "keep": str(work) if args.keep else None})
     print(f"{len(specs)} mutants of {', '.join(formats)}; sources: " +
           ", ".join(f"{f}={p}" for f, (p, _) in sources.items()), flush=True)

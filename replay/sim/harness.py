@@ -4,9 +4,12 @@ happened, in the classes of issue 9. Used by benchmarks/fuzz_logs.py and tests/t
 Limits: the child's address space is capped (RLIMIT_AS, set by a two-line launcher inside the
 child before `replay.cli` is imported, so no preexec_fn is needed and callers may use threads)
 so that a runaway allocation ends as a MemoryError or a kill instead of freezing a shared
-machine; a wall-clock timeout ends hangs. On a timeout the child first gets SIGABRT, which
-faulthandler (PYTHONFAULTHANDLER=1) turns into a dump of every thread's Python stack on stderr:
-that is where it hung. Then its whole process group is killed.
+machine. The cap is on address space, not memory: a run with the Rerun recording reserves
+about 4.3 GiB of it (Rerun's runtime maps 2.8 GiB it never touches) for a peak RSS of 230 MB,
+so at a 4 GiB cap it could not start its threads. What a run really used is checked apart: a
+peak RSS above rss_limit_mb is an `oom` too. A wall-clock timeout ends hangs. On a timeout the
+child first gets SIGABRT, which faulthandler (PYTHONFAULTHANDLER=1) turns into a dump of every
+thread's Python stack on stderr: that is where it hung. Then its whole process group is killed.
 
 Outcome classes (one per command run):
 
@@ -17,7 +20,8 @@ Outcome classes (one per command run):
                    may print its log's "warning: ..." lines before the error line)
     unclean_error  exit 2..5 but stderr is not one line
     traceback      exit 1, or a Python traceback anywhere in the output
-    oom            MemoryError / failed allocation in the output, or killed by SIGKILL
+    oom            MemoryError / failed allocation in the output, killed by SIGKILL, or a peak
+                   RSS above the limit
     crash          killed by another signal (segfault, abort)
     timeout        still running after the timeout
     bad_exit       an exit code outside the table 0..5
@@ -48,7 +52,9 @@ CLASSES = ("ok",) + CLEAN_ERRORS + FAILURES
 #: The report numbers that must be finite in every exit-0 report (issue 9's goal).
 HEADLINE = (("flown", "max_std_m"), ("flown", "mean_std_m"), ("flown", "area_m2"),
             ("replanned", "max_std_m"), ("replanned", "mean_std_m"), ("replanned", "area_m2"))
-DEFAULT_MEM_BYTES = 4 * 1024**3
+DEFAULT_MEM_BYTES = 8 * 1024**3
+#: Peak RSS above which a run counts as `oom`: ten times what a small log's analysis takes.
+DEFAULT_RSS_LIMIT_MB = 2048.0
 DEFAULT_TIMEOUT_S = 60.0
 
 _LAUNCHER = ("import resource, runpy, sys; lim = int(sys.argv.pop(1)); mod = sys.argv.pop(1); "
@@ -151,9 +157,11 @@ def classify(rc: int | None, stderr: str, timed_out: bool, stdout: str = "") -> 
 
 def run_cli(args: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
             mem_bytes: int = DEFAULT_MEM_BYTES, cwd: str | Path | None = None,
-            module: str = "replay.cli", extra_env: dict[str, str] | None = None) -> RunResult:
+            module: str = "replay.cli", extra_env: dict[str, str] | None = None,
+            rss_limit_mb: float = DEFAULT_RSS_LIMIT_MB) -> RunResult:
     """Run `python -m MODULE ARGS` (the survey-replay CLI unless told otherwise) with an
-    address-space cap of mem_bytes and a timeout of timeout_s seconds; classify it."""
+    address-space cap of mem_bytes and a timeout of timeout_s seconds; classify it (a peak
+    RSS above rss_limit_mb is `oom`)."""
     args = [str(a) for a in args]
     env = dict(os.environ, PYTHONFAULTHANDLER="1", PYTHONUNBUFFERED="1", **(extra_env or {}))
     cmd = [sys.executable, "-c", _LAUNCHER, str(int(mem_bytes)), module, *args]
@@ -181,6 +189,9 @@ def run_cli(args: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
     res = RunResult(args, rc, outcome, wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0,
                     stderr[-20000:], stdout[-2000:])
     describe(res)
+    if res.maxrss_mb > rss_limit_mb and outcome not in ("timeout", "oom"):
+        res.outcome, res.signature = "oom", f"oom @ peak RSS above {rss_limit_mb:.0f} MB"
+        res.first_line = f"peak RSS {res.maxrss_mb:.0f} MB (limit {rss_limit_mb:.0f} MB), exit {rc}"
     return res
 
 
@@ -302,16 +313,18 @@ class FuzzCase:
 
 
 def fuzz_log(log: str | Path, out_dir: str | Path, *, rrd: bool = False,
-             timeout_s: float = DEFAULT_TIMEOUT_S, mem_bytes: int = DEFAULT_MEM_BYTES) -> FuzzCase:
+             timeout_s: float = DEFAULT_TIMEOUT_S, mem_bytes: int = DEFAULT_MEM_BYTES,
+             rss_limit_mb: float = DEFAULT_RSS_LIMIT_MB) -> FuzzCase:
     """`survey-replay info LOG`, then `survey-replay LOG --out OUT_DIR --quiet --no-png`
     (`--no-rrd` unless rrd); classify both, check the report of an exit-0 analysis, and
     whether LOG changed."""
     log, out_dir = Path(log).absolute(), Path(out_dir).absolute()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     before = tree_digest(log)
-    info = run_cli(["info", log], timeout_s=timeout_s, mem_bytes=mem_bytes, cwd=out_dir.parent)
+    limits = dict(timeout_s=timeout_s, mem_bytes=mem_bytes, rss_limit_mb=rss_limit_mb)
+    info = run_cli(["info", log], cwd=out_dir.parent, **limits)
     args = [log, "--out", out_dir, "--quiet", "--no-png"] + ([] if rrd else ["--no-rrd"])
-    analyze = run_cli(args, timeout_s=timeout_s, mem_bytes=mem_bytes, cwd=out_dir.parent)
+    analyze = run_cli(args, cwd=out_dir.parent, **limits)
     headline = report_headline(out_dir) if analyze.outcome == "ok" else None
     if analyze.outcome == "ok":
         problems = report_problems(out_dir)

@@ -152,6 +152,16 @@ def test_harness_detects_real_failures(tmp_path: Path, name: str, outcome: str) 
         assert res.first_line.startswith("IndexError") and res.frames[-1].endswith(" f")
 
 
+def test_a_run_past_the_rss_limit_is_out_of_memory(tmp_path: Path) -> None:
+    """Within the address-space cap but past the RSS limit: 300 MB touched, limit 200 MB."""
+    (tmp_path / "grower.py").write_text("import numpy as np\na = np.ones(300 * 2**20 // 8)\n")
+    kw = dict(module="grower", extra_env={"PYTHONPATH": str(tmp_path)}, timeout_s=30, mem_bytes=MEM_BYTES)
+    over = H.run_cli([], rss_limit_mb=200, **kw)
+    assert (over.outcome, over.returncode) == ("oom", 0) and over.maxrss_mb > 300
+    assert "peak RSS" in over.first_line and over.failed
+    assert H.run_cli([], rss_limit_mb=1000, **kw).outcome == "ok"
+
+
 def test_harness_on_clean_errors(tmp_path: Path) -> None:
     missing = H.run_cli(["analyze", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "o")],
                         timeout_s=60, mem_bytes=MEM_BYTES)
