@@ -50,6 +50,26 @@ def _digest(store: Any, msgtype: str, ros2: bool) -> str:
     return store.hash_rihs01(msgtype) if ros2 else store.generate_msgdef(msgtype)[1]
 
 
+def add_checked_types(connection: Any, typestore: Any, ros2: bool) -> str | None:
+    """Register in `typestore` the types of one connection's stored definition, if it parses and
+    reproduces the connection's digest (ROS 1 md5, ROS 2 RIHS01) as AnyReader requires; else
+    register nothing and return one line naming the topic and the fault."""
+    try:
+        types = connection_types(connection)
+        if types and connection.digest:
+            alone = get_typestore(Stores.EMPTY)
+            alone.register(types)
+            have = _digest(alone, connection.msgtype, ros2)
+            if have != connection.digest:
+                raise ValueError(f"digest {have} != the stored {connection.digest}")
+        # The first sound definition of a shared type (std_msgs/Header, ...) serves all.
+        typestore.register({k: v for k, v in types.items() if k not in typestore.fielddefs})
+    except Exception as exc:
+        return (f"topic {connection.topic}: its stored type definition of {connection.msgtype} "
+                f"is damaged ({type(exc).__name__}: {one_line(exc)}); the topic is skipped")
+    return None
+
+
 class TolerantBag:
     """One bag (a `.bag` file or a ROS 2 bag directory) with only its connections whose type
     definitions are sound; `skipped` holds one line per connection left out, naming its topic."""
@@ -63,27 +83,14 @@ class TolerantBag:
         self.skipped: list[str] = []
         try:
             for connection in self.reader.connections:
-                self._add(connection)
+                note = add_checked_types(connection, self.typestore, ros2)
+                if note is None:
+                    self.connections.append(connection)
+                else:
+                    self.skipped.append(note)
         except BaseException:
             self.reader.close()
             raise
-
-    def _add(self, connection: Any) -> None:
-        try:
-            types = connection_types(connection)
-            if types and connection.digest:
-                alone = get_typestore(Stores.EMPTY)
-                alone.register(types)
-                have = _digest(alone, connection.msgtype, self.ros2)
-                if have != connection.digest:
-                    raise ValueError(f"digest {have} != the stored {connection.digest}")
-            # The first sound definition of a shared type (std_msgs/Header, ...) serves all.
-            self.typestore.register({k: v for k, v in types.items() if k not in self.typestore.fielddefs})
-        except Exception as exc:
-            self.skipped.append(f"topic {connection.topic}: its stored type definition of {connection.msgtype} "
-                                f"is damaged ({type(exc).__name__}: {one_line(exc)}); the topic is skipped")
-            return
-        self.connections.append(connection)
 
     @property
     def topics(self) -> dict[str, Any]:
