@@ -1,6 +1,7 @@
 """ROS 1 `.bag` and ROS 2 bag (directory with metadata.yaml, sqlite3 or mcap storage) backend,
 through rosbags' AnyReader, or `TolerantBag` when a damaged type definition makes AnyReader
-refuse the bag.
+refuse the bag, or, for a `.bag` whose index is missing or damaged, `BagScan` (its records
+walked from the start, read up to the damage with a warning).
 
 Types come from the definitions stored in the bag; types the bag does not define (ROS 2 bags
 before Iron store none) come from rosbags' typestore (ROS 2 Humble / ROS 1 Noetic) plus the
@@ -18,6 +19,7 @@ from rosbags.highlevel import AnyReader
 
 from ..errors import InputError
 from . import types as T
+from .bag_scan import BagScan
 from .source import LogSource, SourceTopic, disk_size, one_line
 from .tolerant_bag import TolerantBag
 
@@ -69,28 +71,57 @@ class RosbagSource(LogSource):
 
     def _open(self, p: Path, what: str) -> Any:
         """AnyReader on the bag; when it refuses the bag, the bag read one type definition at a
-        time (`TolerantBag`: a damaged definition loses its topic, not the bag)."""
+        time (`TolerantBag`: a damaged definition loses its topic, not the bag); when that fails
+        too on a `.bag`, its records scanned up to the damage (`BagScan`)."""
+        ros1 = self.format == "ros1"
         try:
             reader = AnyReader([p], default_typestore=self._fallback)
             reader.open()
             return reader
         except MemoryError:
             # rosbags sizes a read by a record's length field: a damaged one asks for gigabytes
+            scanned = self._scan(p, "a record length in its index asks for more memory than the file holds") \
+                if ros1 else None
+            if scanned is not None:
+                return scanned
             raise InputError(f"{what}: a record length in the bag is damaged (it asks for more memory "
                              "than the file holds); check that it is a complete ROS bag") from None
         except Exception as exc:
             refused = exc
         try:
-            bag = TolerantBag(p, ros2=self.format == "ros2")
+            bag = TolerantBag(p, ros2=not ros1)
         except Exception:
             bag = None
+        if bag is None and ros1:
+            scanned = self._scan(p, f"{type(refused).__name__}: {one_line(refused)}")
+            if scanned is not None:
+                return scanned
         if bag is None or not bag.skipped:     # not a definition problem: AnyReader's reason stands
             if bag is not None:
                 bag.close()
             hint = ("the bag is truncated or was not closed: run `rosbag reindex` on it"
-                    if self.format == "ros1" and "index" in str(refused).lower() else
+                    if ros1 and "index" in str(refused).lower() else
                     "check that it is a complete ROS bag")
             raise InputError(f"{what} ({type(refused).__name__}: {one_line(refused)}); {hint}") from None
+        self.warnings.extend(f"{self.path}: {line}" for line in bag.skipped)
+        return bag
+
+    def _scan(self, p: Path, refused: str) -> BagScan | None:
+        """The bag read by walking its records (`BagScan`) when its index cannot be read; None
+        when the scan finds no message either (the caller's error stands)."""
+        try:
+            bag = BagScan(p)
+        except Exception:           # not a bag at all, or unreadable
+            return None
+        if not bag.message_count:
+            bag.close()
+            return None
+        unknown = f"; {bag.unknown} messages of connections never described are skipped" if bag.unknown else ""
+        self.warnings.append(
+            f"{self.path}: the bag's index is missing or damaged ({refused}); "
+            f"read {bag.message_count} messages of {len(bag.connections)} connections by scanning its records "
+            f"up to byte {bag.stop} of {bag.size} (stopped: {bag.reason}){unknown}; "
+            "run `rosbag reindex` for a full repair")
         self.warnings.extend(f"{self.path}: {line}" for line in bag.skipped)
         return bag
 

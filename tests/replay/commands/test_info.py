@@ -85,10 +85,23 @@ def test_bad_inputs(logs, tmp_path):
     _one_line_error(_info(d / "notes.txt"), 3, "notes.txt", "unsupported")
     (d / "random.bag").write_bytes(np.random.default_rng(1).bytes(4096))
     _one_line_error(_info(d / "random.bag"), 3, "random.bag", "not a ROS 1 bag")
-    # a truncated ROS 1 bag has lost its index: rosbags cannot read it -> exit 3 with advice
+    # a ROS 1 bag cut before its first message (inside the first chunk's header, after the
+    # 4 KiB bag header): nothing to read -> exit 3 with advice
     data = logs["ros1"].read_bytes()
-    (d / "cut.bag").write_bytes(data[: len(data) // 2])
+    (d / "cut.bag").write_bytes(data[:13 + 4096 + 20])
     _one_line_error(_info(d / "cut.bag"), 3, "cut.bag", "reindex")
+
+
+def test_truncated_bag_warns(logs, tmp_path):
+    """A ROS 1 bag cut in half has lost its index: its records are scanned up to the cut."""
+    data = logs["ros1"].read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: len(data) // 2])
+    r = _info(cut, "--json")
+    assert r.returncode == 0, r.stderr
+    j = json.loads(r.stdout)
+    assert any("index is missing or damaged" in w and "rosbag reindex" in w for w in j["warnings"])
+    assert 0 < j["message_count"] < 83 and j["format"] == "ros1"
 
 
 
