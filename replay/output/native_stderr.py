@@ -54,6 +54,8 @@ def filtered_native_stderr(drop: tuple[str, ...] = CODEC_WARNINGS) -> Iterator[N
         finally:
             os.dup2(real, 2)          # the pipe's last writer closes: the thread sees its end
             thread.join(timeout=5)
-            sys.stderr.close()
+            # Not closed: whatever took sys.stderr meanwhile (a logging.StreamHandler made by a
+            # library imported inside the block) keeps a working stream to the real stderr; the
+            # wrapper and its descriptor go when the last reference does.
             sys.stderr = python_stderr
             os.close(real)
