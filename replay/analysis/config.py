@@ -84,7 +84,8 @@ class AnalysisConfig:
     featureless_threshold: absolute feature-density threshold (None: relative
     to the mission). suggest_max_std_m: also sweep (d, h) at the mission's scene depth and
     node count for the plan covering most area within this max std (m). workers: threads
-    for feature extraction (matching runs in one: it is bound by the GIL). node_period_s:
+    for feature extraction and processes for matching (`replay.vision.process_matching`:
+    registration is bound by the GIL, so pairs go to processes, not threads). node_period_s:
     analyse the navigation alone, with a node every this many seconds and no images (None: a
     node per image).
     mosaic_resolution_m: metres per pixel of the seabed photomosaic (None: no mosaic).

@@ -254,5 +254,5 @@ class Analysis:
     def warnings(self) -> list[str]:
         """The run's warnings, reader first, then each stage's, in stage order."""
         return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
-                *self.camera.warnings, *self.bounds.warnings, *self.slam.warnings,
+                *self.camera.warnings, *self.links.warnings, *self.bounds.warnings, *self.slam.warnings,
                 *self.replanned.replan.warnings]

@@ -196,12 +196,12 @@ def match_images(texture: NodeTexture, trajectory: FlownTrajectory, cam: Camera,
     graph = trajectory.graph
     drift = (cumulative_drift_variance(graph.odometry_cov)
              if len(graph.odometry_cov) == graph.n_nodes - 1 else None)
-    # One thread, with the native thread pools (OpenMP, BLAS) at one thread: registering a pair
-    # is mostly Python and small numpy calls that hold the GIL, so a second thread made the
-    # stage slower (1,000 images: 11.4 s against 7.5 s), and idle pool threads spin. A cluster
-    # spreads the pairs over processes instead (`replay.distributed.mission`).
+    # Processes, not threads, with the native thread pools (OpenMP, BLAS) at one thread:
+    # registering a pair is mostly Python and small numpy calls that hold the GIL, so a second
+    # thread made the stage slower (1,000 images: 11.4 s against 7.5 s), and idle pool threads
+    # spin. Small missions stay in this thread (`replay.vision.process_matching`).
     with threadpool_limits(1):
-        return measure_links(texture.features, graph.states, cam.model, workers=1,
+        return measure_links(texture.features, graph.states, cam.model, workers=1, processes=config.workers,
                              progress=lambda done, total: observer.stage_progress(MATCH, done, total),
                              drift_var=drift, on_links=observer.links_matched, camera_yaw=cam.mount_yaw_rad)
 

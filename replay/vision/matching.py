@@ -42,6 +42,7 @@ from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
 from .features import ImageFeatures
 from .hamming import knn2
 from .pairs import candidate_pairs, default_margin
+from .process_matching import MIN_PAIRS, ProcessMatchingError, match_in_processes, snapshot_of, spawn_is_safe
 from .store import feature_numbers
 
 
@@ -311,6 +312,7 @@ class MeasuredLinks:
     candidates : (c, 2) pairs tried; candidate_inliers : (c,) inliers of their best fit
         (0 if none).
     n_candidates : c; margin_m, radius_m : the search margin and radius used.
+    warnings : what went wrong while matching that the results survived (one line each).
     """
 
     links: np.ndarray
@@ -328,6 +330,7 @@ class MeasuredLinks:
     candidate_inliers: np.ndarray
     margin_m: float
     radius_m: float
+    warnings: tuple[str, ...] = ()
     n_candidates: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -359,7 +362,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
                   drift_var: np.ndarray | None = None, drift_k: float = 3.0,
                   max_margin_m: float | None = None,
                   on_links: Callable[[np.ndarray], None] | None = None,
-                  camera_yaw: float = 0.0) -> MeasuredLinks:
+                  camera_yaw: float = 0.0, processes: int = 1) -> MeasuredLinks:
     """Measured camera links of a mission.
 
     features : per node (same order as positions).
@@ -374,7 +377,13 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         params.max_pair_keypoints of them, the strongest), and fits are checked against the
         prior: the offset must be within 2 * margin + 0.1 footprint of the dead-reckoned one.
     footprint_m : footprint width for the prior, m (default model.c_thresh).
-    workers : threads over pairs (OpenCV releases the GIL). Results do not depend on it.
+    workers : threads over pairs. Results do not depend on it; registration is mostly
+        GIL-bound, so more threads seldom help.
+    processes : worker processes over pairs (`process_matching`), used when above 1, when
+        `features` is a FeatureView of a FeatureStore that other processes can open, from
+        process_matching.MIN_PAIRS candidates up, and when the main module is safe to spawn
+        from (else `workers` threads). Results do not depend on it; if the processes break,
+        the remaining pairs are matched here, with a line in the result's warnings.
     progress : called as progress(done, total) after each chunk of pairs.
     drift_var : (n,) cumulative dead-reckoning variance along the path, m^2 per axis
         (e.g. `cumulative_drift_variance(graph)`). When given, each pair gets its own
@@ -422,6 +431,18 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         if progress is not None:
             progress(done_pairs, len(cand))
 
+    warnings: list[str] = []
+    shared = (snapshot_of(features) if processes > 1 and len(cand) >= MIN_PAIRS and spawn_is_safe()
+              else None)
+    if shared is not None:
+        try:
+            for c, (inl, found) in match_in_processes(shared, cand, search.pair_margin, search.states,
+                                                      search.footprint_m, params, camera_yaw, processes):
+                done(c, (inl, [(c.start + k, m) for k, m in found]))
+        except ProcessMatchingError as exc:
+            warnings.append(f"matching: the {processes} worker processes stopped after {done_pairs} of "
+                            f"{len(cand)} pairs ({exc}); the rest was matched in this process")
+        chunks = [slice(k, min(k + size, len(cand))) for k in range(done_pairs, len(cand), size)]
     if workers > 1 and len(chunks) > 1:
         with ThreadPoolExecutor(workers) as pool:
             # A bounded window of chunks in flight, in candidate order: deterministic, and the
@@ -436,7 +457,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     else:
         for c in chunks:
             done(c, chunk(c))
-    return assemble_links(search, candidate_inliers, keep_idx, ms, model)
+    return assemble_links(search, candidate_inliers, keep_idx, ms, model, tuple(warnings))
 
 
 @dataclass(frozen=True)
@@ -543,10 +564,11 @@ def match_candidates(features_of: Callable[[int], ImageFeatures], pairs: np.ndar
 
 
 def assemble_links(search: CandidateSearch, candidate_inliers: np.ndarray, keep_idx: Sequence[int],
-                   matches: Sequence[PairMatch], model: SensorModel) -> MeasuredLinks:
+                   matches: Sequence[PairMatch], model: SensorModel,
+                   warnings: tuple[str, ...] = ()) -> MeasuredLinks:
     """MeasuredLinks from the search and the matches of its candidates: candidate_inliers (c,)
     per candidate, keep_idx the candidate rows that are links (in candidate order) and matches
-    their PairMatch."""
+    their PairMatch; warnings of the matching itself."""
     cand, foot, ms = search.candidates, search.footprint_m, list(matches)
     keep_idx = list(keep_idx)
     links = cand[keep_idx] if keep_idx else np.zeros((0, 2), np.int64)
@@ -566,4 +588,4 @@ def assemble_links(search: CandidateSearch, candidate_inliers: np.ndarray, keep_
         rotation_sigma=np.array([m.rotation_sigma for m in ms], dtype=float),
         candidates=np.asarray(cand, np.int64).reshape(-1, 2),
         candidate_inliers=np.asarray(candidate_inliers, np.int64),
-        margin_m=search.margin_m, radius_m=search.radius_m)
+        margin_m=search.margin_m, radius_m=search.radius_m, warnings=warnings)

@@ -21,6 +21,7 @@ import tempfile
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import overload
 
@@ -189,17 +190,63 @@ class FeatureStore(FeatureSequence):
     def nbytes_on_disk(self) -> int:
         return self._end
 
+    # ------------------------------------------------------------------ other processes
+    def snapshot(self) -> StoreSnapshot | None:
+        """What another process on this machine needs to read the features put so far (see
+        StoreSnapshot), or None where the anonymous file has no path (systems without /proc)."""
+        path = f"/proc/{os.getpid()}/fd/{self._fd}"
+        if not os.path.exists(path):
+            return None
+        n = self._n
+        return StoreSnapshot(path, self._offset[:n].copy(), self._count[:n].copy(), self._size[:n].copy(),
+                             self._density[:n].copy(), self._ok[:n].copy(), self._extras[:n].copy())
+
+    @classmethod
+    def reader(cls, snap: StoreSnapshot, cache_images: int = DEFAULT_CACHE_IMAGES) -> FeatureStore:
+        """A read-only store over another process's spill file (`snapshot`)."""
+        store = cls.__new__(cls)
+        store._file = None
+        store._fd = os.open(snap.path, os.O_RDONLY)
+        store._n = len(snap.offset)
+        store._end = -1
+        store._offset, store._count, store._size = snap.offset, snap.count, snap.size
+        store._density, store._ok, store._extras = snap.density, snap.ok, snap.extras
+        store._cache = OrderedDict()
+        store._cache_images = max(1, int(cache_images))
+        store._lock = threading.Lock()
+        return store
+
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
         with self._lock:
             self._cache.clear()
-        self._file.close()
+        if self._file is None:
+            os.close(self._fd)
+        else:
+            self._file.close()
 
     def __enter__(self) -> FeatureStore:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+@dataclass(frozen=True)
+class StoreSnapshot:
+    """A FeatureStore as another process sees it (`FeatureStore.reader`): the path of its
+    anonymous spill file through /proc (the file lives as long as the writing process keeps it
+    open) and the per-image records: offset (n,) int64 bytes into the file (-1: never put),
+    count (n,) keypoints, size (n, 4) working and original (w, h) px, density (n,), ok (n,)
+    and extras (n,) (octaves and responses stored)."""
+
+    path: str
+    offset: np.ndarray
+    count: np.ndarray
+    size: np.ndarray
+    density: np.ndarray
+    ok: np.ndarray
+    extras: np.ndarray
 
 
 class FeatureView(FeatureSequence):

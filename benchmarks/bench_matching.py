@@ -1,0 +1,135 @@
+"""Matching stage benchmark: the candidate pairs of a log matched in this process (one
+thread, the baseline) and in worker processes (`replay.vision.process_matching`), in the same
+run, on the same features (issue 10).
+
+    .venv/bin/python benchmarks/bench_matching.py LOG [--processes 2] [--repeat 1]
+
+The log is read once through the analysis's own stages (read, dead reckoning, camera,
+texture; not timed). Then `stages.match_images` runs with workers=1 (this thread) and with
+workers=--processes (worker processes once the mission has process_matching.MIN_PAIRS
+candidates; the benchmark lowers it to 0 so that small logs exercise the pool too). Printed:
+wall and CPU seconds of each (CPU of this process and its children), the speed-up, pairs/s,
+the peak of the summed PSS (proportional set size: shared library pages counted once) of this
+process and its worker processes, sampled from /proc every 0.2 s (the workers' memory counts
+against the laptop too), and a check that both found the
+same links with the same numbers. The load average is
+printed too: the machine may be shared.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import resource
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from replay.analysis import stages as S
+from replay.analysis.config import AnalysisConfig
+from replay.analysis.observers import Observer
+from replay.logs.logfile import open_log
+from replay.vision import matching
+
+
+def pss_mb(pid: int) -> float:
+    """Proportional set size of a process, MB: its private pages plus its share of the pages it
+    shares (the libraries every worker maps count once in the sum, not once per process)."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("Pss:")) / 1024
+    except (OSError, StopIteration):
+        return 0.0
+
+
+def tree_pss_mb(pid: int) -> float:
+    """PSS of a process and all its descendants, MB (children from /proc/PID/task/*/children)."""
+    total, stack = 0.0, [pid]
+    while stack:
+        q = stack.pop()
+        total += pss_mb(q)
+        try:
+            for task in os.listdir(f"/proc/{q}/task"):
+                with open(f"/proc/{q}/task/{task}/children") as f:
+                    stack.extend(int(c) for c in f.read().split())
+        except OSError:
+            pass
+    return total
+
+
+class TreePssPeak:
+    """Peak of the summed PSS of this process and its children, MB, sampled every 0.2 s."""
+
+    def __enter__(self) -> TreePssPeak:
+        self.peak_mb, self._stop = tree_pss_mb(os.getpid()), threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.2):
+            self.peak_mb = max(self.peak_mb, tree_pss_mb(os.getpid()))
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def cpu_s() -> float:
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", type=Path)
+    p.add_argument("--processes", type=int, default=2)
+    p.add_argument("--repeat", type=int, default=1, help="runs of each, best wall time kept [1]")
+    args = p.parse_args(argv)
+
+    config = AnalysisConfig(log=args.log)
+    observer = Observer()
+    t0 = time.perf_counter()
+    with open_log(args.log) as log:
+        data = S.read_log(log, config, observer)
+    trajectory = S.dead_reckoning(data, config)
+    cam = S.camera(data, trajectory, config)
+    texture = S.node_texture(data, trajectory, config)
+    print(f"read {len(data.survey.image_t)} images, {trajectory.graph.n_nodes} nodes in "
+          f"{time.perf_counter() - t0:.1f} s (not timed)")
+    matching.MIN_PAIRS = 0
+
+    results = {}
+    for name, workers in (("one thread", 1), (f"{args.processes} processes", args.processes)):
+        best = None
+        for _ in range(args.repeat):
+            c0, w0 = cpu_s(), time.perf_counter()
+            with TreePssPeak() as rss:
+                links = S.match_images(texture, trajectory, cam, dataclasses.replace(config, workers=workers),
+                                       observer)
+            wall, cpu = time.perf_counter() - w0, cpu_s() - c0
+            if best is None or wall < best[0]:
+                best = (wall, cpu, rss.peak_mb, links)
+        results[name] = best
+    (w1, c1, _, one), (wp, cp, _, many) = results.values()
+    n = one.n_candidates
+    print(f"load average {os.getloadavg()[0]:.2f}; {n} candidate pairs, {one.n_links} links")
+    print(f"{'':>14} {'wall s':>8} {'CPU s':>8} {'pairs/s':>9} {'peak PSS MB (with workers)':>27}")
+    for name, (wall, cpu, peak, _) in results.items():
+        print(f"{name:>14} {wall:8.1f} {cpu:8.1f} {n / wall:9.0f} {peak:27.0f}")
+    print(f"speed-up (wall, one thread / processes): {w1 / wp:.2f}x; CPU ratio {cp / c1:.2f}")
+    same = all(np.array_equal(getattr(one, f), getattr(many, f)) for f in
+               ("links", "inliers", "matches", "overlap", "sigma", "candidate_inliers"))
+    print(f"same links and numbers: {same}; warnings: {list(many.warnings) or 'none'}")
+    data.features.close()
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""Pairs matched in worker processes (replay.vision.process_matching) against the same pairs
+matched in this thread: a simulated mission's features in a FeatureStore, the processes
+reading them through its snapshot. The links and every per-link number must be identical."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import replay.vision.matching as matching
+import replay.vision.process_matching as pm
+from crlb.sensors import SensorModel
+from replay.logs.logfile import read_survey
+from replay.navigation import dead_reckon
+from replay.sim.mission import MissionConfig
+from replay.sim.writers import write_mission
+from replay.vision import FeatureExtractor, StreamingExtractor, measure_links
+from replay.vision.store import FeatureStore, FeatureView, StoreSnapshot
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory):
+    cfg = MissionConfig(nodes=60, d=0.3, h=0.5, line_length=3.0, image_size=(320, 240), seed=2,
+                        featureless=((1.0, 0.2, 2.0, 0.8),))
+    path = tmp_path_factory.mktemp("pm") / "mission.mcap"
+    write_mission(cfg, path)
+    store = FeatureStore()
+    with StreamingExtractor(FeatureExtractor(), workers=2, store=store) as sink:
+        log = read_survey(str(path), image_sink=lambda i, t, img: sink.submit(i, img))
+        sink.results(len(log.image_t))
+    model = SensorModel(fov=cfg.fov, scene_depth=cfg.scene_depth)
+    traj = dead_reckon(log, model)
+    yield FeatureView(store, np.asarray(traj.image_index)), traj.graph.states, model
+    store.close()
+
+
+def test_a_reader_of_the_snapshot_sees_the_same_features(mission):
+    view, _, _ = mission
+    reader = FeatureStore.reader(view.store.snapshot())
+    try:
+        for i in range(0, len(view.store), 7):
+            a, b = view.store[i], reader[i]
+            assert a.ok == b.ok and a.size == b.size and a.density == b.density
+            np.testing.assert_array_equal(a.keypoints, b.keypoints)
+            np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    finally:
+        reader.close()
+
+
+def test_processes_give_the_links_of_one_thread(mission, monkeypatch):
+    view, states, model = mission
+    one = measure_links(view, states, model, workers=1)
+    monkeypatch.setattr(matching, "MIN_PAIRS", 0)
+    monkeypatch.setattr(pm, "CHUNK_PAIRS", 16)          # many chunks, both processes busy
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(args[-1])
+        yield from pm.match_in_processes(*args, **kwargs)
+
+    monkeypatch.setattr(matching, "match_in_processes", counted)
+    seen = []
+    two = measure_links(view, states, model, workers=1, processes=2,
+                        progress=lambda done, total: seen.append((done, total)))
+    assert calls == [2]                                   # the processes did the matching
+    assert len(one.candidates) > 100 and len(one.links) > 20
+    assert seen[-1] == (len(one.candidates), len(one.candidates))
+    for name in ("links", "inliers", "matches", "overlap", "gamma", "rel_heading", "bearing_body",
+                 "offset_m", "scale", "sigma", "rotation_sigma", "candidates", "candidate_inliers"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
+
+
+def test_a_list_of_features_stays_in_this_process(mission):
+    view, _, _ = mission
+    assert pm.snapshot_of(list(view)) is None and pm.snapshot_of(view) is not None
+
+
+def test_a_pool_that_breaks_leaves_the_rest_to_this_process(mission, monkeypatch):
+    """Every child's initializer fails (the spill file is gone): the pool breaks before any
+    pair is matched, and this process matches them all, with a warning saying so."""
+    view, states, model = mission
+    one = measure_links(view, states, model, workers=1)
+    snap = view.store.snapshot()
+    gone = StoreSnapshot("/nonexistent/spill", snap.offset, snap.count, snap.size, snap.density,
+                            snap.ok, snap.extras)
+    monkeypatch.setattr(matching, "MIN_PAIRS", 0)
+    monkeypatch.setattr(matching, "snapshot_of", lambda features: (gone, view.index))
+    two = measure_links(view, states, model, workers=1, processes=2)
+    assert len(two.warnings) == 1 and "worker processes stopped after 0 of" in two.warnings[0]
+    assert not one.warnings
+    for name in ("links", "inliers", "sigma", "candidate_inliers"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
+
+
+@pytest.mark.parametrize(("source", "spec", "safe"), [
+    ("import replay\nif __name__ == '__main__':\n    main()\n", None, True),
+    ('if __name__ == "__main__":  # run\n    main()\n', None, True),
+    ("from replay.analysis import run_analysis\nrun_analysis(config)\n", None, False),
+    ("run_analysis(config)\n", "a.module.spec", True),         # python -m: imported as __mp_main__
+])
+def test_spawn_is_safe_only_from_a_guarded_main(tmp_path, monkeypatch, source, spec, safe):
+    import sys
+    import types
+
+    script = tmp_path / "script.py"
+    script.write_text(source)
+    main = types.ModuleType("__main__")
+    main.__file__ = str(script)
+    main.__spec__ = spec
+    monkeypatch.setitem(sys.modules, "__main__", main)
+    assert pm.spawn_is_safe() is safe
+
+
+def test_an_interactive_main_is_safe(monkeypatch):
+    import sys
+    import types
+
+    monkeypatch.setitem(sys.modules, "__main__", types.ModuleType("__main__"))
+    assert pm.spawn_is_safe()
