@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 from ..logs.logfile import LogFile
 from . import stages as S
 from .config import AnalysisConfig
+from .memory import release_freed_memory
 from .observers import Observer
 from .results import Analysis, LogData
 
@@ -62,7 +63,8 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
 
 
 class _Stages:
-    """Runs one stage between `stage_started` and `stage_finished` events."""
+    """Runs one stage between `stage_started` and `stage_finished` events, and gives the pages
+    it freed back to the system before the next one (`release_freed_memory`)."""
 
     def __init__(self, observer: Observer) -> None:
         self.observer = observer
@@ -70,5 +72,6 @@ class _Stages:
     def __call__(self, name: str, fn: Callable[..., R], *args: Any) -> R:
         self.observer.stage_started(name)
         result = fn(*args)
+        release_freed_memory()
         self.observer.stage_finished(name, result)
         return result
