@@ -408,20 +408,25 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         return ImageFeatures.empty() if f is None else f
 
     size = 32
-    chunks = [slice(k, min(k + size, len(cand))) for k in range(0, len(cand), size)]
+
+    def chunks_from(first: int) -> list[slice]:
+        return [slice(k, min(k + size, len(cand))) for k in range(first, len(cand), size)]
+
+    chunks = chunks_from(0)
     candidate_inliers = np.zeros(len(cand), np.int64)
     keep_idx: list[int] = []
     ms: list[PairMatch] = []
     done_pairs = 0
 
     def chunk(rows: slice) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
-        inl, found = match_candidates(feats, cand[rows], search.pair_margin[rows], search.states,
-                                      search.footprint_m, params, camera_yaw)
-        return inl, [(rows.start + k, m) for k, m in found]
+        return match_candidates(feats, cand[rows], search.pair_margin[rows], search.states,
+                                search.footprint_m, params, camera_yaw)
 
     def done(rows: slice, res: tuple[np.ndarray, list[tuple[int, PairMatch]]]) -> None:
+        """Take in one chunk's result (match_candidates': rows within the chunk)."""
         nonlocal done_pairs
-        inl, found = res
+        inl, in_chunk = res
+        found = [(rows.start + k, m) for k, m in in_chunk]
         candidate_inliers[rows] = inl
         keep_idx.extend(k for k, _ in found)
         ms.extend(m for _, m in found)
@@ -436,13 +441,13 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
               else None)
     if shared is not None:
         try:
-            for c, (inl, found) in match_in_processes(shared, cand, search.pair_margin, search.states,
-                                                      search.footprint_m, params, camera_yaw, processes):
-                done(c, (inl, [(c.start + k, m) for k, m in found]))
+            for c, res in match_in_processes(shared, cand, search.pair_margin, search.states,
+                                             search.footprint_m, params, camera_yaw, processes):
+                done(c, res)
         except ProcessMatchingError as exc:
             warnings.append(f"matching: the {processes} worker processes stopped after {done_pairs} of "
                             f"{len(cand)} pairs ({exc}); the rest was matched in this process")
-        chunks = [slice(k, min(k + size, len(cand))) for k in range(done_pairs, len(cand), size)]
+        chunks = chunks_from(done_pairs)
     if workers > 1 and len(chunks) > 1:
         with ThreadPoolExecutor(workers) as pool:
             # A bounded window of chunks in flight, in candidate order: deterministic, and the

@@ -72,17 +72,20 @@ class FeatureStore(FeatureSequence):
     def __init__(self, spill_dir: str | os.PathLike | None = None,
                  cache_images: int = DEFAULT_CACHE_IMAGES) -> None:
         # anonymous: the system deletes it when it is closed or the process ends
-        self._file = tempfile.TemporaryFile(dir=None if spill_dir is None else Path(spill_dir))  # noqa: SIM115
-        self._fd = self._file.fileno()
-        self._end = 0
-        self._n = 0
+        file = tempfile.TemporaryFile(dir=None if spill_dir is None else Path(spill_dir))  # noqa: SIM115
         cap = 1024
-        self._offset = np.full(cap, -1, np.int64)
-        self._count = np.zeros(cap, np.int32)
-        self._density = np.zeros(cap, np.float32)
-        self._ok = np.zeros(cap, bool)
-        self._size = np.zeros((cap, 4), np.int32)          # working w, h, original w, h
-        self._extras = np.zeros(cap, bool)                  # octaves / responses present
+        self._attach(file, file.fileno(), 0, cache_images, np.full(cap, -1, np.int64), np.zeros(cap, np.int32),
+                     np.zeros((cap, 4), np.int32), np.zeros(cap, np.float32), np.zeros(cap, bool),
+                     np.zeros(cap, bool))
+        self._n = 0                 # capacity 1024, nothing put yet
+
+    def _attach(self, file: object, fd: int, end: int, cache_images: int, offset: np.ndarray, count: np.ndarray,
+                size: np.ndarray, density: np.ndarray, ok: np.ndarray, extras: np.ndarray) -> None:
+        """The state of a store over spill file `fd` (owned by `file`, None: opened by fd alone)."""
+        self._file, self._fd, self._end = file, fd, end
+        self._offset, self._count, self._size = offset, count, size     # size: working w, h, original w, h
+        self._density, self._ok, self._extras = density, ok, extras     # extras: octaves / responses present
+        self._n = len(offset)
         self._cache: OrderedDict[int, ImageFeatures] = OrderedDict()
         self._cache_images = max(1, int(cache_images))
         self._lock = threading.Lock()
@@ -205,15 +208,8 @@ class FeatureStore(FeatureSequence):
     def reader(cls, snap: StoreSnapshot, cache_images: int = DEFAULT_CACHE_IMAGES) -> FeatureStore:
         """A read-only store over another process's spill file (`snapshot`)."""
         store = cls.__new__(cls)
-        store._file = None
-        store._fd = os.open(snap.path, os.O_RDONLY)
-        store._n = len(snap.offset)
-        store._end = -1
-        store._offset, store._count, store._size = snap.offset, snap.count, snap.size
-        store._density, store._ok, store._extras = snap.density, snap.ok, snap.extras
-        store._cache = OrderedDict()
-        store._cache_images = max(1, int(cache_images))
-        store._lock = threading.Lock()
+        store._attach(None, os.open(snap.path, os.O_RDONLY), -1, cache_images, snap.offset, snap.count,
+                      snap.size, snap.density, snap.ok, snap.extras)
         return store
 
     # ------------------------------------------------------------------ lifetime
