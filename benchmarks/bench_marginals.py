@@ -14,6 +14,7 @@
    Goal < 3 min, < 16 GB; must fit in 24 GB.
 
 Run:  .venv/bin/python benchmarks/bench_marginals.py [--repeat 2] [--million] [--only L30,cross]
+          [--cache DIR]   (keep each case's J there: later runs skip building it)
 The machine may be shared: the load average is printed with every figure, and CPU
 seconds are given beside wall seconds (CPU time does not grow with other users'
 load as wall time does).
@@ -130,19 +131,26 @@ def _solve(path: str) -> None:
     C = node_covariances(J, stats=stats)
     dt, dc = time.perf_counter() - t, time.process_time() - c
     std = np.sqrt(np.linalg.eigvalsh(C[:, :2, :2])[:, -1])
-    print(json.dumps({"wall": dt, "cpu": dc, "rss0_gb": rss0,
+    worker = resource.getrusage(resource.RUSAGE_CHILDREN)
+    print(json.dumps({"wall": dt, "cpu": dc + worker.ru_utime + worker.ru_stime, "rss0_gb": rss0,
                       "rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20,
+                      "worker_rss_gb": worker.ru_maxrss / 2 ** 20,
                       "max_std": float(std.max()), "finite": bool(np.all(np.isfinite(C))),
                       "stats": stats, "load": os.getloadavg()[0]}))
 
 
-def large(case: str, repeats: int) -> dict:
+def large(case: str, repeats: int, cache: str | None) -> dict:
     nodes, L, cross = CASES[case]
     with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "J.npz")
+        path = os.path.join(cache or tmp, f"J-{case}.npz")
         me = [sys.executable, __file__]
-        out = subprocess.run(me + ["--_build", path, "--case", case], check=True, capture_output=True,
-                             text=True).stdout
+        if cache and os.path.exists(path) and os.path.exists(path + ".json"):
+            out = Path(path + ".json").read_text()
+        else:
+            out = subprocess.run(me + ["--_build", path, "--case", case], check=True, capture_output=True,
+                                 text=True).stdout
+            if cache:
+                Path(path + ".json").write_text(out)
         b = json.loads(out.strip().splitlines()[-1])
         what = "cross-hatched, two boustrophedons at right angles" if cross else "boustrophedon"
         print(f"== {case}: {nodes} nodes, d=0.2 m, h=0.5 m, L={L:g} m ({what}), "
@@ -155,8 +163,9 @@ def large(case: str, repeats: int) -> dict:
             runs.append(json.loads(out.strip().splitlines()[-1]))
     s = min(runs, key=lambda r: r["wall"])
     st = s["stats"]
-    print(f"   node_covariances {s['wall']:.1f} s wall ({s['cpu']:.1f} s CPU), best of {repeats}; "
-          f"peak RSS {s['rss_gb']:.2f} GB (J loaded: {s['rss0_gb']:.2f} GB)")
+    print(f"   node_covariances {s['wall']:.1f} s wall ({s['cpu']:.1f} s CPU, worker included), best of "
+          f"{repeats}; peak RSS {s['rss_gb']:.2f} GB (J loaded: {s['rss0_gb']:.2f} GB), subtree worker "
+          f"{s['worker_rss_gb']:.2f} GB (pages shared with the main process counted in both)")
     print(f"   ordering {st['ordering']}, {st['supernodes']} supernodes, largest front {st['largest_front']} dofs, "
           f"{st['gflops']:.0f} GFlop, stored factor {st['factor_gb']:.2f} GB"
           f"{', recomputed subtrees' if st.get('recomputed') else ''}; max std {s['max_std']:.4f} m, "
@@ -172,6 +181,7 @@ def main() -> None:
     ap.add_argument("--only", default="", help="comma-separated cases (L30,L50,L100,L300,cross,million)")
     ap.add_argument("--skip-large", action="store_true")
     ap.add_argument("--skip-plan-g", action="store_true")
+    ap.add_argument("--cache", help="directory to keep each case's J in and reuse it from (built once)")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--_build", help=argparse.SUPPRESS)
     ap.add_argument("--_solve", help=argparse.SUPPRESS)
@@ -188,13 +198,16 @@ def main() -> None:
     cases = [c for c in (a.only.split(",") if a.only else ["L30", "L50", "L100", "L300", "cross"]) if c]
     if a.million and "million" not in cases:
         cases.append("million")
-    rows = [large(c, max(1, a.repeat if c != "million" else 1)) for c in cases]
-    print("\n| case | nodes | L (m) | area (m) | wall (s) | CPU (s) | peak RSS (GB) | target | load |")
+    if a.cache:
+        os.makedirs(a.cache, exist_ok=True)
+    rows = [large(c, max(1, a.repeat if c != "million" else 1), a.cache) for c in cases]
+    print("\n| case | nodes | L (m) | area (m) | wall (s) | CPU (s) | peak RSS main + worker (GB) | target | load |")
     print("| --- | ---: | ---: | --- | ---: | ---: | ---: | --- | ---: |")
     for r in rows:
         target = "< 180 s, < 16 GB" if r["nodes"] >= 1_000_000 else "< 10 s, < 3 GB"
         print(f"| {r['case']} | {r['nodes']:,} | {r['L']:g} | {r['extent'][0]:.0f} x {r['extent'][1]:.0f} | "
-              f"{r['wall']:.1f} | {r['cpu']:.1f} | {r['rss_gb']:.2f} | {target} | {r['load']:.1f} |")
+              f"{r['wall']:.1f} | {r['cpu']:.1f} | {r['rss_gb']:.2f} + {r['worker_rss_gb']:.2f} | {target} | "
+              f"{r['load']:.1f} |")
 
 
 if __name__ == "__main__":

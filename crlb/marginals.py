@@ -50,9 +50,11 @@ per-node CRLB. Method:
 A Cholesky breakdown (the equilibrated matrix is not numerically positive
 definite, e.g. a bearing-only cluster with a free direction) raises
 `SingularInformationError` naming the nodes of the failing supernode.
-BLAS runs single-threaded on small fronts (threadpoolctl): on a shared 2-core
-machine threaded OpenBLAS on blocks of a few hundred rows was several times
-slower; fronts of at least THREADED_FRONT dofs use all cores.
+Parallelism: on large graphs independent subtrees of the tree (proportional
+mapping, `crlb.selinv.parallel_plan`) are factorised and inverted in threads,
+BLAS on one thread each (threadpoolctl); the result does not depend on the
+number of threads. Large dense blocks are allocated without huge-page
+compaction or per-block mmap (`crlb.allocation`).
 """
 from __future__ import annotations
 
@@ -64,18 +66,19 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from . import ordering as ordering_
+from .allocation import dense_work_allocation
 from .selinv import (
     PIVOT_TOL,  # noqa: F401  (re-exported: it was defined here)
     FactorBreakdown,
-    ThreadLimits,
     diagonal_inverse_entries,
     front_maps,
+    single_threaded_blas,
 )
 
 EPS = np.finfo(float).eps
 MIN_BLOCK_DOFS = 48                 # smallest supernode (dofs) the orderings aim for: below, call overhead dominates
 MAX_BLOCK_BYTES = 6 * 2 ** 30       # memory for stored dense factor blocks, bytes (more: subtrees recomputed)
-THREADED_FRONT = 1024               # fronts of at least this many dofs run BLAS on all cores (if idle)
+RELEASE_FROM_NNZ = 2_000_000        # from this many entries of J, free heap pages go back to the system after
 
 
 class UnboundedNodesError(ValueError):
@@ -118,7 +121,8 @@ def dense_node_covariances(J: sp.spmatrix) -> np.ndarray:
 
 
 def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
-                     headings: bool = True, ordering: str = "auto", stats: dict | None = None) -> np.ndarray:
+                     headings: bool = True, ordering: str = "auto", workers: int | None = None,
+                     stats: dict | None = None) -> np.ndarray:
     """(n, 3, 3) diagonal blocks of J^-1: per-node covariance of [x, y, theta].
 
     Units m^2, m*rad, rad^2 (the state order of `crlb.fisher`). Exact up to
@@ -133,8 +137,11 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
         subtrees are factorised again during the inversion (see the module docstring).
     ordering : "auto" (the cheaper of the two by a cost model), "dissection"
         (METIS nested dissection) or "levels" (band).
+    workers : threads for independent subtrees of large graphs (default: the CPUs
+        this process may use); the result is the same, bit for bit, for any value.
     stats : if a dict, filled with what was done (ordering, supernodes, largest
-        front in dofs, GFlop, stored factor GB, recomputed subtrees) for benchmarks.
+        front in dofs, GFlop, stored factor GB, recomputed subtrees, threads used)
+        for benchmarks.
 
     Raises
     ------
@@ -144,7 +151,28 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     """
     if ordering not in ("auto", "dissection", "levels"):
         raise ValueError(f"ordering must be 'auto', 'dissection' or 'levels', got {ordering!r}")
-    J = _checked_csc(J)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    handed = [_checked_csc(J)]      # in a list, so that no frame but the callee's holds the checked J
+    del J
+    with dense_work_allocation(release=handed[0].nnz > RELEASE_FROM_NNZ):
+        return _node_covariances(handed, max_block_bytes, headings, ordering,
+                                 usable_cpus() if workers is None else workers, stats)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _node_covariances(handed: list, max_block_bytes: int, headings: bool, ordering: str,
+                      workers: int, stats: dict | None) -> np.ndarray:
+    J = handed.pop()
     n = J.shape[0] // 3
     pat, values = _node_blocks(J)
     del J
@@ -175,7 +203,6 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
         stats.update(ordering=tree.method, supernodes=tree.n_supernodes, largest_front=int(np.max(p + u)),
                      gflops=sum(sum(tree.flops(len(c))) for c, _ in parts) / 1e9,
                      factor_gb=min(need["factor"], max_block_bytes) / 1e9, recomputed=False)
-    threads = ThreadLimits(THREADED_FRONT)
     while parts:
         comps, vals = parts.pop(0)                    # drop each part once it is solved
         k = len(comps)
@@ -191,9 +218,9 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
             V *= scale[r][:, :, None]
             V *= scale[c][:, None, :]
             del r, c
-            with threads.single():
+            with single_threaded_blas():
                 try:
-                    cov_new = diagonal_inverse_entries(V.reshape(-1), k, tree, maps, threads,
+                    cov_new = diagonal_inverse_entries(V.reshape(-1), k, tree, maps, workers,
                                                        budget=max_block_bytes, stats=stats)
                 except FactorBreakdown as exc:
                     raise SingularInformationError(np.sort(tree.order[exc.nodes]), exc.pivot) from None

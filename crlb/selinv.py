@@ -39,6 +39,7 @@ maps between fronts are increasing, so lower triangles map onto lower triangles.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -226,7 +227,7 @@ class _DofMaps:
 # A map with R runs moves its u x u block in R (R + 1) / 2 slice operations (~2 us of
 # Python each) instead of one fancy-indexed operation (~15 ns per entry): slices win
 # while R is below about RUN_FRACTION * u (u in dofs).
-RUN_FRACTION = 0.12
+RUN_FRACTION = 0.06
 
 
 def _use_runs(runs: np.ndarray, u: int) -> bool:
@@ -248,11 +249,31 @@ def _extend_add(pieces: tuple, C: np.ndarray, runs: list | None, maps: FrontMaps
     na = int(maps.split[child]) * k
     mp, mu = m[:na], m[na:] - p_par
     if na:
-        F11.T[np.ix_(mp, mp)] += C[:na, :na].T
+        _scatter_add(F11, mp, mp, C[:na, :na])
     if len(mu):
-        F22.T[np.ix_(mu, mu)] += C[na:, na:].T
+        _scatter_add(F22, mu, mu, C[na:, na:])
         if na:
-            F21.T[np.ix_(mp, mu)] += C[na:, :na].T
+            _scatter_add(F21, mu, mp, C[na:, :na])
+
+
+def _flat_positions(T: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Flat (Fortran) positions in T of the block T[rows][:, cols], in the block's own
+    Fortran order (column by column)."""
+    if not T.flags.f_contiguous:            # a copy would lose the writes
+        raise ValueError("front pieces must be Fortran-contiguous")
+    return ((cols * T.shape[0])[:, None] + rows).ravel()
+
+
+def _scatter_add(T: np.ndarray, rows: np.ndarray, cols: np.ndarray, B: np.ndarray) -> None:
+    """T[rows, cols] += B (all targets distinct). numpy's ufunc.at fast path on flat
+    positions moves about 3x more entries per second than a fancy-indexed += (np.ix_),
+    which gathers, adds and scatters in three passes (measured, numpy 2.4)."""
+    np.add.at(T.reshape(-1, order="F"), _flat_positions(T, rows, cols), B.ravel(order="F"))
+
+
+def _take_block(T: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """T[rows][:, cols] as a transposed view of one flat take (rows x cols)."""
+    return T.reshape(-1, order="F").take(_flat_positions(T, rows, cols)).reshape(len(cols), len(rows)).T
 
 
 def _gather(pieces: tuple, runs: list | None, maps: FrontMaps, child: int, k: int, u: int,
@@ -271,11 +292,11 @@ def _gather(pieces: tuple, runs: list | None, maps: FrontMaps, child: int, k: in
     na = int(maps.split[child]) * k
     mp, mu = m[:na], m[na:] - p_par
     if na:
-        G[:na, :na] = S11.T[np.ix_(mp, mp)].T
+        G[:na, :na] = _take_block(S11, mp, mp)
     if len(mu):
-        G[na:, na:] = S22.T[np.ix_(mu, mu)].T
+        G[na:, na:] = _take_block(S22, mu, mu)
         if na:
-            G[na:, :na] = S21.T[np.ix_(mp, mu)].T
+            G[na:, :na] = _take_block(S21, mu, mp)
     return G
 
 
@@ -284,30 +305,119 @@ def entry_values(A: BlockMatrix, maps: FrontMaps) -> np.ndarray:
     return A.values[maps.entry_block].ravel()
 
 
-def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps,
-                            threads: ThreadLimits | None = None, budget: float = float("inf"),
-                            stats: dict | None = None) -> np.ndarray:
+def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps, workers: int = 1,
+                            budget: float = float("inf"), stats: dict | None = None) -> np.ndarray:
     """(n, k, k) diagonal node blocks of A^-1, nodes in the tree's order.
 
     A must be in the tree's order. Raises FactorBreakdown if A is not numerically
     positive definite (a pivot below PIVOT_TOL relative to a unit diagonal: A is
-    expected equilibrated). `budget`: bytes for the stored factor (see
-    `recompute_plan`); `stats`: if a dict, "recomputed" is set when subtrees were
-    factorised twice.
+    expected equilibrated). `workers`: processes for independent subtrees (see
+    `parallel_plan` and `crlb.subtree_processes`; the result does not depend on it,
+    bit for bit). `budget`: bytes
+    for the stored factor (see `recompute_plan`); `stats`: if a dict, "recomputed"
+    is set when subtrees were factorised twice and "workers" to the processes used.
+    Call it with BLAS limited to one thread (`single_threaded_blas`): the processes
+    here are the parallelism.
     """
-    return diagonal_inverse_entries(entry_values(A, maps), A.k, tree, maps, threads, budget, stats)
+    return diagonal_inverse_entries(entry_values(A, maps), A.k, tree, maps, workers, budget, stats)
 
 
 def diagonal_inverse_entries(values: np.ndarray, k: int, tree: SupernodeTree, maps: FrontMaps,
-                             threads: ThreadLimits | None = None, budget: float = float("inf"),
+                             workers: int = 1, budget: float = float("inf"),
                              stats: dict | None = None) -> np.ndarray:
     """As `diagonal_inverse_blocks`, from the front entries' values alone
     (`entry_values`: the blocks that land in fronts, in the maps' order, flattened)."""
-    engine = _Engine(tree, maps, k, threads)
+    engine = _Engine(tree, maps, k, workers)
     cov = engine.run(values, budget)
     if stats is not None:
         stats["recomputed"] = stats.get("recomputed", False) or engine.recomputed
+        stats["workers"] = max(stats.get("workers", 1), engine.used_workers)
     return cov
+
+
+# Python bookkeeping of one supernode (extend-add set-up, a dozen BLAS/LAPACK calls), in
+# flops at the engine's rate: about 30 us at about 30 GFlop/s.
+CALL_FLOPS = 1e6
+# Below this many flops one thread does it all: a thread pool and the GIL hand-overs cost
+# more than the second core gives (design-sweep cells, plan G).
+PARALLEL_FROM_FLOPS = 2e9
+
+
+def parallel_plan(tree: SupernodeTree, k: int, workers: int) -> tuple[list, np.ndarray]:
+    """Disjoint subtrees to factorise (and invert) concurrently, and the tree's top.
+
+    Returns (groups, top): groups[w] lists the subtree roots worker w runs (each
+    subtree is contiguous in postorder, from its first supernode to its root); top
+    marks the supernodes outside every subtree, run by one thread after (factor)
+    or before (inversion) the subtrees. Proportional mapping as in Geist & Ng: the
+    costliest subtree (flops of both phases plus CALL_FLOPS per supernode) gives its
+    root to the top until the longest-processing-time assignment of the subtrees to
+    `workers` bins, plus the top's own cost, stops improving (up to 4 * workers
+    levels deep in the heap, at most 256 splits).
+    """
+    import heapq
+
+    ns = tree.n_supernodes
+    none: tuple[list, np.ndarray] = ([], np.ones(ns, dtype=bool))
+    if workers < 2 or ns < 2:
+        return none
+    p, u = (x.astype(float) for x in tree.sizes(k))
+    cost = p ** 3 + 4 * p * p * u + 3 * u * u * p + CALL_FLOPS
+    if cost.sum() < PARALLEL_FROM_FLOPS:
+        return none
+    par = tree.parent
+    sub = cost.copy()
+    children: list = [[] for _ in range(ns)]
+    for s in range(ns):                  # postorder: children first
+        if par[s] >= 0:
+            sub[par[s]] += sub[s]
+            children[par[s]].append(s)
+    heap = [(-sub[r], int(r)) for r in np.flatnonzero(par < 0)]
+    heapq.heapify(heap)
+    top_cost = 0.0
+    best: tuple[float, list] = (float("inf"), [])
+    for _ in range(256):
+        span, bins = _lpt([(-c, r) for c, r in heap], workers)
+        if top_cost + span < best[0]:
+            best = (top_cost + span, bins)
+        if not heap:
+            break
+        _, r = heapq.heappop(heap)
+        top_cost += cost[r]
+        for ch in children[r]:
+            heapq.heappush(heap, (-sub[ch], ch))
+    groups = [sorted(b) for b in best[1] if b]
+    if len(groups) < 2:
+        return none
+    in_group = np.zeros(ns, dtype=bool)
+    first = _first_of_subtree(par)
+    for g in groups:
+        for r in g:
+            in_group[first[r]:r + 1] = True
+    return groups, ~in_group
+
+
+def _lpt(items: list, workers: int) -> tuple[float, list]:
+    """Longest processing time first: (makespan, roots per bin) of (cost, root) items."""
+    import heapq
+
+    bins = [(0.0, w) for w in range(workers)]
+    members: list = [[] for _ in range(workers)]
+    for c, r in sorted(items, reverse=True):
+        load, w = heapq.heappop(bins)
+        members[w].append(r)
+        heapq.heappush(bins, (load + c, w))
+    return max(b[0] for b in bins), members
+
+
+def _first_of_subtree(parent: np.ndarray) -> np.ndarray:
+    """First supernode (postorder) of every supernode's subtree."""
+    ns = len(parent)
+    count = np.ones(ns, dtype=np.int64)
+    for s in range(ns):
+        if parent[s] >= 0:
+            count[parent[s]] += count[s]
+    return np.arange(ns) - count + 1
 
 
 def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarray, np.ndarray]:
@@ -350,6 +460,10 @@ def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarr
     return redo_root, first
 
 
+def _first(item: tuple) -> int:
+    return item[0]
+
+
 class _Engine:
     """Factorisation and selected inversion of one matrix on one tree (see the module
     docstring). The triangular inverse W = L_PP^-1 is formed once (trtri) and kept in
@@ -357,8 +471,8 @@ class _Engine:
     triangular multiplies (trmm), and (L_PP L_PP^T)^-1 = W^T W is one syrk -- the same
     flops as trsm + potri, in kernels that are several times faster on small blocks."""
 
-    def __init__(self, tree: SupernodeTree, maps: FrontMaps, k: int, threads: ThreadLimits | None):
-        self.tree, self.maps, self.k, self.threads = tree, maps, k, threads
+    def __init__(self, tree: SupernodeTree, maps: FrontMaps, k: int, workers: int = 1):
+        self.tree, self.maps, self.k, self.workers = tree, maps, k, workers
         if k not in maps.dof_cache:
             maps.dof_cache[k] = _DofMaps(maps, tree, k)
         self.dm = maps.dof_cache[k]
@@ -371,31 +485,102 @@ class _Engine:
         """Factorise, then invert from the root down. If the factor does not fit
         `budget` bytes, the factors of the subtrees chosen by `recompute_plan` are
         dropped after the factorisation and recomputed when the inversion reaches
-        their root (a subtree's fronts depend only on its own entries)."""
+        their root (a subtree's fronts depend only on its own entries).
+
+        With workers > 1 the subtrees of `parallel_plan` are factorised and inverted
+        in forked processes (`crlb.subtree_processes`): only a subtree root's update
+        matrix and its block of S cross a pipe. A parent adds its children's updates
+        in the children's order whoever computed them, so the arithmetic, and the
+        result, are those of one process."""
+        from .subtree_processes import can_fork, run_forked
+
         ns = self.tree.n_supernodes
-        redo_root, first = recompute_plan(self.tree, self.k, budget)
-        self.recomputed = bool(np.any(redo_root >= 0))
-        factors: list = [None] * ns
-        pending: list = [[] for _ in range(ns)]
-        for s in range(ns):
-            f = self.factor(s, values, pending)
-            factors[s] = f if redo_root[s] < 0 else None
-        cov = np.empty((self.st[-1], self.k, self.k))
-        fronts: dict = {}
-        waiting = np.bincount(self.tree.parent[self.tree.parent >= 0], minlength=ns).tolist()
-        for s in range(ns - 1, -1, -1):
-            if redo_root[s] == s:                # first visit of a dropped subtree: factorise it again
-                sub_pending: list = [[] for _ in range(ns)]
-                for t in range(first[s], s + 1):
-                    factors[t] = self.factor(t, values, sub_pending, keep_update=t != s)
-                del sub_pending
-            W, L21 = factors[s]
-            factors[s] = None
-            self.select(s, W, L21, fronts, waiting, cov)
+        self.values = values
+        self.redo_root, self.first = recompute_plan(self.tree, self.k, budget)
+        self.recomputed = bool(np.any(self.redo_root >= 0))
+        self.factors: list = [None] * ns
+        self.pending: list = [[] for _ in range(ns)]
+        self.fronts: dict = {}
+        self.given: dict = {}
+        self.waiting = np.bincount(self.tree.parent[self.tree.parent >= 0], minlength=ns).tolist()
+        self.cov = np.empty((self.st[-1], self.k, self.k))
+        groups, top = parallel_plan(self.tree, self.k, self.workers)
+        # a dropped subtree must lie inside one group: its recomputation reads only its own entries
+        inside = all(self.redo_root[r] <= r for g in groups for r in g)
+        if len(groups) > 1 and inside and can_fork():
+            self.used_workers = len(groups)
+            run_forked(self, groups, np.flatnonzero(top).tolist())
+        else:
+            self.used_workers = 1
+            self.factor_all(range(ns))
+            self.select_all(range(ns - 1, -1, -1))
+        cov = self.cov
+        del self.values, self.factors, self.pending, self.fronts, self.given, self.cov
         if self.k > 1:
             lower = np.tril_indices(self.k, -1)
             cov[:, lower[1], lower[0]] = cov[:, lower[0], lower[1]]    # mirror the valid lower entries
         return cov
+
+    def subtree_supernodes(self, roots: list) -> list:
+        """The supernodes of the subtrees of `roots`, in postorder."""
+        return [t for r in roots for t in range(int(self.first[r]), r + 1)]
+
+    def node_ranges(self, roots: list) -> list:
+        """(first node, end node) of each root's subtree, in the tree's order."""
+        return [(self.st[int(self.first[r])], self.st[r + 1]) for r in roots]
+
+    def factor_all(self, supernodes) -> None:
+        """Factorise `supernodes` (in postorder); factors of dropped subtrees are not kept."""
+        for s in supernodes:
+            f = self.factor(s, self.values, self.pending)
+            self.factors[s] = f if self.redo_root[s] < 0 else None
+
+    def select_all(self, supernodes) -> None:
+        """Invert `supernodes` (parents first), factorising dropped subtrees again."""
+        ns = self.tree.n_supernodes
+        for s in supernodes:
+            if self.redo_root[s] == s:           # first visit of a dropped subtree: factorise it again
+                sub_pending: list = [[] for _ in range(ns)]
+                for t in range(int(self.first[s]), s + 1):
+                    self.factors[t] = self.factor(t, self.values, sub_pending, keep_update=t != s)
+                del sub_pending
+            W, L21 = self.factors[s]
+            self.factors[s] = None
+            self.select(s, W, L21)
+
+    def refactor(self, roots: list) -> None:
+        """Factorise the subtrees of `roots` again after their parents were (their roots'
+        updates are not needed again)."""
+        pending: list = [[] for _ in range(self.tree.n_supernodes)]
+        for r in roots:
+            for t in range(int(self.first[r]), r + 1):
+                self.factors[t] = self.factor(t, self.values, pending, keep_update=t != r)
+
+    def root_update(self, r: int) -> np.ndarray | None:
+        """Take the update matrix subtree root r left for its parent (None if it has none)."""
+        q = self.par[r]
+        if q < 0:
+            return None
+        for i, item in enumerate(self.pending[q]):
+            if item[0] == r:
+                return self.pending[q].pop(i)[1]
+        return None
+
+    def root_front(self, r: int) -> np.ndarray | None:
+        """S_UU of subtree root r, from its parent's front of S (None if U(r) is empty)."""
+        q = self.par[r]
+        if q < 0 or not self.ulen[r]:
+            return None
+        G = _gather(self.fronts[q], self.dm.runs[r], self.maps, r, self.k, self.ulen[r],
+                    (self.st[q + 1] - self.st[q]) * self.k)
+        self._read_parent(q)
+        return G
+
+    def _read_parent(self, q: int) -> None:
+        """One child of q has read q's front of S; drop it after the last."""
+        self.waiting[q] -= 1
+        if self.waiting[q] == 0:
+            self.fronts.pop(q, None)
 
     def factor(self, s: int, values: np.ndarray, pending: list, keep_update: bool = True) -> tuple:
         """Assemble and factorise the front of s; its update matrix goes to its parent."""
@@ -411,88 +596,64 @@ class _Engine:
         F11.reshape(-1, order="F")[dm.flat[e0:e1]] = values[e0:e1]
         if e2 > e1:
             F21.reshape(-1, order="F")[dm.flat[e1:e2]] = values[e1:e2]
-        for child, C in pending[s]:
+        for child, C in sorted(pending[s], key=_first):    # children's order, whichever thread
             _extend_add((F11, F21, F22), C, dm.runs[child], maps, child, k, p)
         pending[s] = None
-        big = self.threads is not None and p + u >= self.threads.threaded_from
-        with self.threads.many() if big and self.threads is not None else _NULL:
-            L11, info = lapack.dpotrf(F11, lower=1, clean=1, overwrite_a=1)
-            if info != 0:
-                raise FactorBreakdown(s, np.arange(a, b), -1.0 if info > 0 else np.nan)
-            piv = float(L11.diagonal().min()) ** 2
-            if piv < PIVOT_TOL:
-                raise FactorBreakdown(s, np.arange(a, b), piv)
-            W, info = lapack.dtrtri(L11, lower=1, overwrite_c=1)                 # L11^-1
-            if info != 0:
-                raise FactorBreakdown(s, np.arange(a, b), np.nan)
-            if u:
-                L21 = blas.dtrmm(1.0, W, F21, side=1, lower=1, trans_a=1, overwrite_b=1)   # F21 L11^-T
-                if keep_update:
-                    C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
-                    pending[self.par[s]].append((s, C))
-                return W, L21
+        L11, info = lapack.dpotrf(F11, lower=1, clean=1, overwrite_a=1)
+        if info != 0:
+            raise FactorBreakdown(s, np.arange(a, b), -1.0 if info > 0 else np.nan)
+        piv = float(L11.diagonal().min()) ** 2
+        if piv < PIVOT_TOL:
+            raise FactorBreakdown(s, np.arange(a, b), piv)
+        W, info = lapack.dtrtri(L11, lower=1, overwrite_c=1)                 # L11^-1
+        if info != 0:
+            raise FactorBreakdown(s, np.arange(a, b), np.nan)
+        if u:
+            L21 = blas.dtrmm(1.0, W, F21, side=1, lower=1, trans_a=1, overwrite_b=1)   # F21 L11^-T
+            if keep_update:
+                C = blas.dsyrk(-1.0, L21, beta=1.0, c=F22, trans=0, lower=1, overwrite_c=1)
+                pending[self.par[s]].append((s, C))
+            return W, L21
         return W, None
 
-    def select(self, s: int, W: np.ndarray, L21: np.ndarray | None, fronts: dict, waiting: list,
-               cov: np.ndarray) -> None:
+    def select(self, s: int, W: np.ndarray, L21: np.ndarray | None) -> None:
         """S_PP (and S_UP, S_UU for its children) of s from its parent's front of S."""
         k, maps = self.k, self.maps
         a, b = self.st[s], self.st[s + 1]
         p = (b - a) * k
         q = self.par[s]
         u = self.ulen[s]
-        big = self.threads is not None and p + u >= self.threads.threaded_from
         G = Y = None
-        with self.threads.many() if big and self.threads is not None else _NULL:
-            SPP = blas.dsyrk(1.0, W, trans=1, lower=1)                             # W^T W = A_PP^-1
-            if u:
-                X = blas.dtrmm(1.0, W, L21, side=1, lower=1, overwrite_b=1)        # L21 L11^-1
-                del W, L21
-                G = _gather(fronts[q], self.dm.runs[s], maps, s, k, u, (self.st[q + 1] - self.st[q]) * k)
-                Y = blas.dsymm(-1.0, G, X, side=0, lower=1)                        # S_UP = -S_UU X
-                SPP = blas.dgemm(-1.0, X, Y, trans_a=1, beta=1.0, c=SPP, overwrite_c=1)  # + X^T S_UU X
-                del X
-            if q >= 0:
-                waiting[q] -= 1
-                if waiting[q] == 0:
-                    del fronts[q]
-            if maps.has_children[s]:
-                fronts[s] = (SPP, Y, G)
+        SPP = blas.dsyrk(1.0, W, trans=1, lower=1)                             # W^T W = A_PP^-1
+        if u:
+            X = blas.dtrmm(1.0, W, L21, side=1, lower=1, overwrite_b=1)        # L21 L11^-1
+            del W, L21
+            G = self.given.pop(s, None)                                        # from another process
+            if G is None:
+                G = _gather(self.fronts[q], self.dm.runs[s], maps, s, k, u, (self.st[q + 1] - self.st[q]) * k)
+                self._read_parent(q)
+            Y = blas.dsymm(-1.0, G, X, side=0, lower=1)                        # S_UP = -S_UU X
+            SPP = blas.dgemm(-1.0, X, Y, trans_a=1, beta=1.0, c=SPP, overwrite_c=1)  # + X^T S_UU X
+            del X
+        if maps.has_children[s]:
+            self.fronts[s] = (SPP, Y, G)
         idx = self.diag_idx.get(p)
         if idx is None:
             t = np.arange(b - a)[:, None, None] * k
             ar = np.arange(k)
             idx = ((t + ar[None, None, :]) * p + t + ar[None, :, None]).ravel()   # (node, i, j) -> [ki+i, kj+j]
             self.diag_idx[p] = idx
-        cov[a:b] = SPP.reshape(-1, order="F")[idx].reshape(b - a, k, k)
+        self.cov[a:b] = SPP.reshape(-1, order="F")[idx].reshape(b - a, k, k)
 
 
-class ThreadLimits:
-    """BLAS threads per front size (threadpoolctl): one thread below `threaded_from`
-    dofs, `threads` threads from there on, and one thread everywhere while the
-    machine's cores are all busy (load average). On a shared 2-core machine threaded
-    OpenBLAS on small blocks was several times slower than one thread (measured), so
-    only the few large fronts near the root use more."""
-
-    def __init__(self, threaded_from: int, threads: int | None = None):
-        import os
-
-        self.threads = threads or os.cpu_count() or 1
-        # Threaded OpenBLAS on a machine whose cores are all busy was 10-50x slower than one
-        # thread (its workers spin on barriers): only go threaded when a core is free now.
-        try:
-            busy = os.getloadavg()[0] > self.threads - 0.75
-        except OSError:
-            busy = True
-        self.threaded_from = int(threaded_from) if self.threads > 1 and not busy else 2 ** 62
-        self.controller = _controller()
-
-    def single(self):
-        return _NullContext() if self.controller is None else self.controller.limit(limits=1, user_api="blas")
-
-    def many(self):
-        return _NullContext() if self.controller is None else self.controller.limit(limits=self.threads,
-                                                                                  user_api="blas")
+def single_threaded_blas():
+    """Context in which BLAS and LAPACK run on one thread (threadpoolctl; a no-op
+    without it). The engine's own threads are its parallelism: threaded OpenBLAS
+    on top of them oversubscribes the cores, and on its own it was slower too
+    (measured on the 100,000-node L = 30 m survey, 2 cores: 16.4 s with the large
+    fronts threaded against 13.8 s on one thread; its idle workers spin)."""
+    controller = _controller()
+    return contextlib.nullcontext() if controller is None else controller.limit(limits=1, user_api="blas")
 
 
 _CONTROLLER: list = []
@@ -508,14 +669,3 @@ def _controller():
         else:
             _CONTROLLER.append(ThreadpoolController())
     return _CONTROLLER[0]
-
-
-class _NullContext:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-
-_NULL = _NullContext()

@@ -1,0 +1,167 @@
+"""Factorise and invert disjoint subtrees of the supernode tree in forked processes.
+
+Why processes: scipy's BLAS/LAPACK wrappers hold the GIL, and the engine's
+bookkeeping (assembling fronts, extend-add, gathers) is numpy work that holds it
+too, about half of the engine's time. Threads gave no speed-up (measured on the
+100,000-node L = 30 m survey, 2 cores: 13.6 s against 14.1 s in one thread even
+with BLAS called through ctypes, which releases the GIL, and three times the
+system time); two processes take it to 10.4 s.
+
+How. `crlb.selinv.parallel_plan` gives groups of subtrees with about equal cost.
+The process that calls the engine runs the first group and the tree's top; each
+other group runs in a child forked after the symbolic work, so the child shares
+the matrix's entries and the index maps with it copy-on-write and builds nothing
+again. A subtree depends on the rest of the tree at its root only:
+
+1. child: factorise its subtrees; send each root's update matrix (u x u);
+2. parent: factorise its own group, add the received updates (in the children's
+   order: the same arithmetic as one process), factorise the top, invert it, and
+   send each child root its block S_UU of the inverse (u x u);
+3. child: invert its subtrees (its factor never leaves it); send the diagonal
+   node blocks of its nodes.
+
+So only two dense blocks per subtree root, and the child's result rows, cross a
+pipe, and each factor block lives in one process. If a child fails or dies (out
+of memory, killed), the parent does that group's work itself and warns; a
+Cholesky breakdown in any group is raised as in one process (the lowest
+supernode's). Used on Linux only (fork is the default start method there and
+OpenBLAS and glibc's allocator are fork-safe); elsewhere the engine runs in one
+process.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import sys
+import warnings
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+
+from .selinv import FactorBreakdown
+
+
+def can_fork() -> bool:
+    """Whether subtree processes are available here (Linux with fork)."""
+    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+
+
+@dataclass
+class _Worker:
+    roots: list
+    process: BaseProcess
+    conn: Connection
+    inline: bool = False                      # the parent factorised this group itself
+    failure: str = ""
+    fronts: list = field(default_factory=list)   # the roots' blocks of S, kept until the child's result is in
+
+
+def _child(engine, roots: list, conn) -> None:
+    """Body of a forked worker: factorise, send the roots' updates, receive the roots'
+    blocks of S, invert, send the diagonal blocks."""
+    try:
+        supernodes = engine.subtree_supernodes(roots)
+        engine.factor_all(supernodes)
+        conn.send(("updates", [(r, engine.root_update(r)) for r in roots]))
+        message = conn.recv()
+        if message[0] != "fronts":
+            return
+        engine.given.update({r: G for r, G in message[1] if G is not None})
+        engine.select_all(supernodes[::-1])
+        conn.send(("cov", [(a, b, engine.cov[a:b]) for a, b in engine.node_ranges(roots)]))
+    except FactorBreakdown as exc:
+        conn.send(("breakdown", exc.supernode, exc.nodes, exc.pivot))
+    except BaseException as exc:              # reported to the parent, which does the work itself
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def _receive(worker: _Worker, expected: str):
+    """The worker's next message if it is `expected`, else None (the failure is noted)."""
+    try:
+        message = worker.conn.recv()
+    except (EOFError, OSError) as exc:
+        worker.failure = f"worker process ended ({type(exc).__name__}, exit code {worker.process.exitcode})"
+        return None
+    if message[0] == "breakdown":
+        raise FactorBreakdown(message[1], message[2], message[3])
+    if message[0] != expected:
+        worker.failure = message[1] if message[0] == "error" else f"unexpected message {message[0]!r}"
+        return None
+    return message[1]
+
+
+def run_forked(engine, groups: list, top: list) -> None:
+    """Run `engine` (a `crlb.selinv` engine set up for one matrix) over `groups` of
+    subtree roots, groups[0] and the `top` supernodes in this process and every
+    other group in a forked child."""
+    context = multiprocessing.get_context("fork")
+    workers: list[_Worker] = []
+    breakdowns: list[FactorBreakdown] = []
+    try:
+        for roots in groups[1:]:
+            parent_end, child_end = context.Pipe()
+            process = context.Process(target=_child, args=(engine, roots, child_end), daemon=True,
+                                      name="crlb-subtrees")
+            with warnings.catch_warnings():   # Python 3.12+ warns on forking a threaded process;
+                warnings.filterwarnings(      # the child takes no lock another thread could hold
+                    "ignore", category=DeprecationWarning, message=r".*fork\(\).*")
+                process.start()
+            child_end.close()
+            workers.append(_Worker(roots, process, parent_end))
+        own = engine.subtree_supernodes(groups[0])
+        try:
+            engine.factor_all(own)
+        except FactorBreakdown as exc:
+            breakdowns.append(exc)
+        for w in workers:
+            try:
+                updates = _receive(w, "updates")
+            except FactorBreakdown as exc:
+                breakdowns.append(exc)
+                continue
+            if updates is None:               # the parent factorises the group (before the top needs it)
+                _warn(w)
+                w.inline = True
+                engine.factor_all(engine.subtree_supernodes(w.roots))
+                continue
+            for r, C in updates:
+                if C is not None:
+                    engine.pending[engine.par[r]].append((r, C))
+        if breakdowns:
+            raise min(breakdowns, key=lambda e: e.supernode)
+        engine.factor_all(top)
+        engine.select_all(top[::-1])
+        for w in workers:
+            if not w.inline:
+                w.fronts = [(r, engine.root_front(r)) for r in w.roots]
+                try:
+                    w.conn.send(("fronts", w.fronts))
+                except OSError:
+                    w.failure = "worker process ended before the inversion"
+        engine.select_all(own[::-1])
+        for w in workers:
+            if not w.inline and not w.failure:
+                blocks = _receive(w, "cov")
+                if blocks is not None:
+                    for a, b, block in blocks:
+                        engine.cov[a:b] = block
+                    continue
+            if not w.inline:                  # lost after the top: factorise again, its updates not needed
+                _warn(w)
+                engine.given.update({r: G for r, G in w.fronts if G is not None})
+                engine.refactor(w.roots)
+            engine.select_all(engine.subtree_supernodes(w.roots)[::-1])
+    finally:
+        for w in workers:
+            w.conn.close()
+            w.process.join(timeout=5)
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join()
+
+
+def _warn(w: _Worker) -> None:
+    warnings.warn(f"crlb: a subtree worker process failed ({w.failure or 'no reply'}); its part of the "
+                  f"factorisation runs in the main process instead (slower, same result)",
+                  RuntimeWarning, stacklevel=3)

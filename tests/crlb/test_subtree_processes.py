@@ -1,0 +1,140 @@
+"""Subtrees factorised and inverted in forked processes (crlb.subtree_processes):
+the same numbers as one process, bit for bit, and the same errors; a worker that
+dies or fails is replaced by the main process with a warning."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import crlb.selinv as selinv
+import crlb.subtree_processes as subtree_processes
+from crlb import (
+    SensorModel,
+    SingularInformationError,
+    boustrophedon,
+    fisher_information,
+    node_covariances,
+    planned_graph,
+)
+from crlb.marginals import _choose_tree, _node_blocks
+
+pytestmark = pytest.mark.skipif(not subtree_processes.can_fork(), reason="subtree processes need fork (Linux)")
+
+
+@pytest.fixture(scope="module")
+def square_J() -> sp.csc_matrix:
+    """A square survey (12 m lines, 0.5 m apart), world-frame camera: about 1,300 nodes."""
+    model = SensorModel()
+    states = boustrophedon(0.3, 0.5, 1300, line_length=12.0)
+    return fisher_information(planned_graph(states, model), model).tocsc()
+
+
+@pytest.fixture
+def always_parallel(monkeypatch):
+    """Split the tree into subtree processes whatever its cost (normally from 2 GFlop)."""
+    monkeypatch.setattr(selinv, "PARALLEL_FROM_FLOPS", 0.0)
+
+
+def dense_blocks(J: sp.spmatrix) -> np.ndarray:
+    S = np.linalg.inv(J.toarray())
+    idx = np.arange(S.shape[0] // 3)[:, None] * 3 + np.arange(3)
+    return S[idx[:, :, None], idx[:, None, :]]
+
+
+def test_workers_give_the_same_numbers_bit_for_bit(square_J, always_parallel):
+    stats: dict = {}
+    C2 = node_covariances(square_J, workers=2, ordering="dissection", stats=stats)
+    assert stats["workers"] == 2
+    C1 = node_covariances(square_J, workers=1, ordering="dissection")
+    assert np.array_equal(C1, C2)
+    R = dense_blocks(square_J)
+    assert np.max(np.abs(C2 - R).max(axis=(1, 2)) / np.abs(R).max(axis=(1, 2))) < 1e-8
+
+
+def test_three_workers_and_body_frame(always_parallel):
+    model = SensorModel(camera_frame="body")
+    J = fisher_information(planned_graph(boustrophedon(0.3, 0.5, 700, line_length=8.0), model), model)
+    stats: dict = {}
+    C3 = node_covariances(J, workers=3, ordering="dissection", stats=stats)
+    assert stats["workers"] == 3
+    assert np.array_equal(C3, node_covariances(J, workers=1, ordering="dissection"))
+
+
+def test_parallel_plan_partitions_the_tree(square_J, always_parallel):
+    tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
+    groups, top = selinv.parallel_plan(tree, 2, 2)
+    assert len(groups) == 2
+    first = selinv._first_of_subtree(tree.parent)
+    owner = np.full(tree.n_supernodes, -1)
+    for w, roots in enumerate(groups):
+        for r in roots:
+            assert np.all(owner[first[r]:r + 1] == -1)          # subtrees are disjoint
+            owner[first[r]:r + 1] = w
+    assert np.array_equal(owner < 0, top)                        # the top is everything else
+    par = tree.parent
+    assert np.all(top[par[top & (par >= 0)]])                    # the top is closed upwards
+    p, u = (x.astype(float) for x in tree.sizes(2))
+    cost = p ** 3 + 4 * p * p * u + 3 * u * u * p + selinv.CALL_FLOPS
+    loads = [cost[owner == w].sum() for w in range(2)]
+    assert min(loads) > 0.5 * max(loads)                         # balanced within a factor 2
+
+
+def test_small_graphs_stay_in_one_process(square_J):
+    stats: dict = {}
+    node_covariances(square_J, stats=stats)                      # far below PARALLEL_FROM_FLOPS
+    assert stats["workers"] == 1
+
+
+def _dies_at_once(engine, roots, conn):
+    os._exit(7)
+
+
+def _dies_after_updates(engine, roots, conn):
+    supernodes = engine.subtree_supernodes(roots)
+    engine.factor_all(supernodes)
+    conn.send(("updates", [(r, engine.root_update(r)) for r in roots]))
+    conn.recv()
+    os._exit(7)
+
+
+def _reports_an_error(engine, roots, conn):
+    conn.send(("error", "MemoryError: simulated"))
+    conn.close()
+
+
+@pytest.mark.parametrize("child", [_dies_at_once, _dies_after_updates, _reports_an_error])
+def test_a_failed_worker_is_replaced_by_the_main_process(square_J, always_parallel, monkeypatch, child):
+    reference = node_covariances(square_J, workers=1, ordering="dissection")
+    monkeypatch.setattr(subtree_processes, "_child", child)
+    with pytest.warns(RuntimeWarning, match="subtree worker process failed"):
+        C = node_covariances(square_J, workers=2, ordering="dissection")
+    assert np.array_equal(C, reference)
+
+
+def test_breakdown_in_a_worker_names_the_same_nodes(square_J, always_parallel):
+    """A node made indefinite inside the worker's subtrees: the same error as one process."""
+    tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
+    groups, _ = selinv.parallel_plan(tree, 2, 2)
+    first = selinv._first_of_subtree(tree.parent)
+    r = groups[1][0]
+    position = tree.starts[first[r]]                             # a node of the worker's first subtree
+    node = int(tree.order[position])
+    J = square_J.tolil()
+    J[3 * node, 3 * node] = 1e-9 * J[3 * node, 3 * node]         # x of that node: indefinite
+    J = J.tocsc()
+    errors = []
+    for workers in (1, 2):
+        with pytest.raises(SingularInformationError) as exc:
+            node_covariances(J, workers=workers, ordering="dissection")
+        errors.append(exc.value.nodes)
+    assert node in errors[0]
+    assert np.array_equal(errors[0], errors[1])
+
+
+def test_workers_must_be_positive(square_J):
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="workers"):
+            node_covariances(square_J, workers=bad)
