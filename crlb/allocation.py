@@ -62,6 +62,16 @@ def _hugepage_switch():
     return getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
 
 
+def return_free_pages() -> None:
+    """Hand the heap's free pages back to the system now (glibc malloc_trim; elsewhere
+    nothing). Called before forking: free pages kept in the heap would otherwise be
+    shared with the child copy-on-write and end up duplicated as both processes reuse
+    them (measured at 1,000,000 nodes: about 6 GB more than one process)."""
+    libc = _glibc()
+    if libc is not None:
+        libc.malloc_trim(0)
+
+
 @contextmanager
 def dense_work_allocation(release: bool = True) -> Iterator[None]:
     """Allocate large dense blocks without huge-page compaction or per-block mmap

@@ -37,12 +37,16 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 
+from .allocation import return_free_pages
 from .selinv import FactorBreakdown
 
 
 def can_fork() -> bool:
-    """Whether subtree processes are available here (Linux with fork)."""
-    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+    """Whether subtree processes are available here: Linux with fork, and not inside a
+    daemonic process (a dask worker, a multiprocessing pool's daemon), which may have
+    no children."""
+    return (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon)
 
 
 @dataclass
@@ -52,6 +56,7 @@ class _Worker:
     conn: Connection
     inline: bool = False                      # the parent factorised this group itself
     failure: str = ""
+    started: bool = True
     fronts: list = field(default_factory=list)   # the roots' blocks of S, kept until the child's result is in
 
 
@@ -98,17 +103,23 @@ def run_forked(engine, groups: list, top: list) -> None:
     context = multiprocessing.get_context("fork")
     workers: list[_Worker] = []
     breakdowns: list[FactorBreakdown] = []
+    return_free_pages()                       # free heap pages must not be shared with the children
     try:
         for roots in groups[1:]:
             parent_end, child_end = context.Pipe()
             process = context.Process(target=_child, args=(engine, roots, child_end), daemon=True,
                                       name="crlb-subtrees")
-            with warnings.catch_warnings():   # Python 3.12+ warns on forking a threaded process;
-                warnings.filterwarnings(      # the child takes no lock another thread could hold
-                    "ignore", category=DeprecationWarning, message=r".*fork\(\).*")
-                process.start()
+            worker = _Worker(roots, process, parent_end)
+            try:
+                with warnings.catch_warnings():   # Python 3.12+ warns on forking a threaded process;
+                    warnings.filterwarnings(      # the child takes no lock another thread could hold
+                        "ignore", category=DeprecationWarning, message=r".*fork\(\).*")
+                    process.start()
+            except (OSError, AssertionError) as exc:   # no process to be had (EAGAIN, ENOMEM, daemonic)
+                worker.failure = f"could not start: {exc}"
+                worker.started = False
             child_end.close()
-            workers.append(_Worker(roots, process, parent_end))
+            workers.append(worker)
         own = engine.subtree_supernodes(groups[0])
         try:
             engine.factor_all(own)
@@ -116,7 +127,7 @@ def run_forked(engine, groups: list, top: list) -> None:
             breakdowns.append(exc)
         for w in workers:
             try:
-                updates = _receive(w, "updates")
+                updates = _receive(w, "updates") if w.started else None
             except FactorBreakdown as exc:
                 breakdowns.append(exc)
                 continue
@@ -155,6 +166,8 @@ def run_forked(engine, groups: list, top: list) -> None:
     finally:
         for w in workers:
             w.conn.close()
+            if not w.started:
+                continue
             w.process.join(timeout=5)
             if w.process.is_alive():
                 w.process.kill()

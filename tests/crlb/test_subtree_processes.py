@@ -138,3 +138,24 @@ def test_workers_must_be_positive(square_J):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="workers"):
             node_covariances(square_J, workers=bad)
+
+
+def test_a_worker_that_cannot_start_is_replaced(square_J, always_parallel, monkeypatch):
+    """fork failing (EAGAIN, out of memory): the main process does that group's work."""
+    reference = node_covariances(square_J, workers=1, ordering="dissection")
+
+    def no_fork(self):
+        raise OSError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr("multiprocessing.process.BaseProcess.start", no_fork)
+    with pytest.warns(RuntimeWarning, match="could not start"):
+        C = node_covariances(square_J, workers=2, ordering="dissection")
+    assert np.array_equal(C, reference)
+
+
+def test_no_workers_inside_a_daemonic_process(monkeypatch):
+    import multiprocessing
+
+    monkeypatch.setattr(multiprocessing.current_process(), "_config",
+                        {**multiprocessing.current_process()._config, "daemon": True})
+    assert not subtree_processes.can_fork()
