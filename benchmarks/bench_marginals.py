@@ -8,8 +8,11 @@
    trackline lengths L = 30, 50, 100 and 300 m, plus a cross-hatched survey (two
    50,000-node boustrophedons at right angles over the same 100 m x 50 m). For each
    case one subprocess builds J and saves it; a fresh subprocess per run loads it
-   and runs node_covariances alone, reporting wall and CPU time and its peak
-   resident memory (ru_maxrss; J itself included). Targets < 10 s, < 3 GB.
+   and runs node_covariances alone, reporting wall and CPU time (its subtree worker
+   process included), the peak resident memory of the main process and of the worker
+   (ru_maxrss; J itself included; pages they share count in both), and the peak of
+   their summed PSS (shared pages once, sampled every 0.2 s): what they cost together.
+   Targets < 10 s, < 3 GB.
 3. With --million: 1,000,000 nodes over a square (L = 300 m, about 300 m x 332 m).
    Goal < 3 min, < 16 GB; must fit in 24 GB.
 
@@ -123,18 +126,20 @@ def _build(case: str, path: str) -> None:
 
 def _solve(path: str) -> None:
     import scipy.sparse as sp
+    from process_memory import TreePssPeak
 
     J = sp.load_npz(path)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     stats: dict = {}
-    t, c = time.perf_counter(), time.process_time()
-    C = node_covariances(J, stats=stats)
-    dt, dc = time.perf_counter() - t, time.process_time() - c
+    with TreePssPeak() as pss:
+        t, c = time.perf_counter(), time.process_time()
+        C = node_covariances(J, stats=stats)
+        dt, dc = time.perf_counter() - t, time.process_time() - c
     std = np.sqrt(np.linalg.eigvalsh(C[:, :2, :2])[:, -1])
     worker = resource.getrusage(resource.RUSAGE_CHILDREN)
     print(json.dumps({"wall": dt, "cpu": dc + worker.ru_utime + worker.ru_stime, "rss0_gb": rss0,
                       "rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20,
-                      "worker_rss_gb": worker.ru_maxrss / 2 ** 20,
+                      "worker_rss_gb": worker.ru_maxrss / 2 ** 20, "pss_gb": pss.peak_mb / 1024,
                       "max_std": float(std.max()), "finite": bool(np.all(np.isfinite(C))),
                       "stats": stats, "load": os.getloadavg()[0]}))
 
@@ -165,7 +170,8 @@ def large(case: str, repeats: int, cache: str | None) -> dict:
     st = s["stats"]
     print(f"   node_covariances {s['wall']:.1f} s wall ({s['cpu']:.1f} s CPU, worker included), best of "
           f"{repeats}; peak RSS {s['rss_gb']:.2f} GB (J loaded: {s['rss0_gb']:.2f} GB), subtree worker "
-          f"{s['worker_rss_gb']:.2f} GB (pages shared with the main process counted in both)")
+          f"{s['worker_rss_gb']:.2f} GB (pages shared with the main process counted in both); summed PSS "
+          f"of both {s['pss_gb']:.2f} GB (shared pages once; sampled every 0.2 s)")
     print(f"   ordering {st['ordering']}, {st['supernodes']} supernodes, largest front {st['largest_front']} dofs, "
           f"{st['gflops']:.0f} GFlop, stored factor {st['factor_gb']:.2f} GB"
           f"{', recomputed subtrees' if st.get('recomputed') else ''}; max std {s['max_std']:.4f} m, "
@@ -201,13 +207,14 @@ def main() -> None:
     if a.cache:
         os.makedirs(a.cache, exist_ok=True)
     rows = [large(c, max(1, a.repeat if c != "million" else 1), a.cache) for c in cases]
-    print("\n| case | nodes | L (m) | area (m) | wall (s) | CPU (s) | peak RSS main + worker (GB) | target | load |")
-    print("| --- | ---: | ---: | --- | ---: | ---: | ---: | --- | ---: |")
+    print("\n| case | nodes | L (m) | area (m) | wall (s) | CPU (s) | peak RSS main, worker (GB) "
+          "| peak summed PSS (GB) | target | load |")
+    print("| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | --- | ---: |")
     for r in rows:
         target = "< 180 s, < 16 GB" if r["nodes"] >= 1_000_000 else "< 10 s, < 3 GB"
         print(f"| {r['case']} | {r['nodes']:,} | {r['L']:g} | {r['extent'][0]:.0f} x {r['extent'][1]:.0f} | "
-              f"{r['wall']:.1f} | {r['cpu']:.1f} | {r['rss_gb']:.2f} + {r['worker_rss_gb']:.2f} | {target} | "
-              f"{r['load']:.1f} |")
+              f"{r['wall']:.1f} | {r['cpu']:.1f} | {r['rss_gb']:.2f}, {r['worker_rss_gb']:.2f} | {r['pss_gb']:.2f} | "
+              f"{target} | {r['load']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -504,12 +504,13 @@ class _Engine:
         self.given: dict = {}
         self.waiting = np.bincount(self.tree.parent[self.tree.parent >= 0], minlength=ns).tolist()
         self.cov = np.empty((self.st[-1], self.k, self.k))
-        groups, top = parallel_plan(self.tree, self.k, self.workers)
-        # a dropped subtree must lie inside one group: its recomputation reads only its own entries
-        inside = all(self.redo_root[r] <= r for g in groups for r in g)
-        if len(groups) > 1 and inside and can_fork():
+        # Memory first: where the factor does not fit its budget (the largest surveys), two
+        # processes would each hold a chain of the largest fronts and their own freed heap
+        # (1,000,000 nodes: 18.8 GB in use against 11.8 GB in one process), so one process.
+        groups, top = ([], None) if self.recomputed else parallel_plan(self.tree, self.k, self.workers)
+        if len(groups) > 1 and can_fork():
             self.used_workers = len(groups)
-            run_forked(self, groups, np.flatnonzero(top).tolist())
+            run_forked(self, groups, np.flatnonzero(np.asarray(top)).tolist())
         else:
             self.used_workers = 1
             self.factor_all(range(ns))

@@ -159,3 +159,19 @@ def test_no_workers_inside_a_daemonic_process(monkeypatch):
     monkeypatch.setattr(multiprocessing.current_process(), "_config",
                         {**multiprocessing.current_process()._config, "daemon": True})
     assert not subtree_processes.can_fork()
+
+
+def test_factor_over_budget_stays_in_one_process(square_J, always_parallel):
+    """Where subtrees are factorised twice to fit the memory budget, memory is what binds:
+    one process, not two holding a chain of the largest fronts each."""
+    from crlb.marginals import _memory_plan
+
+    tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
+    need = _memory_plan(tree, 2)
+    budget = int(max(need["minimum"] * 1.01, 0.3 * need["factor"]))
+    stats: dict = {}
+    C = node_covariances(square_J, workers=2, ordering="dissection", max_block_bytes=budget, headings=False,
+                         stats=stats)
+    assert stats["recomputed"] and stats["workers"] == 1
+    assert np.array_equal(C, node_covariances(square_J, workers=1, ordering="dissection",
+                                              max_block_bytes=budget, headings=False), equal_nan=True)
