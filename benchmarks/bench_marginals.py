@@ -11,7 +11,7 @@
    and runs node_covariances alone, reporting wall and CPU time (its subtree worker
    process included), the peak resident memory of the main process and of the worker
    (ru_maxrss; J itself included; pages they share count in both), and the peak of
-   their summed PSS (shared pages once, sampled every 0.2 s): what they cost together.
+   their summed PSS (shared pages once, sampled every 1 s): what they cost together.
    Targets < 10 s, < 3 GB.
 3. With --million: 1,000,000 nodes over a square (L = 300 m, about 300 m x 332 m).
    Goal < 3 min, < 16 GB; must fit in 24 GB.
@@ -131,7 +131,7 @@ def _solve(path: str) -> None:
     J = sp.load_npz(path)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     stats: dict = {}
-    with TreePssPeak() as pss:
+    with TreePssPeak(interval_s=1.0) as pss:
         t, c = time.perf_counter(), time.process_time()
         C = node_covariances(J, stats=stats)
         dt, dc = time.perf_counter() - t, time.process_time() - c
@@ -171,7 +171,7 @@ def large(case: str, repeats: int, cache: str | None) -> dict:
     print(f"   node_covariances {s['wall']:.1f} s wall ({s['cpu']:.1f} s CPU, worker included), best of "
           f"{repeats}; peak RSS {s['rss_gb']:.2f} GB (J loaded: {s['rss0_gb']:.2f} GB), subtree worker "
           f"{s['worker_rss_gb']:.2f} GB (pages shared with the main process counted in both); summed PSS "
-          f"of both {s['pss_gb']:.2f} GB (shared pages once; sampled every 0.2 s)")
+          f"of both {s['pss_gb']:.2f} GB (shared pages once; sampled every 1 s)")
     print(f"   ordering {st['ordering']}, {st['supernodes']} supernodes, largest front {st['largest_front']} dofs, "
           f"{st['gflops']:.0f} GFlop, stored factor {st['factor_gb']:.2f} GB"
           f"{', recomputed subtrees' if st.get('recomputed') else ''}; max std {s['max_std']:.4f} m, "

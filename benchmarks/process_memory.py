@@ -34,7 +34,12 @@ def tree_pss_mb(pid: int) -> float:
 
 
 class TreePssPeak:
-    """Peak of the summed PSS of this process and its children, MB, sampled every 0.2 s."""
+    """Peak of the summed PSS of this process and its children, MB, sampled every `interval_s`.
+    Reading smaps_rollup walks the page tables under the process's memory lock, so on processes
+    of several GB a fast sampler slows them down (measured: bench_marginals 10-25 % slower at 0.2 s)."""
+
+    def __init__(self, interval_s: float = 0.2):
+        self.interval_s = interval_s
 
     def __enter__(self) -> TreePssPeak:
         self.peak_mb, self._stop = tree_pss_mb(os.getpid()), threading.Event()
@@ -43,7 +48,7 @@ class TreePssPeak:
         return self
 
     def _run(self) -> None:
-        while not self._stop.wait(0.2):
+        while not self._stop.wait(self.interval_s):
             self.peak_mb = max(self.peak_mb, tree_pss_mb(os.getpid()))
 
     def __exit__(self, *exc: object) -> None:

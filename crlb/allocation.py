@@ -20,8 +20,9 @@ far more in the kernel than its arithmetic:
   47.7 s -> 37.6 s wall on that case, 2.7 M -> 1.0 M page faults, the same peak.
 
 `dense_work_allocation` switches numpy's hint off and glibc's mmap off for the
-duration, keeps freed memory in the heap, and afterwards restores glibc's
-defaults and, after a large job, hands the heap's free pages back (malloc_trim),
+duration, keeps freed memory in the heap, and afterwards switches mmap back on
+(with the thresholds glibc's dynamic rule would reach) and, after a large job,
+hands the heap's free pages back (malloc_trim),
 so the process's resident size after the call is as before. A forked subtree
 worker (`crlb.subtree_processes`) inherits the settings. Elsewhere (macOS, musl,
 Windows) only numpy's hint is changed.
@@ -38,9 +39,15 @@ from contextlib import contextmanager
 import numpy as np
 
 _M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
 _M_MMAP_MAX = -4
 KEEP_FREED_BYTES = 2 ** 31 - 1              # trim threshold during the work (mallopt takes an int)
-DEFAULT_TRIM_THRESHOLD_BYTES = 128 * 1024   # glibc's defaults, restored afterwards
+# Afterwards: mmap back on, with the thresholds glibc's own dynamic rule reaches once a large
+# block has been freed (any mallopt call switches that rule off for good). glibc's initial
+# 128 kB trim threshold would instead shrink the heap on nearly every free and fault the pages
+# in again (measured: Fisher information of a 1060-node plan 11.8 ms instead of 8.9 ms).
+AFTER_MMAP_THRESHOLD_BYTES = 32 * 2 ** 20   # DEFAULT_MMAP_THRESHOLD_MAX on 64-bit
+AFTER_TRIM_THRESHOLD_BYTES = 2 * AFTER_MMAP_THRESHOLD_BYTES
 DEFAULT_MMAP_MAX = 65536
 
 
@@ -91,6 +98,7 @@ def dense_work_allocation(release: bool = True) -> Iterator[None]:
             switch(bool(previous))
         if libc is not None:
             libc.mallopt(_M_MMAP_MAX, DEFAULT_MMAP_MAX)
-            libc.mallopt(_M_TRIM_THRESHOLD, DEFAULT_TRIM_THRESHOLD_BYTES)
+            libc.mallopt(_M_MMAP_THRESHOLD, AFTER_MMAP_THRESHOLD_BYTES)
+            libc.mallopt(_M_TRIM_THRESHOLD, AFTER_TRIM_THRESHOLD_BYTES)
             if release:
                 libc.malloc_trim(0)
