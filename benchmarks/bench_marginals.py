@@ -126,7 +126,7 @@ def _build(case: str, path: str) -> None:
 
 def _solve(path: str) -> None:
     import scipy.sparse as sp
-    from process_memory import TreePssPeak
+    from _process_memory import TreePssPeak
 
     J = sp.load_npz(path)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20

@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from process_memory import TreePssPeak
+from _process_memory import TreePssPeak
 
 from replay.analysis import stages as S
 from replay.analysis.config import AnalysisConfig

@@ -18,7 +18,12 @@ def test_project_imports_resolve(script) -> None:
     tree = ast.parse(script.read_text())
     checked = 0
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("crlb", "replay"):
+        if isinstance(node, ast.ImportFrom) and node.module and (ROOT / "benchmarks" / f"{node.module}.py").exists():
+            helper = ast.parse((ROOT / "benchmarks" / f"{node.module}.py").read_text())
+            defined = {n.name for n in helper.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+            for alias in node.names:           # a shared helper of the benchmarks (benchmarks/_*.py)
+                assert alias.name in defined, f"{script.name}: from {node.module} import {alias.name}"
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("crlb", "replay"):
             module = importlib.import_module(node.module)
             for alias in node.names:
                 assert hasattr(module, alias.name) or importlib.util.find_spec(f"{node.module}.{alias.name}"), \
