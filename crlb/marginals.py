@@ -51,9 +51,11 @@ A Cholesky breakdown (the equilibrated matrix is not numerically positive
 definite, e.g. a bearing-only cluster with a free direction) raises
 `SingularInformationError` naming the nodes of the failing supernode.
 Parallelism: on large graphs independent subtrees of the tree (proportional
-mapping, `crlb.selinv.parallel_plan`) are factorised and inverted in threads,
+mapping, `crlb.selinv.parallel_plan`) are factorised and inverted in forked
+processes (`crlb.subtree_processes`),
 BLAS on one thread each (threadpoolctl); the result does not depend on the
-number of threads. Large dense blocks are allocated without huge-page
+number of processes. Where the factor does not fit `max_block_bytes` it runs in
+one process: memory binds there. Large dense blocks are allocated without huge-page
 compaction or per-block mmap (`crlb.allocation`).
 """
 from __future__ import annotations
@@ -137,10 +139,10 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
         subtrees are factorised again during the inversion (see the module docstring).
     ordering : "auto" (the cheaper of the two by a cost model), "dissection"
         (METIS nested dissection) or "levels" (band).
-    workers : threads for independent subtrees of large graphs (default: the CPUs
+    workers : processes for independent subtrees of large graphs (default: the CPUs
         this process may use); the result is the same, bit for bit, for any value.
     stats : if a dict, filled with what was done (ordering, supernodes, largest
-        front in dofs, GFlop, stored factor GB, recomputed subtrees, threads used)
+        front in dofs, GFlop, stored factor GB, recomputed subtrees, processes used)
         for benchmarks.
 
     Raises

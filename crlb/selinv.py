@@ -338,8 +338,8 @@ def diagonal_inverse_entries(values: np.ndarray, k: int, tree: SupernodeTree, ma
 # Python bookkeeping of one supernode (extend-add set-up, a dozen BLAS/LAPACK calls), in
 # flops at the engine's rate: about 30 us at about 30 GFlop/s.
 CALL_FLOPS = 1e6
-# Below this many flops one thread does it all: a thread pool and the GIL hand-overs cost
-# more than the second core gives (design-sweep cells, plan G).
+# Below this many flops one process does it all: a fork and its pipes cost more than the
+# second core gives (design-sweep cells, plan G).
 PARALLEL_FROM_FLOPS = 2e9
 
 
@@ -348,12 +348,12 @@ def parallel_plan(tree: SupernodeTree, k: int, workers: int) -> tuple[list, np.n
 
     Returns (groups, top): groups[w] lists the subtree roots worker w runs (each
     subtree is contiguous in postorder, from its first supernode to its root); top
-    marks the supernodes outside every subtree, run by one thread after (factor)
-    or before (inversion) the subtrees. Proportional mapping as in Geist & Ng: the
-    costliest subtree (flops of both phases plus CALL_FLOPS per supernode) gives its
-    root to the top until the longest-processing-time assignment of the subtrees to
-    `workers` bins, plus the top's own cost, stops improving (up to 4 * workers
-    levels deep in the heap, at most 256 splits).
+    marks the supernodes outside every subtree, run by the main process after
+    (factor) or before (inversion) the subtrees. Proportional mapping as in Geist &
+    Ng: the costliest subtree (flops of both phases plus CALL_FLOPS per supernode)
+    gives its root to the top, up to 256 times; the split kept is the one whose
+    longest-processing-time assignment of the subtrees to `workers` bins, plus the
+    top's own cost, is the cheapest.
     """
     import heapq
 
@@ -597,7 +597,7 @@ class _Engine:
         F11.reshape(-1, order="F")[dm.flat[e0:e1]] = values[e0:e1]
         if e2 > e1:
             F21.reshape(-1, order="F")[dm.flat[e1:e2]] = values[e1:e2]
-        for child, C in sorted(pending[s], key=_first):    # children's order, whichever thread
+        for child, C in sorted(pending[s], key=_first):    # children's order, whichever process
             _extend_add((F11, F21, F22), C, dm.runs[child], maps, child, k, p)
         pending[s] = None
         L11, info = lapack.dpotrf(F11, lower=1, clean=1, overwrite_a=1)
