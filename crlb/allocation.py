@@ -69,14 +69,16 @@ def _hugepage_switch():
     return getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
 
 
-def return_free_pages() -> None:
-    """Hand the heap's free pages back to the system now (glibc malloc_trim; elsewhere
-    nothing). Called before forking: free pages kept in the heap would otherwise be
-    shared with the child copy-on-write and end up duplicated as both processes reuse
-    them (measured at 1,000,000 nodes: about 6 GB more than one process)."""
+def return_free_pages() -> bool:
+    """Hand the heap's free pages back to the system now (glibc malloc_trim: the free
+    pages at the top of each arena and the free whole pages inside them); True where
+    the C library can, False elsewhere. Called before forking, so that free pages are
+    not shared with the child copy-on-write, and between the analysis's stages."""
     libc = _glibc()
-    if libc is not None:
-        libc.malloc_trim(0)
+    if libc is None:
+        return False
+    libc.malloc_trim(0)
+    return True
 
 
 @contextmanager

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass, field
+from operator import itemgetter
 
 import numpy as np
 import scipy.linalg.blas as blas
@@ -366,12 +367,7 @@ def parallel_plan(tree: SupernodeTree, k: int, workers: int) -> tuple[list, np.n
     if cost.sum() < PARALLEL_FROM_FLOPS:
         return none
     par = tree.parent
-    sub = cost.copy()
-    children: list = [[] for _ in range(ns)]
-    for s in range(ns):                  # postorder: children first
-        if par[s] >= 0:
-            sub[par[s]] += sub[s]
-            children[par[s]].append(s)
+    sub, children, first = subtree_sums(par, cost)
     heap = [(-sub[r], int(r)) for r in np.flatnonzero(par < 0)]
     heapq.heapify(heap)
     top_cost = 0.0
@@ -390,7 +386,6 @@ def parallel_plan(tree: SupernodeTree, k: int, workers: int) -> tuple[list, np.n
     if len(groups) < 2:
         return none
     in_group = np.zeros(ns, dtype=bool)
-    first = _first_of_subtree(par)
     for g in groups:
         for r in g:
             in_group[first[r]:r + 1] = True
@@ -410,14 +405,21 @@ def _lpt(items: list, workers: int) -> tuple[float, list]:
     return max(b[0] for b in bins), members
 
 
-def _first_of_subtree(parent: np.ndarray) -> np.ndarray:
-    """First supernode (postorder) of every supernode's subtree."""
+def subtree_sums(parent: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, list, np.ndarray]:
+    """(sum of `weights` over each supernode's subtree, children of each supernode, first
+    supernode of each subtree) for a tree in postorder (parents after their children; a
+    subtree is the contiguous range first[r] .. r)."""
     ns = len(parent)
+    sub = np.asarray(weights, dtype=float).copy()
     count = np.ones(ns, dtype=np.int64)
-    for s in range(ns):
-        if parent[s] >= 0:
-            count[parent[s]] += count[s]
-    return np.arange(ns) - count + 1
+    children: list = [[] for _ in range(ns)]
+    for s in range(ns):                  # postorder: children first
+        q = parent[s]
+        if q >= 0:
+            sub[q] += sub[s]
+            count[q] += count[s]
+            children[q].append(s)
+    return sub, children, np.arange(ns) - count + 1
 
 
 def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarray, np.ndarray]:
@@ -434,16 +436,7 @@ def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarr
     ns = tree.n_supernodes
     fb = tree.factor_bytes(k).astype(float)
     par = tree.parent
-    sub = fb.copy()                      # factor bytes of each subtree
-    count = np.ones(ns, dtype=np.int64)  # supernodes in each subtree
-    children: list = [[] for _ in range(ns)]
-    for s in range(ns):                  # postorder: children first
-        q = par[s]
-        if q >= 0:
-            sub[q] += sub[s]
-            count[q] += count[s]
-            children[q].append(s)
-    first = np.arange(ns) - count + 1
+    sub, children, first = subtree_sums(par, fb)     # factor bytes of each subtree
     redo_root = np.full(ns, -1, dtype=np.int64)
     if not np.isfinite(budget) or fb.sum() <= budget:
         return redo_root, first
@@ -458,10 +451,6 @@ def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarr
     for _, r in heap:
         redo_root[first[r]:r + 1] = r
     return redo_root, first
-
-
-def _first(item: tuple) -> int:
-    return item[0]
 
 
 class _Engine:
@@ -538,20 +527,16 @@ class _Engine:
 
     def select_all(self, supernodes) -> None:
         """Invert `supernodes` (parents first), factorising dropped subtrees again."""
-        ns = self.tree.n_supernodes
         for s in supernodes:
             if self.redo_root[s] == s:           # first visit of a dropped subtree: factorise it again
-                sub_pending: list = [[] for _ in range(ns)]
-                for t in range(int(self.first[s]), s + 1):
-                    self.factors[t] = self.factor(t, self.values, sub_pending, keep_update=t != s)
-                del sub_pending
+                self.refactor([s])
             W, L21 = self.factors[s]
             self.factors[s] = None
             self.select(s, W, L21)
 
     def refactor(self, roots: list) -> None:
-        """Factorise the subtrees of `roots` again after their parents were (their roots'
-        updates are not needed again)."""
+        """Factorise the subtrees of `roots` again, after their parents were (a dropped
+        subtree, or a lost worker's): their roots' updates are not needed again."""
         pending: list = [[] for _ in range(self.tree.n_supernodes)]
         for r in roots:
             for t in range(int(self.first[r]), r + 1):
@@ -597,7 +582,7 @@ class _Engine:
         F11.reshape(-1, order="F")[dm.flat[e0:e1]] = values[e0:e1]
         if e2 > e1:
             F21.reshape(-1, order="F")[dm.flat[e1:e2]] = values[e1:e2]
-        for child, C in sorted(pending[s], key=_first):    # children's order, whichever process
+        for child, C in sorted(pending[s], key=itemgetter(0)):    # children's order, whichever process
             _extend_add((F11, F21, F22), C, dm.runs[child], maps, child, k, p)
         pending[s] = None
         L11, info = lapack.dpotrf(F11, lower=1, clean=1, overwrite_a=1)

@@ -9,27 +9,9 @@ baseline each stage starts from. Elsewhere (macOS, musl) it does nothing.
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
-import functools
-import sys
-
-
-@functools.cache
-def _libc_trim() -> object | None:
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        return libc.malloc_trim
-    except (OSError, AttributeError):
-        return None
+from crlb.allocation import return_free_pages
 
 
 def release_freed_memory() -> bool:
     """Return the heap's free pages to the system; True where the C library can (glibc)."""
-    trim = _libc_trim()
-    if trim is None:
-        return False
-    trim(0)
-    return True
+    return return_free_pages()

@@ -67,7 +67,7 @@ def test_parallel_plan_partitions_the_tree(square_J, always_parallel):
     tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
     groups, top = selinv.parallel_plan(tree, 2, 2)
     assert len(groups) == 2
-    first = selinv._first_of_subtree(tree.parent)
+    first = selinv.subtree_sums(tree.parent, np.zeros(tree.n_supernodes))[2]
     owner = np.full(tree.n_supernodes, -1)
     for w, roots in enumerate(groups):
         for r in roots:
@@ -118,7 +118,7 @@ def test_breakdown_in_a_worker_names_the_same_nodes(square_J, always_parallel):
     """A node made indefinite inside the worker's subtrees: the same error as one process."""
     tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
     groups, _ = selinv.parallel_plan(tree, 2, 2)
-    first = selinv._first_of_subtree(tree.parent)
+    first = selinv.subtree_sums(tree.parent, np.zeros(tree.n_supernodes))[2]
     r = groups[1][0]
     position = tree.starts[first[r]]                             # a node of the worker's first subtree
     node = int(tree.order[position])
