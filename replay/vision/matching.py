@@ -29,7 +29,7 @@ import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
@@ -40,7 +40,7 @@ from crlb.graph import PoseGraph
 from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
 
 from .features import ImageFeatures
-from .hamming import knn2
+from .hamming import knn2, knn2_blocks
 from .pairs import candidate_pairs, default_margin
 from .process_matching import MIN_PAIRS, ProcessMatchingError, match_in_processes, snapshot_of, spawn_is_safe
 from .store import feature_numbers
@@ -154,14 +154,10 @@ def _octave_matches(da: np.ndarray, oa: np.ndarray, db: np.ndarray, ob: np.ndarr
     levels = np.unique(oa)
     a_lo, a_hi = np.searchsorted(oa, levels), np.searchsorted(oa, levels + 1)
     b_lo, b_hi = np.searchsorted(ob, levels - window), np.searchsorted(ob, levels + window + 1)
-    qs, ts = [], []
-    for a0, a1, b0, b1 in zip(a_lo.tolist(), a_hi.tolist(), b_lo.tolist(), b_hi.tolist()):
-        q, t = ratio_matches(da[a0:a1], db[b0:b1], ratio)
-        qs.append(a0 + q)
-        ts.append(b0 + t)
-    if not qs:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(qs), np.concatenate(ts)
+    blocks = list(zip(a_lo.tolist(), a_hi.tolist(), b_lo.tolist(), b_hi.tolist()))
+    dist, idx = knn2_blocks(np.ascontiguousarray(da), np.ascontiguousarray(db), blocks)
+    q = np.flatnonzero(dist[:, 0] < ratio * dist[:, 1])
+    return q, idx[q, 0]
 
 
 def _mount(camera_yaw: float) -> np.ndarray:
@@ -310,7 +306,7 @@ class MeasuredLinks:
     sigma : (k,) camera noise, rad: model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
         floored by the model.
     candidates : (c, 2) pairs tried; candidate_inliers : (c,) inliers of their best fit
-        (0 if none).
+        (0 if none, or if too few keypoints or ratio-test matches for a link: not fitted).
     n_candidates : c; margin_m, radius_m : the search margin and radius used.
     warnings : what went wrong while matching that the results survived (one line each).
     """
@@ -530,11 +526,15 @@ def match_candidates(features_of: Callable[[int], ImageFeatures], pairs: np.ndar
                      states: np.ndarray | None, footprint_m: float, params: MatchParams = MatchParams(),
                      camera_yaw: float = 0.0) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
     """Register each pair (i, j) of `pairs` (k, 2), features_of(node) giving a node's features:
-    ((k,) int32 inliers of each pair's best fit, 0 if none; [(row, PairMatch)] of the rows that
-    are links). Guided by `states` (`CandidateSearch`) when given. Only links keep their
+    ((k,) int32 inliers of each pair's best fit, 0 if none or if the pair had fewer ratio-test
+    matches than params.min_inliers, so could not be a link; [(row, PairMatch)] of the rows
+    that are links). Guided by `states` (`CandidateSearch`) when given. Only links keep their
     PairMatch, so memory stays O(links), not O(candidates). Each pair depends on its two
     images alone: any split of the pairs gives the same result."""
     foot = float(footprint_m)
+    # A link's inliers are among its ratio-test matches: with fewer matches than min_inliers
+    # the pair cannot become one, so its RANSAC fit is not tried (about a quarter of fits).
+    params = replace(params, min_matches=max(params.min_matches, params.min_inliers))
 
     def one(i: int, j: int, m_ij: float, guided: bool) -> PairMatch | None:
         fa, fb = features_of(i), features_of(j)

@@ -69,3 +69,35 @@ def test_bad_shapes_are_refused():
         hamming.knn2(a, np.zeros((4, 16), np.uint8))
     dist, idx = hamming.knn2(np.zeros((0, 32), np.uint8), np.zeros((4, 32), np.uint8))
     assert dist.shape == (0, 2) and idx.shape == (0, 2)
+
+
+@pytest.mark.parametrize("use_faiss", BACKENDS)
+def test_blocks_are_each_a_search_of_its_own_range(use_faiss):
+    """Every block's rows get the two nearest neighbours of their own range of b, by the
+    bit-count reference, with indices into the whole of b; rows in no block, or whose range
+    holds fewer than two rows, get no neighbour."""
+    rng = np.random.default_rng(11)
+    da, db = descriptors(rng, 120, 150)
+    blocks = [(0, 30, 0, 60), (30, 31, 40, 150), (31, 70, 100, 101), (80, 120, 20, 150)]
+    dist, idx = hamming.knn2_blocks(da, db, blocks, use_faiss=use_faiss)
+    D = reference(da, db)
+    for a0, a1, b0, b1 in blocks:
+        if b1 - b0 < 2:
+            assert np.all(dist[a0:a1] == hamming.NO_NEIGHBOUR) and np.all(idx[a0:a1] == -1)
+            continue
+        sub = D[a0:a1, b0:b1]
+        two = np.sort(sub, axis=1)[:, :2]
+        np.testing.assert_array_equal(dist[a0:a1], two)
+        rows = np.arange(a1 - a0)
+        np.testing.assert_array_equal(sub[rows, idx[a0:a1, 0] - b0], two[:, 0])
+        np.testing.assert_array_equal(sub[rows, idx[a0:a1, 1] - b0], two[:, 1])
+    assert np.all(dist[70:80] == hamming.NO_NEIGHBOUR) and np.all(idx[70:80] == -1)
+    assert not np.any(dist[70:80, 0] < 0.8 * dist[70:80, 1])        # no neighbour never passes a ratio test
+
+
+def test_blocks_refuse_descriptors_they_cannot_search():
+    a = np.zeros((3, 32), np.uint8)
+    with pytest.raises(ValueError, match="uint8"):
+        hamming.knn2_blocks(a, np.zeros((4, 16), np.uint8), [(0, 3, 0, 4)])
+    with pytest.raises(ValueError, match="contiguous"):
+        hamming.knn2_blocks(np.zeros((3, 64), np.uint8)[:, ::2], np.zeros((4, 32), np.uint8), [(0, 3, 0, 4)])
