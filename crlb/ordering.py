@@ -170,8 +170,9 @@ def level_tree(graph: sp.csr_matrix, min_nodes: int,
     return SupernodeTree(order.astype(np.int64), starts, parent, rows, "levels")
 
 
-def _metis_order(graph: sp.csr_matrix) -> np.ndarray:
-    """METIS nested-dissection order (new -> old) of the node graph."""
+def nested_dissection_order(graph: sp.csr_matrix) -> np.ndarray:
+    """METIS nested-dissection order (new -> old) of a node graph: a symmetric (n, n) pattern
+    with no diagonal entries."""
     import pymetis
 
     n = graph.shape[0]
@@ -320,7 +321,7 @@ def dissection_tree(graph: sp.csr_matrix, min_nodes: int, k: int) -> SupernodeTr
     min_nodes: subtrees at the leaves of at most this many nodes become one supernode.
     k: dofs per node (used by the amalgamation thresholds, counted in dofs).
     """
-    order = _metis_order(graph)
+    order = nested_dissection_order(graph)
     pg = _permuted(graph, order)
     parent = elimination_tree(pg)
     post = _postorder(parent)

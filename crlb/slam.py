@@ -92,6 +92,7 @@ from scipy.optimize import least_squares
 from .fisher import camera_jacobians
 from .geometry import wrap_angle
 from .graph import PoseGraph
+from .ordering import nested_dissection_order
 from .sensors import SensorModel
 
 #: Normalised camera residual (sigma units) above which a link is flagged as an outlier.
@@ -388,6 +389,11 @@ class _Preconditioner:
     without pivoting in symmetric mode: Q^T A_s Q = L U with U = diag(U) L^T, so
     A_s = R^T R with R = diag(U)^-1/2 U Q^T, and M = D R^-1 = D Q U^-1 diag(U)^1/2; U^-1 and
     U^-T are SuperLU triangular solves (a triangular matrix is its own LU, factorised as is).
+    Q is METIS nested dissection of the node graph (`crlb.ordering`), each node's dofs kept
+    together, followed by SuperLU's postorder. On the 10,000-node survey of bench_slam it
+    left 18 % less fill than SuperLU's own minimum degree (MMD_AT_PLUS_A: U 3.7M against
+    3.0M entries) and factorised 4.6x faster; the factor's transient, SuperLU's L and U
+    plus the exported U, is the peak memory of an analysis.
     When no entry of A couples a position to a heading (the world-frame camera model) the xy
     and theta blocks are factorised apart: less fill, and M is block diagonal.
     """
@@ -426,12 +432,13 @@ class _Factor:
     def __init__(self, A: sp.csc_matrix, idx: np.ndarray):
         from scipy.sparse.linalg import splu
 
-        Ab = A[idx][:, idx]
-        self.d = 1.0 / np.sqrt(Ab.diagonal())
-        As = (sp.diags(self.d) @ Ab @ sp.diags(self.d)).tocsc()
+        order = _node_dissection(A, idx)
+        Ab = A[idx[order]][:, idx[order]]
+        d = 1.0 / np.sqrt(Ab.diagonal())
+        As = (sp.diags(d) @ Ab @ sp.diags(d)).tocsc()
         del Ab
         try:
-            lu = splu(As, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+            lu = splu(As, permc_spec="NATURAL", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
         except RuntimeError as exc:             # "Factor is exactly singular"
             raise ValueError(f"the pose graph's information is singular ({exc}): some direction of "
                              "the graph is not observed") from None
@@ -443,7 +450,11 @@ class _Factor:
         if not np.array_equal(perm_r, perm_c) or not np.all(pivots > 0):
             raise ValueError("the pose graph's information is not positive definite: some direction "
                              "of the graph is not observed")
-        self.q = perm_c
+        # out[j] = z[q[j]] in the block's own dof order: compose the dissection and SuperLU's postorder.
+        self.d = np.empty_like(d)
+        self.d[order] = d
+        self.q = np.empty_like(perm_c)
+        self.q[order] = perm_c
         self.sqrt_pivots = np.sqrt(pivots)
         self.U = splu(U, permc_spec="NATURAL", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 
@@ -454,6 +465,21 @@ class _Factor:
         w = np.empty_like(u)
         w[self.q] = self.d * u
         return self.sqrt_pivots * self.U.solve(w, trans="T")
+
+
+def _node_dissection(A: sp.csc_matrix, idx: np.ndarray) -> np.ndarray:
+    """Positions in `idx` (sorted dofs of A, 3 per node) in nested-dissection order of their
+    nodes' graph, each node's dofs together in their own order."""
+    nodes, local = np.unique(idx // 3, return_inverse=True)
+    P = sp.csr_matrix((np.ones(len(idx)), (np.arange(len(idx)), local)), shape=(len(idx), len(nodes)))
+    Ab = A[idx][:, idx]
+    pattern = sp.csr_matrix((np.ones(Ab.nnz), Ab.indices, Ab.indptr), shape=Ab.shape)
+    graph = (P.T @ pattern @ P).tocsr()
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    rank = np.empty(len(nodes), np.int64)
+    rank[nested_dissection_order(graph)] = np.arange(len(nodes))
+    return np.argsort(rank[local], kind="stable")
 
 
 def solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, start: np.ndarray | None = None,

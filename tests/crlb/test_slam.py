@@ -246,3 +246,47 @@ def test_unobserved_states_and_bad_measurements_raise() -> None:
     free = graph.with_camera_links(np.zeros((0, 2)), np.zeros(0))
     with pytest.raises(ValueError, match="no measurement"):
         solve(free, GraphMeasurements(d.odometry, d.compass, np.zeros((0, 2)), d.anchor), MODEL)
+
+
+@pytest.mark.parametrize("coupled", [False, True])
+def test_preconditioner_is_a_square_root_of_the_inverse_information(coupled: bool) -> None:
+    """M^T A M = I (so M M^T = A^-1) with A = J0^T J0, and apply_t is M's transpose, for a
+    whitened Jacobian of odometry-like rows between random nodes of a 50-node graph, weights
+    over four orders of magnitude, a compass per node and an anchored first position. With
+    rows that couple positions to headings (one factor over all dofs) and without (xy and
+    theta factorised apart, each in its own dissection order)."""
+    import scipy.sparse as sp
+
+    from crlb.slam import _node_dissection, _Preconditioner
+
+    rng = np.random.default_rng(7 + coupled)
+    n = 50
+    pairs = np.vstack([np.column_stack([np.arange(n - 1), np.arange(1, n)]), rng.integers(0, n, (120, 2))])
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    entries: list[tuple[int, int, float]] = []                    # (row, dof, value)
+
+    def row(dofs: list[int], coef: list[float]) -> None:
+        r, w = (entries[-1][0] + 1 if entries else 0), 10.0 ** rng.uniform(-2, 0)
+        entries.extend((r, d, w * c) for d, c in zip(dofs, coef))
+
+    for i, j in pairs:
+        for a in (0, 1, 2):                                      # x, y and heading differences
+            row([3 * i + a, 3 * j + a], [-1.0, 1.0])
+        if coupled:                                              # an azimuth-like row in the body frame
+            row([3 * i, 3 * i + 1, 3 * j, 3 * j + 1, 3 * i + 2], list(rng.standard_normal(5)))
+    for dof in [0, 1, *range(2, 3 * n, 3)]:                     # anchor position, one compass per node
+        row([dof], [1.0])
+    r, c, v = (np.array(x) for x in zip(*entries))
+    J0 = sp.csr_matrix((v, (r, c)), shape=(r.max() + 1, 3 * n))
+    pre = _Preconditioner(J0)
+    assert len(pre.blocks) == (1 if coupled else 2)
+    eye = np.eye(3 * n)
+    M = np.column_stack([pre.apply(eye[:, k]) for k in range(3 * n)])
+    Mt = np.column_stack([pre.apply_t(eye[:, k]) for k in range(3 * n)])
+    A = (J0.T @ J0).toarray()
+    np.testing.assert_allclose(M.T @ A @ M, eye, atol=1e-9)
+    np.testing.assert_allclose(Mt, M.T, rtol=1e-12, atol=1e-14 * np.abs(M).max())
+    xy = np.flatnonzero(np.arange(3 * n) % 3 != 2)
+    order = _node_dissection((J0.T @ J0).tocsc(), xy)
+    assert np.array_equal(np.sort(order), np.arange(len(xy)))                        # a permutation
+    assert np.all(order[0::2] % 2 == 0) and np.all(order[1::2] == order[0::2] + 1)   # x then y of one node
