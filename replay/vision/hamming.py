@@ -101,6 +101,9 @@ def knn2_blocks(da: np.ndarray, db: np.ndarray, blocks: list[tuple[int, int, int
         faiss.omp_set_num_threads(1)
         _thread.one_omp_thread = True
     width = da.shape[1]
+    if faiss is not None:
+        heap = faiss.int_maxheap_array_t()          # one heap header, pointed at each block's rows
+        heap.k = 2
     for a0, a1, b0, b1 in blocks:
         if a1 <= a0 or b1 - b0 < 2:
             continue
@@ -108,10 +111,9 @@ def knn2_blocks(da: np.ndarray, db: np.ndarray, blocks: list[tuple[int, int, int
             d, i = cv2.batchDistance(da[a0:a1], db[b0:b1], cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
             dist[a0:a1], idx[a0:a1] = d, i
         else:
-            heap = faiss.int_maxheap_array_t()
-            heap.k, heap.nh = 2, a1 - a0
+            # hammings_knn_hc heapifies the rows itself (knn_hamming's own heapify repeats it).
+            heap.nh = a1 - a0
             heap.val, heap.ids = faiss.swig_ptr(dist[a0:a1]), faiss.swig_ptr(idx[a0:a1])
-            heap.heapify()
             faiss.hammings_knn_hc(heap, faiss.swig_ptr(da[a0:a1]), faiss.swig_ptr(db[b0:b1]), b1 - b0, width, 1)
         idx[a0:a1] += b0
     return dist, idx

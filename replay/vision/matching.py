@@ -262,23 +262,39 @@ def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, s
     """
     (wa, ha), (wb, hb) = fa.size, fb.size
     mpp = footprint_m / wa                       # metres per working pixel of a
-    dth = float(state_b[2] - state_a[2])
-    c, s = math.cos(-dth), math.sin(-dth)
-    rot = (wa / wb) * np.array([[c, -s], [s, c]])   # b px -> a px (each width is one footprint)
-    ca, cb = _centre(fa.size), _centre(fb.size)
-    body = world_to_body(np.asarray(state_b[:2], float) - state_a[:2], state_a[2]) / mpp   # a px
-    cam = _mount(camera_yaw).T @ body                   # (u, -v) axes of the image
-    t = ca + np.array([cam[0], -cam[1]]) - rot @ cb
+    # Scalar arithmetic on purpose: this runs for every candidate pair, on 2-vectors.
+    k = wa / wb                                  # b px -> a px (each width is one footprint)
+    c, s = math.cos(-float(state_b[2] - state_a[2])), math.sin(-float(state_b[2] - state_a[2]))
+    r00, r01, r10, r11 = k * c, -k * s, k * s, k * c           # rot = k R(-dtheta)
+    dx, dy = float(state_b[0] - state_a[0]), float(state_b[1] - state_a[1])
+    ct, st = math.cos(float(state_a[2])), math.sin(float(state_a[2]))
+    bx, by = (ct * dx + st * dy) / mpp, (-st * dx + ct * dy) / mpp      # body offset, a px
+    cp, sp = math.cos(camera_yaw), math.sin(camera_yaw)
+    u, v = cp * bx + sp * by, -(-sp * bx + cp * by)            # R(psi)^T body on the (u, -v) axes
+    cbx, cby = (wb - 1) / 2.0, (hb - 1) / 2.0
+    tx = (wa - 1) / 2.0 + u - (r00 * cbx + r01 * cby)          # t = c_a + cam - rot c_b
+    ty = (ha - 1) / 2.0 + v - (r10 * cbx + r11 * cby)
     tol = margin_m / mpp + 0.5 * math.hypot(wa, ha) * math.sin(heading_tol)
-
-    def inside(p: np.ndarray, w: float, h: float, tl: float) -> np.ndarray:
-        return (p[:, 0] > -tl) & (p[:, 0] < w + tl) & (p[:, 1] > -tl) & (p[:, 1] < h + tl)
-
-    pb_in_a = fb.keypoints @ rot.T + t
-    pa_in_b = (fa.keypoints - t) @ (rot / (wa / wb) ** 2)      # rot^-1 = rot^T / scale^2, transposed
-    sel_b = np.flatnonzero(inside(pb_in_a, wa, ha, tol))
-    sel_a = np.flatnonzero(inside(pa_in_b, wb, hb, tol * wb / wa))
+    k2 = k * k
+    i00, i01, i10, i11 = r00 / k2, r10 / k2, r01 / k2, r11 / k2    # rot^-1 = rot^T / k^2
+    b_to_a = np.array([[r00, r01, tx], [r10, r11, ty]])
+    a_to_b = np.array([[i00, i01, -(i00 * tx + i01 * ty)], [i10, i11, -(i10 * tx + i11 * ty)]])
+    sel_b = _inside(fb.keypoints, b_to_a, wa, ha, tol)
+    sel_a = _inside(fa.keypoints, a_to_b, wb, hb, tol * wb / wa)
     return sel_a, sel_b
+
+
+def _inside(points: np.ndarray, affine: np.ndarray, w: float, h: float, tol: float) -> np.ndarray:
+    """Indices of the (n, 2) `points` that `affine` (2, 3) maps strictly inside the box
+    (-tol, w + tol) x (-tol, h + tol). Two OpenCV calls in float64 instead of a dozen numpy
+    ones: this runs twice per candidate pair. inRange's bounds are inclusive, so the strict
+    ones are moved to the next double inwards."""
+    if len(points) == 0:
+        return np.zeros(0, np.int64)
+    mapped = cv2.transform(np.asarray(points, np.float64).reshape(-1, 1, 2), affine)
+    lo = float(np.nextafter(-tol, math.inf))
+    hi = (float(np.nextafter(w + tol, -math.inf)), float(np.nextafter(h + tol, -math.inf)))
+    return np.flatnonzero(cv2.inRange(mapped, (lo, lo), hi))
 
 
 def strongest(f: ImageFeatures, subset: np.ndarray, k: int | None) -> np.ndarray:
