@@ -398,7 +398,11 @@ class _Preconditioner:
     and theta blocks are factorised apart: less fill, and M is block diagonal.
     """
 
-    def __init__(self, J0: sp.csr_matrix):
+    def __init__(self, J0: sp.csr_matrix, orders: dict[str, np.ndarray] | None = None):
+        """orders : nested-dissection orders of the blocks ("all", or "xy" and "theta"), reused when present and
+        filled in when not. A solve passes one dict to all its factorisations: the later ones
+        factorise graphs with a subset of the first one's links (outliers left out), for which
+        the first order is still a fill-reducing one, and METIS takes a sixth of a factorisation."""
         A = (J0.T @ J0).tocsc()
         diag = A.diagonal()
         free = np.flatnonzero(diag <= 0)
@@ -409,7 +413,12 @@ class _Preconditioner:
         dof = np.arange(A.shape[0])
         xy, th = dof[dof % 3 != 2], dof[dof % 3 == 2]
         coupled = A[xy][:, th].nnz > 0
-        self.blocks = [(dof, _Factor(A, dof))] if coupled else [(xy, _Factor(A, xy)), (th, _Factor(A, th))]
+        blocks = {"all": dof} if coupled else {"xy": xy, "theta": th}
+        orders = {} if orders is None else orders
+        for name, idx in blocks.items():
+            if name not in orders:
+                orders[name] = _node_dissection(A, idx)
+        self.blocks = [(idx, _Factor(A, idx, orders[name])) for name, idx in blocks.items()]
 
     def apply(self, y: np.ndarray) -> np.ndarray:
         """M y."""
@@ -429,10 +438,10 @@ class _Preconditioner:
 class _Factor:
     """M_b of one diagonal block A[idx, idx] (see _Preconditioner)."""
 
-    def __init__(self, A: sp.csc_matrix, idx: np.ndarray):
+    def __init__(self, A: sp.csc_matrix, idx: np.ndarray, order: np.ndarray):
+        """order : positions of idx in elimination order (`_node_dissection`)."""
         from scipy.sparse.linalg import splu
 
-        order = _node_dissection(A, idx)
         Ab = A[idx[order]][:, idx[order]]
         d = 1.0 / np.sqrt(Ab.diagonal())
         As = (sp.diags(d) @ Ab @ sp.diags(d)).tocsc()
@@ -522,6 +531,7 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
            c0: float) -> SlamSolution:
     k = len(graph.camera_links)
     removed = np.zeros(k, dtype=bool)          # links left out of the current solve
+    orders: dict[str, np.ndarray] = {}         # the factor's node order, made once (_Preconditioner)
     readmitted = np.zeros(k, dtype=bool)       # links that came back once (no second return)
     budget = max_nfev if max_nfev is not None else MAX_NFEV
     iterations = nfev = rounds = factorisations = 0
@@ -535,7 +545,7 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
         short = rounds == 0          # one step per factorisation while far (from dead reckoning)
         while True:                                     # least_squares calls, each re-preconditioned
             pre = None                                  # one factor in memory at a time
-            pre = _Preconditioner(problem.jacobian(x.ravel()))
+            pre = _Preconditioner(problem.jacobian(x.ravel()), orders)
             factorisations += 1
             before = float(0.5 * np.sum(problem.residuals(x.ravel()) ** 2))
             last, x = _least_squares(problem, pre, x, xtol, ftol,
