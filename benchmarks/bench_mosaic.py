@@ -78,7 +78,7 @@ def child(n: int, resolution: float, pool_path: Path) -> dict:
     import cv2
     import numpy as np
 
-    from replay.mosaic import MosaicBuilder, MosaicParams, decode_reduced, reduction_for, write_picture
+    from replay.mosaic import MosaicBuilder, MosaicParams, decode_reduced, reduction_for, stage, write_picture
     from replay.mosaic.rerun_view import log_mosaic
     from replay.vision.pairs import candidate_pairs
 
@@ -115,22 +115,33 @@ def child(n: int, resolution: float, pool_path: Path) -> dict:
 
     mosaic_held = 0
 
-    def run(with_links: bool):
+    def run(with_links: bool, worker_process: bool = False):
         nonlocal mosaic_held
-        b = MosaicBuilder(fov, links=links if with_links else None, params=params)
+        b = MosaicBuilder(fov, links=links if with_links else None, params=params, worker_process=worker_process)
         for i, buf in enumerate(bufs):
             b.add(i, decode_reduced(buf, k), poses[i], z)
         if b.meter is not None:
             mosaic_held = b.meter.peak_held
         return b.finish()
 
+    def children_cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
     peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     plain, mos_w, mos_c = timed(lambda: run(False))
     rss_mosaic = rss_now_mb()
     plain.close()
-    mosaic, q_w, q_c = timed(lambda: run(True))
+    here, q_w, q_c = timed(lambda: run(True))
     rss_quality = rss_now_mb()
     peak_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    stage.MIN_LINKS = 0                      # the worker process whatever the number of links
+    cpu0 = children_cpu()
+    mosaic, qp_w, qp_c = timed(lambda: run(True, worker_process=True))
+    qp_c += children_cpu() - cpu0
+    same = all(np.array_equal(getattr(here.quality, f), getattr(mosaic.quality, f), equal_nan=True)
+               for f in ("ncc", "null_sigma", "pixels", "reason"))
+    here.close()
 
     import rerun as rr
 
@@ -153,6 +164,7 @@ def child(n: int, resolution: float, pool_path: Path) -> dict:
                picture=list(pic.gray.shape), reduction=pic.reduction, png_mb=png_mb, rrd_mb=rrd_mb, rr_tiles=n_tiles,
                median_ncc=q.median, disagree=int(q.disagree.sum()),
                full_w=full_w, full_c=full_c, red_w=red_w, red_c=red_c, mos_w=mos_w, mos_c=mos_c, q_w=q_w, q_c=q_c,
+               qp_w=qp_w, qp_c=qp_c, same=same, warnings=list(mosaic.warnings),
                pic_w=pic_w, png_w=png_w, rr_w=rr_w, rss_setup=rss_setup, rss_mosaic=rss_mosaic, rss_quality=rss_quality,
                peak_before=peak_before, peak_after=peak_after, held=mosaic_held)
     mosaic.close()
@@ -202,6 +214,9 @@ def main() -> int:
               f"   = {r['mos_w'] / r['full_w']:.2f} x full decode (CPU {r['mos_c'] / r['full_c']:.2f} x)")
         print(f"  decode 1/{r['k']} + mosaic + quality  {per(r['q_w']):6.2f} ms/image wall  {per(r['q_c']):6.2f} CPU"
               f"   = {r['q_w'] / r['full_w']:.2f} x full decode (CPU {r['q_c'] / r['full_c']:.2f} x)")
+        print(f"    quality in a worker process    {per(r['qp_w']):6.2f} ms/image wall  {per(r['qp_c']):6.2f} CPU"
+              f"   = {r['qp_w'] / r['full_w']:.2f} x full decode, {r['q_w'] / r['qp_w']:.2f}x faster; "
+              f"same scores: {r['same']}; warnings: {r['warnings'] or 'none'}")
         print(f"  outputs: assemble {r['pic_w']:.2f} s, PNG {r['png_w']:.2f} s ({r['png_mb']:.1f} MB, "
               f"{r['picture'][1]}x{r['picture'][0]} px, 1/{r['reduction']}), Rerun tiles {r['rr_w']:.2f} s "
               f"({r['rr_tiles']} tiles, {r['rrd_mb']:.1f} MB)")

@@ -255,4 +255,4 @@ class Analysis:
         """The run's warnings, reader first, then each stage's, in stage order."""
         return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
                 *self.camera.warnings, *self.links.warnings, *self.bounds.warnings, *self.slam.warnings,
-                *self.replanned.replan.warnings]
+                *self.replanned.replan.warnings, *(self.mosaic.mosaic.warnings if self.mosaic is not None else ())]

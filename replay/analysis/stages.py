@@ -377,7 +377,7 @@ def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory
     depth = np.where(np.isfinite(trajectory.altitude) & (trajectory.altitude > 0), trajectory.altitude,
                      cam.scene_depth_m)
     builder = MosaicBuilder(cam.model.fov, cam.mount_yaw_rad, slam.links,
-                            MosaicParams(resolution_m=resolution))
+                            MosaicParams(resolution_m=resolution), worker_process=config.workers > 1)
     total = len(data.survey.image_t)
 
     def sink(index: int, t_s: float, image: np.ndarray | None) -> None:
@@ -389,7 +389,7 @@ def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory
     try:
         log.read_images(config.topics, sink, k)
     except BaseException:
-        builder.canvas.close()
+        builder.abort()
         raise
     f = texture.featureless
     footprints = footprint_polygons(states[f], depth[f], cam.model.fov, (shape[1], shape[0]),

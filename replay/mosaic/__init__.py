@@ -8,6 +8,7 @@ Modules (one job each):
 - decode : JPEG reduced decoding at about the mosaic's resolution;
 - canvas : reduce, warp and composite images (feathered, latest on top);
 - quality : per-link photometric agreement (NCC of the normalised overlap) and flags;
+- quality_process : the same scoring in a worker process, beside the compositing;
 - footprints : footprint polygons of nodes (e.g. the featureless ones);
 - stage : the pure stage, frames in -> Mosaic (tiles, counts, link quality) out;
 - export : the assembled picture (reduced to a pixel cap), PNG and .pgw world file;

@@ -275,11 +275,13 @@ class LinkQualityMeter:
         self._seen: set[int] = set()
         self.peak_held = 0
 
-    def add(self, node: int, image: np.ndarray | None, affine: np.ndarray | None) -> None:
-        """Image of `node` (uint8 grey at about the mosaic resolution, or None) and its affine."""
+    def add(self, node: int, image: np.ndarray | None, affine: np.ndarray | None) -> list[tuple[int, LinkScore]]:
+        """Image of `node` (uint8 grey at about the mosaic resolution, or None) and its affine.
+        Returns the links (row of `links`, score) this image completed with a score."""
         node = int(node)
+        scored: list[tuple[int, LinkScore]] = []
         if node not in self._by_node or node in self._seen:
-            return
+            return scored
         self._seen.add(node)
         mine: PreparedImage | None = None
         for idx in self._by_node[node]:
@@ -293,13 +295,19 @@ class LinkQualityMeter:
                     mine = prepare(image, affine, self.resolution_m, self.params)
                 a, b = (held, mine) if other == i else (mine, held)
                 s = score_prepared(a, b, self.resolution_m, self.params)
-                self._ncc[idx], self._sig[idx] = s.ncc, s.null_sigma
-                self._px[idx], self._reason[idx] = s.pixels, s.reason
+                self.record(idx, s)
+                scored.append((idx, s))
             self._done(other)
             self._pending[node] -= 1
         if image is not None and self._pending[node] > 0:
             self._held[node] = mine or prepare(image, affine, self.resolution_m, self.params)
             self.peak_held = max(self.peak_held, len(self._held))
+        return scored
+
+    def record(self, idx: int, s: LinkScore) -> None:
+        """Set link `idx`'s score (one computed by another meter of the same links)."""
+        self._ncc[idx], self._sig[idx] = s.ncc, s.null_sigma
+        self._px[idx], self._reason[idx] = s.pixels, s.reason
 
     def _done(self, node: int) -> None:
         self._pending[node] -= 1

@@ -9,7 +9,9 @@ z (metres). The camera: horizontal FOV across the image width (radians) and the 
 Each image is placed (replay.mosaic.placement), reduced to about the mosaic resolution and
 composited latest-on-top with feathered seams (replay.mosaic.canvas); the same reduced image
 feeds the per-link photometric agreement of the measured links (replay.mosaic.quality),
-which holds an image only until its last link has been scored.
+which holds an image only until its last link has been scored. From
+quality_process.MIN_LINKS links up the scoring runs in a worker process beside the
+compositing (replay.mosaic.quality_process), with the same scores.
 
 Output: a `Mosaic` holding the tiles (memory-bounded, spilled to a temporary directory), the
 counts, and the LinkQuality (None without links). Writing files and recordings is for the
@@ -19,6 +21,7 @@ context manager) to remove its temporary directory.
 from __future__ import annotations
 
 import math
+import multiprocessing
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,11 +29,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..processes import spawn_is_safe
 from .canvas import MosaicCanvas
 from .export import MAX_PIXELS, MosaicPicture, assemble
 from .grid import MosaicGrid
 from .placement import image_to_world
 from .quality import LinkQuality, LinkQualityMeter, QualityParams
+from .quality_process import MIN_LINKS, MeterProcess
 
 
 class Frame(NamedTuple):
@@ -64,13 +69,15 @@ class MosaicParams:
 class Mosaic:
     """The stage's result. n_drawn : images composited. n_empty : frames whose image was None,
     empty or not an image. n_unplaced : frames without a finite pose or a positive depth.
-    quality : per-link agreement (None if no links were given)."""
+    quality : per-link agreement (None if no links were given). warnings : what went wrong
+    that the result survived (one line each)."""
 
     canvas: MosaicCanvas
     n_drawn: int
     n_empty: int
     n_unplaced: int
     quality: LinkQuality | None
+    warnings: tuple[str, ...] = ()
 
     @property
     def grid(self) -> MosaicGrid:
@@ -100,19 +107,25 @@ class MosaicBuilder:
 
     fov_rad : horizontal FOV across the image width, rad. mount_yaw_rad : camera mount yaw, rad.
     links : (k, 2) measured camera links to score, or None. spill_dir : parent directory of
-    the tile spill (None: the system's temporary directory).
+    the tile spill (None: the system's temporary directory). worker_process : score the
+    links in a worker process when there are at least quality_process.MIN_LINKS of them
+    and this process may spawn one (replay.processes); the scores are the same either way.
     """
 
     def __init__(self, fov_rad: float, mount_yaw_rad: float = 0.0, links: np.ndarray | None = None,
-                 params: MosaicParams = MosaicParams(), spill_dir: str | Path | None = None) -> None:
+                 params: MosaicParams = MosaicParams(), spill_dir: str | Path | None = None,
+                 worker_process: bool = True) -> None:
         if not 0 < fov_rad < math.pi:
             raise ValueError(f"camera FOV must be in (0, pi) rad, got {fov_rad!r}")
         self.fov_rad = float(fov_rad)
         self.mount_yaw_rad = float(mount_yaw_rad)
         self.params = params
         self.canvas = MosaicCanvas(params.grid, params.feather, params.max_live_tiles, spill_dir)
-        self.meter = (LinkQualityMeter(links, params.resolution_m, params.quality)
-                      if links is not None else None)
+        self.meter: LinkQualityMeter | MeterProcess | None = None
+        if links is not None:
+            apart = (worker_process and len(links) >= MIN_LINKS and spawn_is_safe()
+                     and not multiprocessing.current_process().daemon)    # a daemon may not have children
+            self.meter = (MeterProcess if apart else LinkQualityMeter)(links, params.resolution_m, params.quality)
         self.n_empty = 0
         self.n_unplaced = 0
 
@@ -137,11 +150,18 @@ class MosaicBuilder:
             self.meter.add(node, small, affine)
         return small is not None
 
+    def abort(self) -> None:
+        """Stop the link scoring and remove the tiles (after an error; idempotent)."""
+        if isinstance(self.meter, MeterProcess):
+            self.meter.stop()
+        self.canvas.close()
+
     def finish(self) -> Mosaic:
         """The result; the builder must not be used afterwards."""
         n_drawn = self.canvas.n_added
-        return Mosaic(self.canvas, n_drawn, self.n_empty, self.n_unplaced,
-                      self.meter.result() if self.meter is not None else None)
+        quality = self.meter.result() if self.meter is not None else None
+        warnings = tuple(self.meter.warnings) if isinstance(self.meter, MeterProcess) else ()
+        return Mosaic(self.canvas, n_drawn, self.n_empty, self.n_unplaced, quality, warnings)
 
 
 def build_mosaic(frames: Iterable[Frame | tuple], fov_rad: float, mount_yaw_rad: float = 0.0,
@@ -155,6 +175,6 @@ def build_mosaic(frames: Iterable[Frame | tuple], fov_rad: float, mount_yaw_rad:
             node, image, pose, depth = f
             builder.add(node, image, pose, depth)
     except BaseException:
-        builder.canvas.close()
+        builder.abort()
         raise
     return builder.finish()

@@ -39,10 +39,11 @@ from crlb.geometry import world_to_body, wrap_angle
 from crlb.graph import PoseGraph
 from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
 
+from ..processes import spawn_is_safe
 from .features import ImageFeatures
 from .hamming import knn2, knn2_blocks
 from .pairs import candidate_pairs, default_margin
-from .process_matching import MIN_PAIRS, ProcessMatchingError, match_in_processes, snapshot_of, spawn_is_safe
+from .process_matching import MIN_PAIRS, ProcessMatchingError, match_in_processes, snapshot_of
 from .store import feature_numbers
 
 

@@ -14,7 +14,7 @@ matched in processes only from MIN_PAIRS candidate pairs up.
 
 A spawned child imports the parent's main script before it runs anything. The command line
 (`survey-replay`, `python -m replay.cli`) guards its entry point, but a user's script that runs
-an analysis at module level would run it again in every child: `spawn_is_safe` keeps such
+an analysis at module level would run it again in every child: `replay.processes.spawn_is_safe` keeps such
 scripts (and interactive sessions without a main file are fine) in this thread. A pool that
 cannot start or breaks (a child killed by the kernel, a pickling failure) raises
 ProcessMatchingError with the pairs already matched kept by the caller.
@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import multiprocessing
 import pickle
-import re
-import sys
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -39,29 +37,10 @@ MIN_PAIRS = 20_000       # below this, starting the processes costs more than th
 CHUNK_PAIRS = 256        # pairs per task: one round trip amortised over about 2 s of work
 
 _worker: dict[str, Any] = {}
-_GUARD = re.compile(r"""^if\s+__name__\s*==\s*['"]__main__['"]\s*:""", re.M)
 
 
 class ProcessMatchingError(RuntimeError):
     """The worker processes could not start or stopped before their pairs were matched."""
-
-
-def spawn_is_safe() -> bool:
-    """Whether a spawned child can import this process's main module without side effects:
-    run as a module (`python -m`, the child imports it under another name), no main file
-    (an interactive session, an embedded interpreter), or a main script with an
-    `if __name__ == "__main__":` guard (the console script `survey-replay` has one)."""
-    main = sys.modules.get("__main__")
-    if main is None or getattr(main, "__spec__", None) is not None:
-        return True
-    path = getattr(main, "__file__", None)
-    if path is None:
-        return True
-    try:
-        with open(path, encoding="utf-8", errors="replace") as f:
-            return _GUARD.search(f.read()) is not None
-    except OSError:
-        return False
 
 
 def snapshot_of(features: object) -> tuple[StoreSnapshot, np.ndarray] | None:

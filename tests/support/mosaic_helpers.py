@@ -1,5 +1,6 @@
 """Helpers for the mosaic tests: the seabed rendered directly on a mosaic picture's pixels and
-the derived comparison of the two."""
+the derived comparison of the two; a small simulated mission placed as the stage feeds the
+link-quality meter."""
 from __future__ import annotations
 
 import math
@@ -7,10 +8,41 @@ import math
 import cv2
 import numpy as np
 
+from replay.mosaic.canvas import MosaicCanvas
 from replay.mosaic.export import MosaicPicture
+from replay.mosaic.grid import MosaicGrid
+from replay.mosaic.placement import image_to_world
+from replay.sim.mission import MissionConfig, make_seabed, plan_mission, render_image
 from replay.sim.seabed import Seabed, render_view
+from replay.vision.pairs import candidate_pairs
 
 NOISE_SIGMA = 1.5          # replay.simulate.render_image's sensor noise, grey levels
+RES = 0.015                # mosaic resolution of the quality tests, m per pixel
+CANVAS = MosaicCanvas(MosaicGrid(RES))     # only its reduce() is used
+
+
+def small_mission(nodes: int = 60, seed: int = 8):
+    """(config, plan, JPEG-decoded grey images, every pair closer than C_thresh) of a simulated
+    lawnmower survey, 320 x 240 images."""
+    cfg = MissionConfig(nodes=nodes, d=0.3, h=0.5, line_length=4.0, image_size=(320, 240), seed=seed)
+    plan = plan_mission(cfg)
+    seabed = make_seabed(plan)
+    images = []
+    for i in range(cfg.nodes):
+        ok, buf = cv2.imencode(".jpg", render_image(plan, seabed, i), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+        images.append(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE))
+    links = candidate_pairs(plan.img_pose[:, :2], cfg.c_thresh)
+    return cfg, plan, images, links
+
+
+def placed(images, poses, cfg):
+    """(node, reduced image, affine) triples, as the mosaic stage feeds the meter."""
+    for i, (img, pose) in enumerate(zip(images, poses)):
+        if img is None:
+            yield i, None, None
+            continue
+        small, a = CANVAS.reduce(img, image_to_world(pose, cfg.scene_depth, cfg.fov, img.shape[::-1]))
+        yield i, small, a
 
 
 def direct_render(seabed: Seabed, pic: MosaicPicture, depth: float) -> np.ndarray:

@@ -5,44 +5,19 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
 
-from replay.mosaic.canvas import MosaicCanvas
-from replay.mosaic.grid import MosaicGrid
 from replay.mosaic.placement import image_to_world
 from replay.mosaic.quality import FLAT, NO_IMAGE, OK, SMALL_OVERLAP, score_link, score_links
-from replay.sim.mission import MissionConfig, make_seabed, plan_mission, render_image
 from replay.sim.seabed import Seabed, render_view
-from replay.vision.pairs import candidate_pairs
 
-RES = 0.015
-CANVAS = MosaicCanvas(MosaicGrid(RES))     # only its reduce() is used
+from mosaic_helpers import CANVAS, RES, placed, small_mission
 
 
 @pytest.fixture(scope="module")
 def mission():
-    cfg = MissionConfig(nodes=60, d=0.3, h=0.5, line_length=4.0, image_size=(320, 240), seed=8)
-    plan = plan_mission(cfg)
-    seabed = make_seabed(plan)
-    images = []
-    for i in range(cfg.nodes):
-        ok, buf = cv2.imencode(".jpg", render_image(plan, seabed, i), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
-        images.append(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE))
-    links = candidate_pairs(plan.img_pose[:, :2], cfg.c_thresh)
-    return cfg, plan, images, links
-
-
-def placed(images, poses, cfg):
-    """(node, reduced image, affine) triples, as the mosaic stage feeds the meter."""
-    for i, (img, pose) in enumerate(zip(images, poses)):
-        if img is None:
-            yield i, None, None
-            continue
-        small, a = CANVAS.reduce(img, image_to_world(pose, cfg.scene_depth, cfg.fov, img.shape[::-1]))
-        yield i, small, a
-
+    return small_mission()
 
 def test_true_poses_agree(mission) -> None:
     """Right poses: the two images differ by noise, JPEG and resampling (about 1.5 grey levels

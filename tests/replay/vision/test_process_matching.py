@@ -89,30 +89,3 @@ def test_a_pool_that_breaks_leaves_the_rest_to_this_process(mission, monkeypatch
     assert not one.warnings
     for name in ("links", "inliers", "sigma", "candidate_inliers"):
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
-
-
-@pytest.mark.parametrize(("source", "spec", "safe"), [
-    ("import replay\nif __name__ == '__main__':\n    main()\n", None, True),
-    ('if __name__ == "__main__":  # run\n    main()\n', None, True),
-    ("from replay.analysis import run_analysis\nrun_analysis(config)\n", None, False),
-    ("run_analysis(config)\n", "a.module.spec", True),         # python -m: imported as __mp_main__
-])
-def test_spawn_is_safe_only_from_a_guarded_main(tmp_path, monkeypatch, source, spec, safe):
-    import sys
-    import types
-
-    script = tmp_path / "script.py"
-    script.write_text(source)
-    main = types.ModuleType("__main__")
-    main.__file__ = str(script)
-    main.__spec__ = spec
-    monkeypatch.setitem(sys.modules, "__main__", main)
-    assert pm.spawn_is_safe() is safe
-
-
-def test_an_interactive_main_is_safe(monkeypatch):
-    import sys
-    import types
-
-    monkeypatch.setitem(sys.modules, "__main__", types.ModuleType("__main__"))
-    assert pm.spawn_is_safe()
