@@ -41,7 +41,7 @@ from ..logs.source import LogSource
 from ..navigation import FlownTrajectory
 from ..record.budget import ImageBudget, ImageSelector
 from ..vision import ImageFeatures, MeasuredLinks, cumulative_drift_variance
-from ..vision.matching import assemble_links, search_candidates
+from ..vision.matching import FoundLinks, assemble_links, search_candidates
 from ..vision.store import FeatureSequence
 from .slices import (
     SliceSpec,
@@ -359,20 +359,18 @@ class ClusterStages:
                                          None if states is None else states[nodes], slice_of, local_of,
                                          search.footprint_m, cam.mount_yaw_rad, pure=False))
         candidate_inliers = np.zeros(len(cand), np.int64)
-        keep_idx: list[int] = []
-        matches: list = []
+        found_links = FoundLinks()
         try:
             for k, fut in enumerate(futures):
-                inl, found = fut.result()
+                inl, in_chunk = fut.result()
                 fut.release()
                 a = k * PAIRS_PER_TASK
                 candidate_inliers[a:a + len(inl)] = inl
-                keep_idx.extend(a + r for r, _ in found)
-                matches.extend(m for _, m in found)
-                if found:
-                    observer.links_matched(cand[[a + r for r, _ in found]])
+                found = found_links.add(a, in_chunk)
+                if len(found):
+                    observer.links_matched(cand[found])
                 observer.stage_progress(S.MATCH, a + len(inl), len(cand))
         finally:
             for fut in futures:
                 fut.cancel()
-        return assemble_links(search, candidate_inliers, keep_idx, matches, cam.model)
+        return assemble_links(search, candidate_inliers, found_links, cam.model)

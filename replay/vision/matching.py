@@ -427,8 +427,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
 
     chunks = chunks_from(0)
     candidate_inliers = np.zeros(len(cand), np.int64)
-    keep_idx: list[int] = []
-    ms: list[PairMatch] = []
+    found_links = FoundLinks()
     done_pairs = 0
 
     def chunk(rows: slice) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
@@ -439,13 +438,11 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
         """Take in one chunk's result (match_candidates': rows within the chunk)."""
         nonlocal done_pairs
         inl, in_chunk = res
-        found = [(rows.start + k, m) for k, m in in_chunk]
         candidate_inliers[rows] = inl
-        keep_idx.extend(k for k, _ in found)
-        ms.extend(m for _, m in found)
+        found = found_links.add(rows.start, in_chunk)
         done_pairs = rows.stop
-        if on_links is not None and found:
-            on_links(cand[[k for k, _ in found]])
+        if on_links is not None and len(found):
+            on_links(cand[found])
         if progress is not None:
             progress(done_pairs, len(cand))
 
@@ -475,7 +472,7 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
     else:
         for c in chunks:
             done(c, chunk(c))
-    return assemble_links(search, candidate_inliers, keep_idx, ms, model, tuple(warnings))
+    return assemble_links(search, candidate_inliers, found_links, model, tuple(warnings))
 
 
 @dataclass(frozen=True)
@@ -585,29 +582,53 @@ def match_candidates(features_of: Callable[[int], ImageFeatures], pairs: np.ndar
     return inl, found
 
 
-def assemble_links(search: CandidateSearch, candidate_inliers: np.ndarray, keep_idx: Sequence[int],
-                   matches: Sequence[PairMatch], model: SensorModel,
-                   warnings: tuple[str, ...] = ()) -> MeasuredLinks:
+#: One link's numbers as FoundLinks keeps them (80 bytes, where a PairMatch object is about 1 kB).
+LINK_ROW = np.dtype([("row", np.int64), ("matches", np.int32), ("inliers", np.int32), ("overlap", np.float64),
+                     ("gamma", np.float64), ("rel_heading", np.float64), ("bearing_body", np.float64),
+                     ("offset", np.float64, (2,)), ("scale", np.float64), ("rotation_sigma", np.float64)])
+
+
+class FoundLinks:
+    """The links matched so far, in candidate order, as compact rows (LINK_ROW): what
+    MeasuredLinks needs of each PairMatch. A day-long mission has about 500,000 links; as
+    PairMatch objects until the end of matching they held about half a gigabyte."""
+
+    def __init__(self) -> None:
+        self._chunks: list[np.ndarray] = []
+
+    def add(self, first_row: int, found: Sequence[tuple[int, PairMatch]]) -> np.ndarray:
+        """Keep a chunk's links ((row within the chunk, PairMatch), as `match_candidates`
+        returns them; the chunk starts at candidate first_row). Returns their candidate rows."""
+        rows = np.empty(len(found), LINK_ROW)
+        for k, (r, m) in enumerate(found):
+            rows[k] = (first_row + r, m.matches, m.inliers, m.overlap, m.gamma, m.rel_heading, m.bearing_body,
+                       m.offset, m.scale, m.rotation_sigma)
+        if len(rows):
+            self._chunks.append(rows)
+        return rows["row"]
+
+    def rows(self) -> np.ndarray:
+        return np.concatenate(self._chunks) if self._chunks else np.zeros(0, LINK_ROW)
+
+
+def assemble_links(search: CandidateSearch, candidate_inliers: np.ndarray, found: FoundLinks,
+                   model: SensorModel, warnings: tuple[str, ...] = ()) -> MeasuredLinks:
     """MeasuredLinks from the search and the matches of its candidates: candidate_inliers (c,)
-    per candidate, keep_idx the candidate rows that are links (in candidate order) and matches
-    their PairMatch; warnings of the matching itself."""
-    cand, foot, ms = search.candidates, search.footprint_m, list(matches)
-    keep_idx = list(keep_idx)
-    links = cand[keep_idx] if keep_idx else np.zeros((0, 2), np.int64)
-    overlap = np.array([m.overlap for m in ms], dtype=float)
-    gamma = np.array([m.gamma for m in ms], dtype=float)
-    sigma = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)) if ms else np.zeros(0)
+    per candidate, found the links (in candidate order); warnings of the matching itself."""
+    cand, foot, rows = search.candidates, search.footprint_m, found.rows()
+    overlap = rows["overlap"].copy()
+    sigma = model.camera_sigma_from_gamma(gamma_from_overlap(overlap)) if len(rows) else np.zeros(0)
     return MeasuredLinks(
-        links=np.asarray(links, np.int64).reshape(-1, 2),
-        inliers=np.array([m.inliers for m in ms], dtype=np.int64),
-        matches=np.array([m.matches for m in ms], dtype=np.int64),
-        overlap=overlap, gamma=gamma,
-        rel_heading=np.array([m.rel_heading for m in ms], dtype=float),
-        bearing_body=np.array([m.bearing_body for m in ms], dtype=float),
-        offset_m=np.array([m.offset * foot for m in ms], dtype=float).reshape(-1, 2),
-        scale=np.array([m.scale for m in ms], dtype=float),
+        links=np.asarray(cand[rows["row"]], np.int64).reshape(-1, 2),
+        inliers=rows["inliers"].astype(np.int64),
+        matches=rows["matches"].astype(np.int64),
+        overlap=overlap, gamma=rows["gamma"].copy(),
+        rel_heading=rows["rel_heading"].copy(),
+        bearing_body=rows["bearing_body"].copy(),
+        offset_m=(rows["offset"] * foot).reshape(-1, 2),
+        scale=rows["scale"].copy(),
         sigma=np.asarray(sigma, dtype=float),
-        rotation_sigma=np.array([m.rotation_sigma for m in ms], dtype=float),
+        rotation_sigma=rows["rotation_sigma"].copy(),
         candidates=np.asarray(cand, np.int64).reshape(-1, 2),
         candidate_inliers=np.asarray(candidate_inliers, np.int64),
         margin_m=search.margin_m, radius_m=search.radius_m, warnings=warnings)

@@ -310,3 +310,28 @@ def test_on_links_streams_exactly_the_final_links_in_order(noise_world, ext: Fea
     res = measure_links(feats, states, MODEL, workers=workers, on_links=got.append)
     assert res.n_links > 0 and all(len(c) for c in got)
     np.testing.assert_array_equal(np.concatenate(got), res.links)
+
+
+def test_found_links_keep_every_number_of_each_pair_match() -> None:
+    """FoundLinks rows carry each PairMatch's numbers unchanged, at its candidate row."""
+    from replay.vision.matching import FoundLinks, PairMatch
+
+    rng = np.random.default_rng(4)
+
+    def match(k: int) -> PairMatch:
+        off = rng.normal(size=2)
+        return PairMatch(matches=100 + k, inliers=50 + k, transform=np.eye(2, 3), scale=1.0 + k / 100,
+                         rel_heading=rng.normal(), offset=off, gamma=float(np.hypot(*off)),
+                         overlap=rng.random(), rotation_sigma=rng.random() * 1e-3)
+
+    chunks = [(0, [(1, match(0)), (5, match(1))]), (32, []), (64, [(0, match(2))])]
+    found = FoundLinks()
+    rows = [found.add(first, part) for first, part in chunks]
+    assert [r.tolist() for r in rows] == [[1, 5], [], [64]]
+    got = found.rows()
+    want = [m for _, part in chunks for _, m in part]
+    assert got["row"].tolist() == [1, 5, 64]
+    for name in ("matches", "inliers", "overlap", "gamma", "rel_heading", "bearing_body", "scale", "rotation_sigma"):
+        assert got[name].tolist() == [getattr(m, name) for m in want], name
+    np.testing.assert_array_equal(got["offset"], np.array([m.offset for m in want]))
+    assert len(FoundLinks().rows()) == 0
