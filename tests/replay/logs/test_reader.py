@@ -421,3 +421,29 @@ def test_a_damaged_schema_record_skips_only_its_topic(tmp_path):
     assert len(s.image_t) == 3 and len(s.dvl.t) > 0 and len(s.heading.t) > 0
     assert any("/ground_truth/pose" in w and "schema" in w for w in s.warnings), s.warnings
     assert s.ground_truth is not None and len(s.ground_truth.t) == 0
+
+
+@pytest.mark.parametrize("rosbags_fails", ["schema", "message"])
+def test_mcap_ros2_decodes_what_rosbags_cannot(tmp_path, monkeypatch, rosbags_fails):
+    """ROS 2 MCAP messages are decoded by rosbags' deserialisers; when rosbags cannot parse a
+    schema, or cannot decode a message, mcap_ros2's decoder gives the same samples."""
+    import replay.logs.mcap as M
+
+    p = _write(tmp_path, "mcap", basic_log(n_img=3))
+    want = read_survey(p)
+    if rosbags_fails == "schema":
+        monkeypatch.setattr(M, "get_types_from_msg", lambda *a: (_ for _ in ()).throw(ValueError("no")))
+    else:
+        real = M._RosbagsCdr.decoder
+
+        def broken(self, schema, fallback):
+            self.store.deserialize_cdr = lambda data, name: (_ for _ in ()).throw(ValueError("no"))
+            return real(self, schema, fallback)
+        monkeypatch.setattr(M._RosbagsCdr, "decoder", broken)
+    got = read_survey(p)
+    assert not got.warnings
+    for name in ("t", "valid", "velocity"):
+        np.testing.assert_array_equal(getattr(got.dvl, name), getattr(want.dvl, name))
+    np.testing.assert_array_equal(got.heading.t, want.heading.t)
+    np.testing.assert_array_equal(got.heading.yaw, want.heading.yaw)
+    np.testing.assert_array_equal(got.image_t, want.image_t)
