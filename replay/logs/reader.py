@@ -9,6 +9,7 @@ no image is kept.
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Callable
 from typing import Any
 
@@ -53,9 +54,21 @@ class _Clock:
         return (ns - self.t0) / 1e9
 
 
+#: A DVL sample as the collector keeps it: t, velocity (3), covariance (9, row-major), lock
+#: (NaN when the type has none, else 0 / 1), altitude, good beams (-1: not reported), water track.
+_DVL_ROW = 17
+
+
+def _floats(values: array) -> np.ndarray:
+    """An array('d') as a float64 array of its own."""
+    return np.frombuffer(values, dtype=np.float64).copy() if len(values) else np.zeros(0)
+
+
 class _Collector:
-    """The values of one read, per role, as the messages arrive (lists, turned into series
-    once the read is done), with one handler per topic role."""
+    """The values of one read, per role, as the messages arrive, with one handler per topic
+    role. They are kept as raw doubles (array('d'), 8 bytes a value) and turned into series once
+    the read is done: a day-long log has millions of navigation messages, and as Python lists of
+    floats and small arrays they took about 4 kB per image of the 100,000-image mission."""
 
     def __init__(self, by_name: dict[str, TopicInfo], roles: Roles, selection: TopicSelection,
                  pipe: Any, payload_of: Callable[[Any], tuple]) -> None:
@@ -67,16 +80,11 @@ class _Collector:
         self.pipe, self.payload_of = pipe, payload_of
         self.stats = {"dvl_nonfinite": 0, "dvl_invalid": 0, "dvl_water_track": 0, "heading_missing": 0,
                       "images_undecodable": 0, "altitude_invalid": 0}
-        # DVL: time, velocity, covariance, lock, altitude, good beams, water track
-        self.dvl: tuple[list, ...] = ([], [], [], [], [], [], [])
-        self.hd_t: list[float] = []
-        self.hd_y: list[float] = []
-        self.hd_s: list[float] = []
-        self.al_t: list[float] = []
-        self.al_v: list[float] = []
-        self.gt_t: list[float] = []
-        self.gt_p: list[tuple] = []
-        self.im_t: list[float] = []
+        self.dvl = array("d")                  # _DVL_ROW values per sample
+        self.hd_t, self.hd_y, self.hd_s = array("d"), array("d"), array("d")
+        self.al_t, self.al_v = array("d"), array("d")
+        self.gt_t, self.gt_p = array("d"), array("d")     # gt_p: x, y, yaw per pose
+        self.im_t = array("d")
         self.image_frame: list[str] = []
         self.infos: dict[str, Intrinsics] = {}
         self.transforms: list[StaticTransform] = []
@@ -102,7 +110,11 @@ class _Collector:
             out.setdefault(roles.ground_truth, []).append(self.on_gt)
         return out
 
-    def _keep_finite(self, t: float, value: float, times: list, values: list, dropped: str) -> None:
+    @property
+    def n_dvl(self) -> int:
+        return len(self.dvl) // _DVL_ROW
+
+    def _keep_finite(self, t: float, value: float, times: array, values: array, dropped: str) -> None:
         if math.isfinite(value):
             times.append(t)
             values.append(value)
@@ -110,9 +122,13 @@ class _Collector:
             self.stats[dropped] += 1
 
     def on_dvl(self, msg: Any, t: float) -> None:
-        values = C.dvl_values(msg, self.dvl_type, self.roles.dvl_layout)
-        for series, value in zip(self.dvl, (t, *values)):
-            series.append(value)
+        v, cov, lock, alt, ngb, water = C.dvl_values(msg, self.dvl_type, self.roles.dvl_layout)
+        row = np.empty(_DVL_ROW)
+        row[0] = t
+        row[1:4] = np.asarray(v, dtype=float).reshape(3)
+        row[4:13] = np.asarray(cov, dtype=float).reshape(9)
+        row[13:] = (math.nan if lock is None else float(bool(lock)), alt, ngb, float(bool(water)))
+        self.dvl.frombytes(row.tobytes())
 
     def on_heading(self, msg: Any, t: float) -> None:
         n = len(self.hd_t)
@@ -134,8 +150,9 @@ class _Collector:
         self._keep_finite(t, C.range_value(msg), self.al_t, self.al_v, "altitude_invalid")
 
     def on_gt(self, msg: Any, t: float) -> None:
+        pose = np.asarray(C.pose_values(msg, self.gt_type, self.frame), dtype=float).reshape(3)
         self.gt_t.append(t)
-        self.gt_p.append(C.pose_values(msg, self.gt_type, self.frame))
+        self.gt_p.frombytes(pose.tobytes())
 
     def camera_info_handler(self, topic: str) -> Callable[[Any, float], None]:
         def keep_first(msg: Any, t: float) -> None:
@@ -179,15 +196,16 @@ def _read_messages(src: LogSource, clock: _Clock, handlers: dict[str, list], tot
 def _dvl_series(c: _Collector, warnings: list[str]) -> DvlSeries:
     """The DVL samples with their validity (finite, bottom lock, three good beams, not water
     track) and velocities in the body frame FLU, counted in `c.stats`, warned in `warnings`."""
-    dv_t, dv_v, dv_c, dv_lock, dv_alt, dv_ngb, dv_water = c.dvl
     roles, stats = c.roles, c.stats
-    k = len(dv_t)
-    vel = np.array(dv_v, dtype=float).reshape(k, 3)
-    cov = np.array(dv_c, dtype=float).reshape(k, 3, 3)
+    k = c.n_dvl
+    rows = _floats(c.dvl).reshape(k, _DVL_ROW)
+    vel = rows[:, 1:4].copy()
+    cov = rows[:, 4:13].reshape(k, 3, 3).copy()
     finite = np.isfinite(vel).all(axis=1)
     valid = finite.copy()
-    lock = np.array([x if x is not None else True for x in dv_lock], dtype=bool)
-    has_lock = any(x is not None for x in dv_lock)
+    lock_flag = rows[:, 13]
+    lock = np.isnan(lock_flag) | (lock_flag != 0)
+    has_lock = bool(np.any(~np.isnan(lock_flag)))
     native_marine = c.dvl_type == T.DVL and roles.dvl_layout is None
     if has_lock:
         if native_marine and not lock.any() and k:
@@ -199,12 +217,12 @@ def _dvl_series(c: _Collector, warnings: list[str]) -> DvlSeries:
             valid &= lock
     # Good / locked beams (-1: not reported). A 3-D velocity needs three beams. Drivers that
     # never fill num_good_beams leave it 0: then the count is not used.
-    ngb = np.array(dv_ngb, dtype=int).reshape(k)
+    ngb = rows[:, 15].astype(int)
     known = ngb >= 0
     if native_marine and not (ngb > 0).any():
         known[:] = False
     valid &= ~known | (ngb >= 3)
-    water = np.array(dv_water, dtype=bool)
+    water = rows[:, 16] != 0
     valid &= ~water
     stats["dvl_nonfinite"] = int((~finite).sum())
     stats["dvl_water_track"] = int(water.sum())
@@ -222,15 +240,15 @@ def _dvl_series(c: _Collector, warnings: list[str]) -> DvlSeries:
     if k and stats["dvl_invalid"]:
         warnings.append(f"{roles.dvl}: {stats['dvl_invalid']} of {k} DVL velocities invalid "
                         "(no bottom lock, too few beams or not finite)")
-    return DvlSeries(np.array(dv_t, dtype=float), vel, cov, valid, np.array(dv_alt, dtype=float))
+    return DvlSeries(rows[:, 0].copy(), vel, cov, valid, rows[:, 14].copy())
 
 
 def _heading_series(c: _Collector, warnings: list[str]) -> HeadingSeries:
     if c.stats["heading_missing"]:
         warnings.append(f"{c.roles.heading}: {c.stats['heading_missing']} heading messages without a usable "
                         "orientation (none, zero, non-unit or not finite), skipped")
-    sigma = np.array(c.hd_s, dtype=float) if c.head_cov else None
-    return HeadingSeries(np.array(c.hd_t, dtype=float), np.array(c.hd_y, dtype=float), sigma)
+    sigma = _floats(c.hd_s) if c.head_cov else None
+    return HeadingSeries(_floats(c.hd_t), _floats(c.hd_y), sigma)
 
 
 def _altitude_series(c: _Collector, dvl: DvlSeries, warnings: list[str]) -> AltitudeSeries | None:
@@ -243,7 +261,7 @@ def _altitude_series(c: _Collector, dvl: DvlSeries, warnings: list[str]) -> Alti
         return AltitudeSeries(dvl.t[m], dvl.altitude[m])
     if c.stats["altitude_invalid"]:
         warnings.append(f"{roles.altitude}: {c.stats['altitude_invalid']} ranges out of limits, skipped")
-    return AltitudeSeries(np.array(c.al_t, dtype=float), np.array(c.al_v, dtype=float))
+    return AltitudeSeries(_floats(c.al_t), _floats(c.al_v))
 
 
 def _image_ok(c: _Collector, warnings: list[str]) -> np.ndarray:
@@ -258,8 +276,8 @@ def _image_ok(c: _Collector, warnings: list[str]) -> np.ndarray:
 
 
 def _empty_and_unreadable(c: _Collector, warnings: list[str]) -> None:
-    for role, arr in (("dvl", c.dvl[0]), ("heading", c.hd_t), ("images", c.im_t)):
-        if len(arr) == 0 and getattr(c.roles, role):
+    for role, count in (("dvl", c.n_dvl), ("heading", len(c.hd_t)), ("images", len(c.im_t))):
+        if count == 0 and getattr(c.roles, role):
             warnings.append(f"{getattr(c.roles, role)}: no usable {role} messages were read")
     for kind in ("camera_info_unreadable", "tf_static_unreadable"):
         if c.stats.get(kind):
@@ -298,14 +316,14 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
     altitude = _altitude_series(c, dvl, warnings)
     truth = None
     if roles.ground_truth:
-        p = np.array(c.gt_p, dtype=float).reshape(-1, 3)
-        truth = PoseSeries(np.array(c.gt_t, dtype=float), p[:, :2], p[:, 2])
+        p = _floats(c.gt_p).reshape(-1, 3)
+        truth = PoseSeries(_floats(c.gt_t), p[:, :2], p[:, 2])
     image_ok = _image_ok(c, warnings)
     _empty_and_unreadable(c, warnings)
     return gate_survey(SurveyLog(
         path=src.path, format=src.format, t0_ns=src.start_ns,
         duration_s=max(0.0, (src.end_ns - src.start_ns) / 1e9), roles=roles, frame=selection.frame,
-        dvl=dvl, heading=heading, image_t=np.array(c.im_t, dtype=float),
+        dvl=dvl, heading=heading, image_t=_floats(c.im_t),
         image_ok=image_ok, altitude=altitude, ground_truth=truth, topics=topics,
         warnings=warnings, image_shape=pipe.shape if pipe else None, image_reduce=image_reduce,
         images_decoded=pipe is not None, stats=c.stats, camera_infos=tuple(c.infos.values()),
