@@ -60,36 +60,59 @@ def camera_jacobians(states: np.ndarray, links: np.ndarray, frame: str = "world"
     return G
 
 
+#: Camera links assembled at a time. A link's triplets take about 1 kB until they are summed
+#: into J (data, indices, their products and the conversion's copies): in one go, the 1.2M
+#: predicted links of a day-long survey held 1 GB for a 150 MB J. By chunks the transient is
+#: bounded by one chunk, and J is the sum of the chunks' canonical parts.
+LINKS_PER_CHUNK = 200_000
+
+
 def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
     """Fisher information J (3n x 3n, CSC) of `graph` under `model`.
 
     State order [x_0, y_0, theta_0, x_1, ...] (metres, radians). Node 0 gets
     `model.anchor_information` on x, y and theta (the gauge, paper §II.C).
     """
+    c = graph.camera_links
+    if len(c) <= LINKS_PER_CHUNK:
+        return _assembled(graph, model, np.arange(len(c)), True)
+    J = _assembled(graph, model, np.arange(LINKS_PER_CHUNK), True)
+    for a in range(LINKS_PER_CHUNK, len(c), LINKS_PER_CHUNK):
+        part = _assembled(graph, model, np.arange(a, min(a + LINKS_PER_CHUNK, len(c))), False)
+        J = (J + part).tocsc()
+        del part
+    J.sum_duplicates()
+    J.eliminate_zeros()
+    return J
+
+
+def _assembled(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bool) -> sp.csc_matrix:
+    """The information of the camera links `links` (rows of graph.camera_links), plus the
+    odometry, compass and anchor when `rest`; canonical CSC."""
     n = graph.n_nodes
     parts = []
     # Odometry z = x_j - x_i: G = [-I 0 | I 0] on xy.
-    e = graph.odometry_edges
+    e = graph.odometry_edges if rest else np.zeros((0, 2), np.int64)
     if len(e):
         G = np.zeros((len(e), 2, 6))
         G[:, 0, 0] = G[:, 1, 1] = -1.0
         G[:, 0, 3] = G[:, 1, 4] = 1.0
         parts.append(_scatter_pairwise(e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov), n))
     # Camera links.
-    c = graph.camera_links
+    c = graph.camera_links[links]
     if len(c):
         G = camera_jacobians(graph.states, c, model.camera_frame)
-        w = (1.0 / graph.camera_sigma ** 2)[:, None, None]
+        w = (1.0 / graph.camera_sigma[links] ** 2)[:, None, None]
         # The two components have independent noise (diagonal W), so each row is its own
         # factor: the azimuth touches xy (and theta_i in the body frame), the relative
         # heading only the thetas. 20 entries per link instead of 36 in the world frame.
         parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G[:, :1], w, n))
         parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G[:, 1:], w, n))
-    # Compass and anchor: diagonal.
-    diag = np.zeros(3 * n)
-    diag[2::3] = 1.0 / graph.compass_sigma ** 2      # inf sigma -> 0 information
-    diag[0:3] += model.anchor_information
-    parts.append(sp.diags(diag, format="coo"))
+    if rest:                                         # compass and anchor: diagonal
+        diag = np.zeros(3 * n)
+        diag[2::3] = 1.0 / graph.compass_sigma ** 2      # inf sigma -> 0 information
+        diag[0:3] += model.anchor_information
+        parts.append(sp.diags(diag, format="coo"))
     # One conversion of all triplets (it sums duplicates): adding the parts one by one
     # would hold several converted copies at once.
     itype = np.int32 if 3 * n < 2 ** 31 else np.int64

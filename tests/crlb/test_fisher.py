@@ -15,7 +15,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
-from crlb import PoseGraph, SensorModel, fisher_information, planned_graph
+from crlb import PoseGraph, SensorModel, boustrophedon, fisher_information, planned_graph
 from crlb.sensors import DEG
 
 
@@ -269,3 +269,22 @@ def test_monte_carlo_ml_covariance_matches_crlb(frame):
     Lc = np.linalg.cholesky(crlb)
     white = np.linalg.solve(Lc, np.linalg.solve(Lc, emp).T)
     assert np.trace(white) / truth.size == pytest.approx(1.0, rel=0.05)
+
+
+def test_information_assembled_by_chunks_of_links_is_the_same(monkeypatch) -> None:
+    """Long surveys assemble the camera links by chunks (bounded memory): the same pattern and
+    values, to rounding, as one assembly, for both camera frames."""
+    import crlb.fisher as F
+
+    for frame in ("world", "body"):
+        model = SensorModel(camera_frame=frame)
+        g = planned_graph(boustrophedon(0.3, 0.5, 120, line_length=3.0), model)
+        whole = fisher_information(g, model)
+        monkeypatch.setattr(F, "LINKS_PER_CHUNK", 7)
+        chunked = fisher_information(g, model)
+        monkeypatch.setattr(F, "LINKS_PER_CHUNK", 10 ** 9)
+        assert len(g.camera_links) > 5 * 7
+        assert chunked.has_canonical_format and chunked.format == "csc"
+        np.testing.assert_array_equal(chunked.indptr, whole.indptr)
+        np.testing.assert_array_equal(chunked.indices, whole.indices)
+        np.testing.assert_allclose(chunked.data, whole.data, rtol=1e-13, atol=0)
