@@ -129,7 +129,8 @@ def main() -> int:
         print("stage timings (s):")
         for k, v in report["timings_s"].items():
             print(f"  {k:24s} {v:8.2f}")
-        wall_t, rss_t, rrd_t = TARGETS.get(args.nodes, (None, None, None))
+        # The targets of the mission's size (an existing --log may not have --nodes images).
+        wall_t, rss_t, rrd_t = TARGETS.get(n, (None, None, None))
 
         def verdict(x: float, target: float | None) -> str:
             return "" if target is None else f" [target < {target:g}] {'OK' if x < target else 'OVER'}"
