@@ -265,7 +265,8 @@ def overlap_subsets(fa: ImageFeatures, fb: ImageFeatures, state_a: np.ndarray, s
     mpp = footprint_m / wa                       # metres per working pixel of a
     # Scalar arithmetic on purpose: this runs for every candidate pair, on 2-vectors.
     k = wa / wb                                  # b px -> a px (each width is one footprint)
-    c, s = math.cos(-float(state_b[2] - state_a[2])), math.sin(-float(state_b[2] - state_a[2]))
+    dth = float(state_b[2] - state_a[2])
+    c, s = math.cos(-dth), math.sin(-dth)
     r00, r01, r10, r11 = k * c, -k * s, k * s, k * c           # rot = k R(-dtheta)
     dx, dy = float(state_b[0] - state_a[0]), float(state_b[1] - state_a[1])
     ct, st = math.cos(float(state_a[2])), math.sin(float(state_a[2]))
