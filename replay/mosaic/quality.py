@@ -249,6 +249,48 @@ def score_link(img_a: np.ndarray, affine_a: np.ndarray, img_b: np.ndarray, affin
                           prepare(img_b, affine_b, resolution_m, params), resolution_m, params)
 
 
+class LinkSchedule:
+    """Which links each image completes as the images stream past, and which earlier images
+    are no longer needed: the bookkeeping of a meter that holds an image only until its last
+    link has met its other image.
+
+    links : (k, 2) node pairs.
+    """
+
+    def __init__(self, links: np.ndarray) -> None:
+        self.links = np.asarray(links, np.int64).reshape(-1, 2)
+        self._by_node: dict[int, list[int]] = {}
+        for idx, (i, j) in enumerate(self.links.tolist()):
+            self._by_node.setdefault(i, []).append(idx)
+            self._by_node.setdefault(j, []).append(idx)
+        self._pending = {n: len(v) for n, v in self._by_node.items()}   # links whose other image is to come
+        self._seen: set[int] = set()
+
+    def arrive(self, node: int) -> tuple[list[tuple[int, int]], list[int]] | None:
+        """Node `node`'s image is here: ([(link row, other node)] the links whose other node
+        came before, [earlier nodes with no link left to complete]); None when the node has no
+        link or came before."""
+        if node not in self._by_node or node in self._seen:
+            return None
+        self._seen.add(node)
+        completed, released = [], []
+        for idx in self._by_node[node]:
+            i, j = self.links[idx]
+            other = int(j if i == node else i)
+            if other not in self._seen:
+                continue
+            completed.append((idx, other))
+            self._pending[other] -= 1
+            self._pending[node] -= 1
+            if self._pending[other] == 0:
+                released.append(other)
+        return completed, released
+
+    def waiting(self, node: int) -> bool:
+        """Whether a link of `node` still waits for its other image."""
+        return self._pending.get(node, 0) > 0
+
+
 class LinkQualityMeter:
     """Scores links while images stream past in mission order, holding only the images that
     a later link still needs (in a lawnmower survey: about one trackline's worth, at the
@@ -258,7 +300,8 @@ class LinkQualityMeter:
     """
 
     def __init__(self, links: np.ndarray, resolution_m: float, params: QualityParams = QualityParams()) -> None:
-        self.links = np.asarray(links, np.int64).reshape(-1, 2)
+        self.schedule = LinkSchedule(links)
+        self.links = self.schedule.links
         self.resolution_m = float(resolution_m)
         self.params = params
         k = len(self.links)
@@ -266,13 +309,7 @@ class LinkQualityMeter:
         self._sig = np.full(k, math.nan)
         self._px = np.zeros(k, np.int64)
         self._reason = np.full(k, NO_IMAGE, np.int8)
-        self._by_node: dict[int, list[int]] = {}
-        for idx, (i, j) in enumerate(self.links.tolist()):
-            self._by_node.setdefault(i, []).append(idx)
-            self._by_node.setdefault(j, []).append(idx)
-        self._pending = {n: len(v) for n, v in self._by_node.items()}   # links not yet scored
         self._held: dict[int, PreparedImage] = {}
-        self._seen: set[int] = set()
         self.peak_held = 0
 
     def add(self, node: int, image: np.ndarray | None, affine: np.ndarray | None) -> list[tuple[int, LinkScore]]:
@@ -280,26 +317,23 @@ class LinkQualityMeter:
         Returns the links (row of `links`, score) this image completed with a score."""
         node = int(node)
         scored: list[tuple[int, LinkScore]] = []
-        if node not in self._by_node or node in self._seen:
+        arrived = self.schedule.arrive(node)
+        if arrived is None:
             return scored
-        self._seen.add(node)
+        completed, released = arrived
         mine: PreparedImage | None = None
-        for idx in self._by_node[node]:
-            i, j = self.links[idx]
-            other = int(j if i == node else i)
-            if other not in self._seen:
-                continue
+        for idx, other in completed:
             held = self._held.get(other)
             if image is not None and held is not None:
                 if mine is None:
                     mine = prepare(image, affine, self.resolution_m, self.params)
-                a, b = (held, mine) if other == i else (mine, held)
+                a, b = (held, mine) if other == self.links[idx, 0] else (mine, held)
                 s = score_prepared(a, b, self.resolution_m, self.params)
                 self.record(idx, s)
                 scored.append((idx, s))
-            self._done(other)
-            self._pending[node] -= 1
-        if image is not None and self._pending[node] > 0:
+        for other in released:
+            self._held.pop(other, None)
+        if image is not None and self.schedule.waiting(node):
             self._held[node] = mine or prepare(image, affine, self.resolution_m, self.params)
             self.peak_held = max(self.peak_held, len(self._held))
         return scored
@@ -308,11 +342,6 @@ class LinkQualityMeter:
         """Set link `idx`'s score (one computed by another meter of the same links)."""
         self._ncc[idx], self._sig[idx] = s.ncc, s.null_sigma
         self._px[idx], self._reason[idx] = s.pixels, s.reason
-
-    def _done(self, node: int) -> None:
-        self._pending[node] -= 1
-        if self._pending[node] == 0:
-            self._held.pop(node, None)
 
     def result(self) -> LinkQuality:
         return LinkQuality(self.links.copy(), self._ncc.copy(), self._sig.copy(), self._px.copy(),

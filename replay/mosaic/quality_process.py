@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .quality import LinkQuality, LinkQualityMeter, LinkScore, QualityParams
+from .quality import LinkQuality, LinkQualityMeter, LinkSchedule, LinkScore, QualityParams
 
 #: Fewer links than this are scored in this process: starting the worker costs about a second.
 MIN_LINKS = 20_000
@@ -52,29 +52,20 @@ def _serve(conn: Any, links: np.ndarray, resolution_m: float, params: QualityPar
 
 class _Holding:
     """The frames a meter still holds after a prefix of the stream: those of nodes with a link
-    whose other node has not come yet (the bookkeeping of LinkQualityMeter, without scoring)."""
+    whose other node has not come yet (LinkQualityMeter's schedule, without scoring)."""
 
     def __init__(self, links: np.ndarray) -> None:
-        self.others: dict[int, list[int]] = {}
-        for i, j in np.asarray(links, np.int64).reshape(-1, 2).tolist():
-            self.others.setdefault(i, []).append(j)
-            self.others.setdefault(j, []).append(i)
-        self.pending = {n: len(v) for n, v in self.others.items()}
-        self.seen: set[int] = set()
+        self.schedule = LinkSchedule(links)
         self.frames: dict[int, Frame] = {}          # in arrival order
 
     def add(self, frame: Frame) -> None:
         node = int(frame[0])
-        if node not in self.others or node in self.seen:
+        arrived = self.schedule.arrive(node)
+        if arrived is None:
             return
-        self.seen.add(node)
-        for other in self.others[node]:
-            if other in self.seen:
-                self.pending[other] -= 1
-                self.pending[node] -= 1
-                if self.pending[other] == 0:
-                    self.frames.pop(other, None)
-        if frame[1] is not None and self.pending[node] > 0:
+        for other in arrived[1]:
+            self.frames.pop(other, None)
+        if frame[1] is not None and self.schedule.waiting(node):
             self.frames[node] = frame
 
 

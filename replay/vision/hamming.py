@@ -70,10 +70,15 @@ def knn2(da: np.ndarray, db: np.ndarray, use_faiss: bool | None = None) -> tuple
     return dist.astype(np.int32, copy=False), idx.astype(np.int64, copy=False)
 
 
-def _faiss_knn2(faiss: Any, da: np.ndarray, db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _one_omp_thread(faiss: Any) -> None:
+    """One OpenMP thread for faiss calls from this thread (see the module docstring)."""
     if not getattr(_thread, "one_omp_thread", False):
         faiss.omp_set_num_threads(1)
         _thread.one_omp_thread = True
+
+
+def _faiss_knn2(faiss: Any, da: np.ndarray, db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    _one_omp_thread(faiss)
     dist, idx = faiss.knn_hamming(da, db, 2)
     return dist.astype(np.int32, copy=False), idx.astype(np.int64, copy=False)
 
@@ -97,11 +102,9 @@ def knn2_blocks(da: np.ndarray, db: np.ndarray, blocks: list[tuple[int, int, int
     faiss = _faiss if (use_faiss is None or use_faiss) else None
     if use_faiss and faiss is None:
         raise RuntimeError("faiss is not installed (pip install faiss-cpu)")
-    if faiss is not None and not getattr(_thread, "one_omp_thread", False):
-        faiss.omp_set_num_threads(1)
-        _thread.one_omp_thread = True
     width = da.shape[1]
     if faiss is not None:
+        _one_omp_thread(faiss)
         heap = faiss.int_maxheap_array_t()          # one heap header, pointed at each block's rows
         heap.k = 2
     for a0, a1, b0, b1 in blocks:
