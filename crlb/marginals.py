@@ -69,6 +69,7 @@ import scipy.sparse.linalg as spla
 
 from . import ordering as ordering_
 from .allocation import dense_work_allocation
+from .node_blocks import NodePattern, diagonal_scale, node_blocks, permuted_pattern
 from .selinv import (
     PIVOT_TOL,  # noqa: F401  (re-exported: it was defined here)
     FactorBreakdown,
@@ -176,7 +177,7 @@ def _node_covariances(handed: list, max_block_bytes: int, headings: bool, orderi
                       workers: int, stats: dict | None) -> np.ndarray:
     J = handed.pop()
     n = J.shape[0] // 3
-    pat, values = _node_blocks(J)
+    pat, values = node_blocks(J)
     del J
     coupled = bool(np.any(values[:, :2, 2]) or np.any(values[:, 2, :2]))
     if coupled:
@@ -195,7 +196,7 @@ def _node_covariances(handed: list, max_block_bytes: int, headings: bool, orderi
         return out
     k_main = len(parts[0][0])
     tree = _choose_tree(pat.graph, k_main, ordering)
-    pattern_new, block_of = _permuted_pattern(pat, tree.order)
+    pattern_new, block_of = permuted_pattern(pat, tree.order)
     maps = front_maps(tree, pattern_new[0], pattern_new[1])
     entry_block = block_of[maps.entry_block]          # original block of every front entry
     del block_of, pattern_new
@@ -208,7 +209,7 @@ def _node_covariances(handed: list, max_block_bytes: int, headings: bool, orderi
     while parts:
         comps, vals = parts.pop(0)                    # drop each part once it is solved
         k = len(comps)
-        scale = _diagonal_scale(pat, vals)
+        scale = diagonal_scale(pat, vals)
         if need["minimum"] > max_block_bytes:
             _equilibrate(pat, vals, scale)
             cov = _fallback(pat, vals, tree, need, max_block_bytes)
@@ -244,7 +245,7 @@ def memory_estimate(J: sp.spmatrix, *, headings: bool = True, ordering: str = "a
     Runs the ordering (one METIS call at most), not the factorisation."""
     J = _checked_csc(J)
     n = J.shape[0] // 3
-    pat, values = _node_blocks(J)
+    pat, values = node_blocks(J)
     coupled = bool(np.any(values[:, :2, 2]) or np.any(values[:, 2, :2]))
     k = 3 if coupled else 2
     if n == 0:
@@ -282,60 +283,7 @@ def _checked_csc(J: sp.spmatrix) -> sp.csc_matrix:
     return J
 
 
-class _Pattern:
-    """Node-block pattern of J (CSR over nodes, sorted, structurally symmetric).
-
-    row / indices : block row and column node of every block; diag : the block
-    index of each node's diagonal block (-1 if none); graph : the node adjacency
-    without self loops (float64 CSR, the form csgraph and the orderings use);
-    components() : its connected components, computed once.
-    """
-
-    def __init__(self, indptr: np.ndarray, indices: np.ndarray, n: int):
-        self.n = n
-        self.indptr = indptr.astype(np.int64, copy=False)
-        self.indices = indices.astype(np.int64, copy=False)
-        self.row = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr))
-        on_diag = np.flatnonzero(self.row == self.indices)
-        self.diag = np.full(n, -1, dtype=np.int64)
-        self.diag[self.row[on_diag]] = on_diag
-        off = self.row != self.indices
-        gptr = np.r_[0, np.cumsum(np.bincount(self.row[off], minlength=n))]
-        self.graph = sp.csr_matrix((np.ones(int(off.sum())), self.indices[off], gptr), shape=(n, n))
-        self._components: tuple[int, np.ndarray] | None = None
-
-    def components(self) -> tuple[int, np.ndarray]:
-        if self._components is None:
-            self._components = csgraph.connected_components(self.graph, directed=False)
-        return self._components
-
-
-def _node_blocks(J: sp.csc_matrix) -> tuple[_Pattern, np.ndarray]:
-    """J as 3 x 3 node blocks: the pattern and (nb, 3, 3) values.
-
-    The CSC arrays of J read as CSR are J^T, equal to J (checked), and scipy's BSR
-    conversion is compiled code. A block present on one side only (a numerically
-    negligible asymmetry that passed the check) is mirrored, so that the pattern
-    is structurally symmetric as the orderings and fronts require."""
-    m = J.shape[0]
-    n = m // 3
-    if m == 0:
-        return _Pattern(np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), 0), np.zeros((0, 3, 3))
-    Jt = sp.csr_matrix((J.data, J.indices, J.indptr), shape=J.shape)
-    B = Jt.tobsr(blocksize=(3, 3))
-    B.sort_indices()
-    ids = sp.csr_matrix((np.arange(1, len(B.indices) + 1, dtype=float), B.indices, B.indptr), shape=(n, n))
-    T = ids.T.tocsr()                                   # sorted: the transposed pattern
-    if not (np.array_equal(T.indptr, ids.indptr) and np.array_equal(T.indices, ids.indices)):
-        S = (B + B.T.tobsr(blocksize=(3, 3))) * 0.5     # structural symmetrisation (values averaged)
-        S = S.tobsr(blocksize=(3, 3))
-        S.sort_indices()
-        B = S
-    # block (i, j) of J^T is J_ji^T, which is J_ij for symmetric J
-    return _Pattern(B.indptr, B.indices, n), B.data
-
-
-def _unbounded_nodes(pat: _Pattern, vals: np.ndarray) -> np.ndarray:
+def _unbounded_nodes(pat: NodePattern, vals: np.ndarray) -> np.ndarray:
     """Nodes of components with zero information about a common translation.
 
     For a component C and a dof kind a (x, y or theta), t^T J t with t = 1 on the
@@ -378,13 +326,7 @@ def _unbounded_nodes(pat: _Pattern, vals: np.ndarray) -> np.ndarray:
     return np.flatnonzero(bad)
 
 
-def _diagonal_scale(pat: _Pattern, vals: np.ndarray) -> np.ndarray:
-    """s = diag^-1/2 as (n, k): A = D^-1/2 J D^-1/2 has a unit diagonal."""
-    ar = np.arange(vals.shape[1])
-    return 1.0 / np.sqrt(vals[pat.diag][:, ar, ar])     # every diagonal is positive (checked before)
-
-
-def _equilibrate(pat: _Pattern, vals: np.ndarray, s: np.ndarray) -> None:
+def _equilibrate(pat: NodePattern, vals: np.ndarray, s: np.ndarray) -> None:
     """Scale all blocks in place by s (rows) and s (columns)."""
     vals *= s[pat.row][:, :, None]
     vals *= s[pat.indices][:, None, :]
@@ -449,16 +391,6 @@ def _choose_tree(graph: sp.csr_matrix, k: int, ordering: str) -> ordering_.Super
     return ordering_.level_tree(graph, min_nodes, levels)
 
 
-def _permuted_pattern(pat: _Pattern, order: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
-    """Block pattern in the new order (CSR, sorted) and, per new block, its old index."""
-    n = pat.n
-    nb = len(pat.indices)
-    ids = sp.csr_matrix((np.arange(1, nb + 1, dtype=np.float64), pat.indices, pat.indptr), shape=(n, n))
-    p = ids[order][:, order]
-    p.sort_indices()
-    return (p.indptr.astype(np.int64), p.indices.astype(np.int64)), p.data.astype(np.int64) - 1
-
-
 # ------------------------------------------------------------------ memory
 def _memory_plan(tree: ordering_.SupernodeTree, k: int) -> dict:
     """Bytes of the stored factor and of the smallest working set (the largest front
@@ -469,7 +401,7 @@ def _memory_plan(tree: ordering_.SupernodeTree, k: int) -> dict:
     return {"factor": factor, "minimum": float(8.0 * 3 * np.max(f * f)) if len(f) else 0.0}
 
 
-def _fallback(pat: _Pattern, vals: np.ndarray, tree: ordering_.SupernodeTree, need: dict,
+def _fallback(pat: NodePattern, vals: np.ndarray, tree: ordering_.SupernodeTree, need: dict,
               budget: float) -> np.ndarray:
     """Sparse LU (SuperLU) column solves, with a warning giving its estimated cost."""
     n, k = pat.n, vals.shape[1]

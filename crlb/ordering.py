@@ -315,13 +315,16 @@ def _amalgamate(starts: np.ndarray, sparent: np.ndarray, rows: list, k: int) -> 
     return st, np.asarray(sp_new, dtype=np.int64)
 
 
-def dissection_tree(graph: sp.csr_matrix, min_nodes: int, k: int) -> SupernodeTree:
+def dissection_tree(graph: sp.csr_matrix, min_nodes: int, k: int,
+                    order: np.ndarray | None = None) -> SupernodeTree:
     """METIS nested dissection with the supernode tree of its elimination tree.
 
     min_nodes: subtrees at the leaves of at most this many nodes become one supernode.
     k: dofs per node (used by the amalgamation thresholds, counted in dofs).
+    order: a nested-dissection order of `graph` already computed (`nested_dissection_order`,
+    e.g. of a graph with more edges), instead of a new METIS call.
     """
-    order = nested_dissection_order(graph)
+    order = nested_dissection_order(graph) if order is None else np.asarray(order, dtype=np.int64)
     pg = _permuted(graph, order)
     parent = elimination_tree(pg)
     post = _postorder(parent)

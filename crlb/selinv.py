@@ -336,6 +336,21 @@ def diagonal_inverse_entries(values: np.ndarray, k: int, tree: SupernodeTree, ma
     return cov
 
 
+def cholesky_factor(values: np.ndarray, k: int, tree: SupernodeTree, maps: FrontMaps) -> list:
+    """The supernodal Cholesky factor A = L L^T alone, from the front entries' values
+    (`entry_values`): per supernode s, (W, L_UP) with W = L_PP^-1 (p x p, lower, its upper
+    triangle zero) and L_UP (u x p, None if s has no update rows), rows in the order of
+    `tree.rows[s]`, dofs node-major. Raises FactorBreakdown as `diagonal_inverse_blocks`.
+    One process; call it with BLAS limited as there."""
+    engine = _Engine(tree, maps, k)
+    ns = tree.n_supernodes
+    pending: list = [[] for _ in range(ns)]
+    factors = []
+    for s in range(ns):
+        factors.append(engine.factor(s, values, pending))
+    return factors
+
+
 # Python bookkeeping of one supernode (extend-add set-up, a dozen BLAS/LAPACK calls), in
 # flops at the engine's rate: about 30 us at about 30 GFlop/s.
 CALL_FLOPS = 1e6

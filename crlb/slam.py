@@ -89,10 +89,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
+from .cholesky import CholeskyAnalysis, NotPositiveDefiniteError, SparseCholesky
 from .fisher import camera_jacobians
 from .geometry import wrap_angle
 from .graph import PoseGraph
-from .ordering import nested_dissection_order
+from .node_blocks import node_blocks
 from .sensors import SensorModel
 
 #: Normalised camera residual (sigma units) above which a link is flagged as an outlier.
@@ -385,24 +386,22 @@ class _Preconditioner:
     information's 1e12 span of scales, short camera links against odometry and the scale of
     the whole graph held by odometry only: LSMR then needed thousands of iterations per step.)
 
-    A = J0^T J0 is equilibrated (A_s = D A D, D = diag(A)^-1/2) and factorised by SuperLU
-    without pivoting in symmetric mode: Q^T A_s Q = L U with U = diag(U) L^T, so
-    A_s = R^T R with R = diag(U)^-1/2 U Q^T, and M = D R^-1 = D Q U^-1 diag(U)^1/2; U^-1 and
-    U^-T are SuperLU triangular solves (a triangular matrix is its own LU, factorised as is).
-    Q is METIS nested dissection of the node graph (`crlb.ordering`), each node's dofs kept
-    together, followed by SuperLU's postorder. On the 10,000-node survey of bench_slam it
-    left 18 % less fill than SuperLU's own minimum degree (MMD_AT_PLUS_A: U 3.7M against
-    3.0M entries) and factorised 4.6x faster; the factor's transient, SuperLU's L and U
-    plus the exported U, is the peak memory of an analysis.
-    When no entry of A couples a position to a heading (the world-frame camera model) the xy
-    and theta blocks are factorised apart: less fill, and M is block diagonal.
+    A = J0^T J0 is read as node blocks and factorised by `crlb.cholesky`: A = R^T R (the
+    equilibrated A in nested-dissection order, supernodal Cholesky), so M = R^-1, and M and
+    M^T are one triangular solve each. When no entry of A couples a position to a heading
+    (the world-frame camera model) the xy and theta blocks are factorised apart: less fill,
+    and M is block diagonal.
+
+    On the 100,000-image mission this replaced SuperLU in the same order, whose factorisation
+    took 16.3 s and whose L, U and exported U were the analysis's peak memory: the supernodal
+    factor takes 2.3 s and keeps 387 MB (measured on bench_slam's 100,000-node graph).
     """
 
-    def __init__(self, J0: sp.csr_matrix, orders: dict[str, np.ndarray] | None = None):
-        """orders : nested-dissection orders of the blocks ("all", or "xy" and "theta"), reused when present and
-        filled in when not. A solve passes one dict to all its factorisations: the later ones
-        factorise graphs with a subset of the first one's links (outliers left out), for which
-        the first order is still a fill-reducing one, and METIS takes a sixth of a factorisation."""
+    def __init__(self, J0: sp.csr_matrix, analyses: dict[str, CholeskyAnalysis] | None = None):
+        """analyses : symbolic analyses of the blocks ("all", or "xy" and "theta"), reused when
+        their pattern holds the new one and made (then stored) when not. A solve passes one
+        dict to all its factorisations: the later ones factorise graphs with a subset of the
+        first one's links (outliers left out), whose blocks lie in the first pattern."""
         A = (J0.T @ J0).tocsc()
         diag = A.diagonal()
         free = np.flatnonzero(diag <= 0)
@@ -410,85 +409,44 @@ class _Preconditioner:
             nodes = np.unique(free // 3)
             raise ValueError(f"{len(free)} state(s) have no measurement (nodes {nodes[:10].tolist()}"
                              f"{' ...' if len(nodes) > 10 else ''}): the pose graph does not determine them")
-        dof = np.arange(A.shape[0])
-        xy, th = dof[dof % 3 != 2], dof[dof % 3 == 2]
-        coupled = A[xy][:, th].nnz > 0
-        blocks = {"all": dof} if coupled else {"xy": xy, "theta": th}
-        orders = {} if orders is None else orders
-        for name, idx in blocks.items():
-            if name not in orders:
-                orders[name] = _node_dissection(A, idx)
-        self.blocks = [(idx, _Factor(A, idx, orders[name])) for name, idx in blocks.items()]
+        pattern, values = node_blocks(A)
+        del A
+        coupled = bool(np.any(values[:, :2, 2]) or np.any(values[:, 2, :2]))
+        parts = {"all": (0, 1, 2)} if coupled else {"xy": (0, 1), "theta": (2,)}
+        analyses = {} if analyses is None else analyses
+        dof = np.arange(3 * pattern.n)
+        self.blocks = []
+        for name, comps in parts.items():
+            k = len(comps)
+            analysis = analyses.get(name)
+            slots = None if analysis is None else analysis.slots(pattern)
+            if analysis is None or slots is None:
+                analysis = CholeskyAnalysis(pattern, k, None if analysis is None else analysis.order)
+                analyses[name] = analysis
+                slots = np.arange(len(pattern.indices))
+            c = np.asarray(comps)
+            part = np.zeros((len(analysis.pattern.indices), k, k))
+            part[slots] = values[:, c[:, None], c[None, :]]
+            try:
+                factor = SparseCholesky(analysis, part)
+            except NotPositiveDefiniteError:
+                raise ValueError("the pose graph's information is not positive definite: some direction "
+                                 "of the graph is not observed") from None
+            self.blocks.append((dof[np.isin(dof % 3, c)], factor))
 
     def apply(self, y: np.ndarray) -> np.ndarray:
         """M y."""
         out = np.empty_like(y)
         for idx, f in self.blocks:
-            out[idx] = f.apply(y[idx])
+            out[idx] = f.r_inverse(y[idx])
         return out
 
     def apply_t(self, u: np.ndarray) -> np.ndarray:
         """M^T u."""
         out = np.empty_like(u)
         for idx, f in self.blocks:
-            out[idx] = f.apply_t(u[idx])
+            out[idx] = f.r_inverse_t(u[idx])
         return out
-
-
-class _Factor:
-    """M_b of one diagonal block A[idx, idx] (see _Preconditioner)."""
-
-    def __init__(self, A: sp.csc_matrix, idx: np.ndarray, order: np.ndarray):
-        """order : positions of idx in elimination order (`_node_dissection`)."""
-        from scipy.sparse.linalg import splu
-
-        Ab = A[idx[order]][:, idx[order]]
-        d = 1.0 / np.sqrt(Ab.diagonal())
-        As = (sp.diags(d) @ Ab @ sp.diags(d)).tocsc()
-        del Ab
-        try:
-            lu = splu(As, permc_spec="NATURAL", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-        except RuntimeError as exc:             # "Factor is exactly singular"
-            raise ValueError(f"the pose graph's information is singular ({exc}): some direction of "
-                             "the graph is not observed") from None
-        del As
-        perm_r, perm_c = lu.perm_r, lu.perm_c
-        U = lu.U                                 # one export of the factor (CSC)
-        del lu                                   # free SuperLU's L and U before the next factorisation
-        pivots = U.diagonal()
-        if not np.array_equal(perm_r, perm_c) or not np.all(pivots > 0):
-            raise ValueError("the pose graph's information is not positive definite: some direction "
-                             "of the graph is not observed")
-        # out[j] = z[q[j]] in the block's own dof order: compose the dissection and SuperLU's postorder.
-        self.d = np.empty_like(d)
-        self.d[order] = d
-        self.q = np.empty_like(perm_c)
-        self.q[order] = perm_c
-        self.sqrt_pivots = np.sqrt(pivots)
-        self.U = splu(U, permc_spec="NATURAL", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-
-    def apply(self, y: np.ndarray) -> np.ndarray:
-        return self.d * self.U.solve(self.sqrt_pivots * y)[self.q]
-
-    def apply_t(self, u: np.ndarray) -> np.ndarray:
-        w = np.empty_like(u)
-        w[self.q] = self.d * u
-        return self.sqrt_pivots * self.U.solve(w, trans="T")
-
-
-def _node_dissection(A: sp.csc_matrix, idx: np.ndarray) -> np.ndarray:
-    """Positions in `idx` (sorted dofs of A, 3 per node) in nested-dissection order of their
-    nodes' graph, each node's dofs together in their own order."""
-    nodes, local = np.unique(idx // 3, return_inverse=True)
-    P = sp.csr_matrix((np.ones(len(idx)), (np.arange(len(idx)), local)), shape=(len(idx), len(nodes)))
-    Ab = A[idx][:, idx]
-    pattern = sp.csr_matrix((np.ones(Ab.nnz), Ab.indices, Ab.indptr), shape=Ab.shape)
-    graph = (P.T @ pattern @ P).tocsr()
-    graph.setdiag(0)
-    graph.eliminate_zeros()
-    rank = np.empty(len(nodes), np.int64)
-    rank[nested_dissection_order(graph)] = np.arange(len(nodes))
-    return np.argsort(rank[local], kind="stable")
 
 
 def solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, start: np.ndarray | None = None,
@@ -531,7 +489,7 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
            c0: float) -> SlamSolution:
     k = len(graph.camera_links)
     removed = np.zeros(k, dtype=bool)          # links left out of the current solve
-    orders: dict[str, np.ndarray] = {}         # the factor's node order, made once (_Preconditioner)
+    analyses: dict[str, CholeskyAnalysis] = {}  # the factor's symbolic analysis, made once (_Preconditioner)
     readmitted = np.zeros(k, dtype=bool)       # links that came back once (no second return)
     budget = max_nfev if max_nfev is not None else MAX_NFEV
     iterations = nfev = rounds = factorisations = 0
@@ -545,7 +503,7 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
         short = rounds == 0          # one step per factorisation while far (from dead reckoning)
         while True:                                     # least_squares calls, each re-preconditioned
             pre = None                                  # one factor in memory at a time
-            pre = _Preconditioner(problem.jacobian(x.ravel()), orders)
+            pre = _Preconditioner(problem.jacobian(x.ravel()), analyses)
             factorisations += 1
             before = float(0.5 * np.sum(problem.residuals(x.ravel()) ** 2))
             last, x = _least_squares(problem, pre, x, xtol, ftol,

@@ -440,12 +440,12 @@ def test_cross_hatched_near_coincident_nodes_are_bounded():
     C = node_covariances(J)
     assert np.all(np.isfinite(C))
     nodes = np.r_[np.unique(close.ravel())[:12], np.linspace(0, 599, 8).astype(int)]
-    ref, corr = refined_node_blocks(J, nodes)
+    ref, corr = refinednode_blocks(J, nodes)
     assert corr < 1e-10
     assert rel_err(C[nodes], ref) < 2e-8               # cond(J) ~ 2e9, as plan G
 
 
-def refined_node_blocks(J: sp.spmatrix, nodes: np.ndarray, sweeps: int = 3) -> tuple[np.ndarray, float]:
+def refinednode_blocks(J: sp.spmatrix, nodes: np.ndarray, sweeps: int = 3) -> tuple[np.ndarray, float]:
     """(len(nodes), 3, 3) blocks of J^-1 for some nodes: dense LU solves for their unit
     columns, refined with residuals accumulated in extended precision (as in the plan G
     test). Returns the blocks and the last relative correction."""
@@ -523,12 +523,12 @@ def tree_invariants(tree, graph):
 @pytest.mark.parametrize("name", ["square", "long line", "cross-hatched"])
 @pytest.mark.parametrize("method", ["dissection", "levels"])
 def test_tree_invariants(name, method):
-    from crlb.marginals import _node_blocks
+    from crlb.node_blocks import node_blocks
     from crlb.ordering import dissection_tree, level_tree
 
     states, model = shape_cases()[name]
     J = fisher_information(planned_graph(states, model), model)
-    pat, _ = _node_blocks(J.tocsc())
+    pat, _ = node_blocks(J.tocsc())
     tree = dissection_tree(pat.graph, 24, 2) if method == "dissection" else level_tree(pat.graph, 24)
     tree_invariants(tree, pat.graph)
     if method == "dissection":
@@ -595,13 +595,14 @@ def test_random_small_pose_graphs_equal_dense_inverse(case):
 def test_factor_over_budget_recomputes_subtrees_exactly(frame):
     """A budget below the stored factor (but above one front): subtrees are factorised
     again during the inversion; the result is the same."""
-    from crlb.marginals import _choose_tree, _memory_plan, _node_blocks
+    from crlb.marginals import _choose_tree, _memory_plan
+    from crlb.node_blocks import node_blocks
 
     model = SensorModel(camera_frame=frame)
     states, _ = shape_cases()["square"]
     J = fisher_information(planned_graph(states, model), model)
     k = 3 if frame == "body" else 2
-    tree = _choose_tree(_node_blocks(J.tocsc())[0].graph, k, "dissection")
+    tree = _choose_tree(node_blocks(J.tocsc())[0].graph, k, "dissection")
     need = _memory_plan(tree, k)
     budget = max(need["minimum"] * 1.01, 0.3 * need["factor"])
     assert budget < need["factor"]

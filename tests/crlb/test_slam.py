@@ -254,10 +254,10 @@ def test_preconditioner_is_a_square_root_of_the_inverse_information(coupled: boo
     whitened Jacobian of odometry-like rows between random nodes of a 50-node graph, weights
     over four orders of magnitude, a compass per node and an anchored first position. With
     rows that couple positions to headings (one factor over all dofs) and without (xy and
-    theta factorised apart, each in its own dissection order)."""
+    theta factorised apart)."""
     import scipy.sparse as sp
 
-    from crlb.slam import _node_dissection, _Preconditioner
+    from crlb.slam import _Preconditioner
 
     rng = np.random.default_rng(7 + coupled)
     n = 50
@@ -286,7 +286,14 @@ def test_preconditioner_is_a_square_root_of_the_inverse_information(coupled: boo
     A = (J0.T @ J0).toarray()
     np.testing.assert_allclose(M.T @ A @ M, eye, atol=1e-9)
     np.testing.assert_allclose(Mt, M.T, rtol=1e-12, atol=1e-14 * np.abs(M).max())
-    xy = np.flatnonzero(np.arange(3 * n) % 3 != 2)
-    order = _node_dissection((J0.T @ J0).tocsc(), xy)
-    assert np.array_equal(np.sort(order), np.arange(len(xy)))                        # a permutation
-    assert np.all(order[0::2] % 2 == 0) and np.all(order[1::2] == order[0::2] + 1)   # x then y of one node
+    # A factorisation with links left out (an outlier round) reuses the first analysis.
+    analyses: dict = {}
+    _Preconditioner(J0, analyses)
+    first = dict(analyses)
+    keep = np.ones(J0.shape[0], dtype=bool)
+    keep[rng.choice(J0.shape[0] - 3 * n, 30, replace=False)] = False
+    J1 = J0[np.flatnonzero(keep)]
+    pre1 = _Preconditioner(J1, analyses)
+    assert all(analyses[name] is first[name] for name in first)
+    M1 = np.column_stack([pre1.apply(eye[:, k]) for k in range(3 * n)])
+    np.testing.assert_allclose(M1.T @ (J1.T @ J1).toarray() @ M1, eye, atol=1e-9)

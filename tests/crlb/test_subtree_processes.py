@@ -19,7 +19,8 @@ from crlb import (
     node_covariances,
     planned_graph,
 )
-from crlb.marginals import _choose_tree, _node_blocks
+from crlb.marginals import _choose_tree
+from crlb.node_blocks import node_blocks
 
 pytestmark = pytest.mark.skipif(not subtree_processes.can_fork(), reason="subtree processes need fork (Linux)")
 
@@ -64,7 +65,7 @@ def test_three_workers_and_body_frame(always_parallel):
 
 
 def test_parallel_plan_partitions_the_tree(square_J, always_parallel):
-    tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
+    tree = _choose_tree(node_blocks(square_J)[0].graph, 2, "dissection")
     groups, top = selinv.parallel_plan(tree, 2, 2)
     assert len(groups) == 2
     first = selinv.subtree_sums(tree.parent, np.zeros(tree.n_supernodes))[2]
@@ -116,7 +117,7 @@ def test_a_failed_worker_is_replaced_by_the_main_process(square_J, always_parall
 
 def test_breakdown_in_a_worker_names_the_same_nodes(square_J, always_parallel):
     """A node made indefinite inside the worker's subtrees: the same error as one process."""
-    tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
+    tree = _choose_tree(node_blocks(square_J)[0].graph, 2, "dissection")
     groups, _ = selinv.parallel_plan(tree, 2, 2)
     first = selinv.subtree_sums(tree.parent, np.zeros(tree.n_supernodes))[2]
     r = groups[1][0]
@@ -166,7 +167,7 @@ def test_factor_over_budget_stays_in_one_process(square_J, always_parallel):
     one process, not two holding a chain of the largest fronts each."""
     from crlb.marginals import _memory_plan
 
-    tree = _choose_tree(_node_blocks(square_J)[0].graph, 2, "dissection")
+    tree = _choose_tree(node_blocks(square_J)[0].graph, 2, "dissection")
     need = _memory_plan(tree, 2)
     budget = int(max(need["minimum"] * 1.01, 0.3 * need["factor"]))
     stats: dict = {}
