@@ -14,10 +14,11 @@ here are always complete up to the last answered batch; the worker runs the mete
 process would run, on the same frames in the same order, so the scores are the same, bit for
 bit.
 
-Failure. If the worker cannot start, dies or sends something unreadable, the stage goes on
-in this process and loses nothing: a local meter is fed the frames of every node that still
-has a link to score (kept here, `_Holding`, as the worker holds them: a few kB each while a
-link waits for its other image) and then the unanswered batch, and the rest of the stream.
+Failure. If the worker cannot start, dies, hangs (no answer within ANSWER_TIMEOUT_S) or sends
+something unreadable, the stage goes on in this process and loses nothing: a local meter is
+fed the frames of every node that still has a link to score (kept here, `_Holding`, as the
+worker holds them: a few kB each while a link waits for its other image) and then the
+unanswered batch, and the rest of the stream.
 Links scored twice that way get the same score. The reason goes to `warnings`.
 """
 from __future__ import annotations
@@ -35,6 +36,10 @@ from .quality import LinkQuality, LinkQualityMeter, LinkSchedule, LinkScore, Qua
 MIN_LINKS = 20_000
 #: Frames per message to the worker (a few kB each).
 BATCH = 32
+#: A batch takes the worker tens of milliseconds; one unanswered for this long means the worker
+#: hangs without dying (a stopped process, a native library deadlocked in it), and the frames
+#: are scored here instead, as after a crash.
+ANSWER_TIMEOUT_S = 120.0
 
 Frame = tuple[int, "np.ndarray | None", "np.ndarray | None"]
 
@@ -134,9 +139,14 @@ class MeterProcess:
 
     def _receive(self) -> None:
         try:
+            if not self._conn.poll(ANSWER_TIMEOUT_S):
+                raise TimeoutError(f"no answer in {ANSWER_TIMEOUT_S:g} s")
             scored = self._conn.recv()
             for i, ncc, sig, px, reason in scored:
                 self.scores.record(int(i), LinkScore(float(ncc), float(sig), int(px), int(reason)))
+        except TimeoutError as exc:
+            self._fail("hangs", exc)
+            return
         except (EOFError, OSError, ValueError, TypeError) as exc:
             self._fail("stopped", exc)
             return
@@ -163,7 +173,7 @@ class MeterProcess:
         if self._proc is not None:
             try:
                 if self._proc.is_alive():
-                    self._proc.terminate()
+                    self._proc.kill()            # nothing in it to save; this also ends a stopped process
                 self._proc.join(timeout=5)
             except (OSError, ValueError, AssertionError):
                 pass

@@ -16,11 +16,13 @@ A spawned child imports the parent's main script before it runs anything. The co
 (`survey-replay`, `python -m replay.cli`) guards its entry point, but a user's script that runs
 an analysis at module level would run it again in every child: `replay.processes.spawn_is_safe` keeps such
 scripts (and interactive sessions without a main file are fine) in this thread. A pool that
-cannot start or breaks (a child killed by the kernel, a pickling failure) raises
-ProcessMatchingError with the pairs already matched kept by the caller.
+cannot start, breaks (a child killed by the kernel, a pickling failure) or hangs (no chunk back
+within CHUNK_TIMEOUT_S) raises ProcessMatchingError with the pairs already matched kept by the
+caller.
 """
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import pickle
 from collections import deque
@@ -35,6 +37,10 @@ from .store import FeatureStore, FeatureView, StoreSnapshot
 
 MIN_PAIRS = 20_000       # below this, starting the processes costs more than they save
 CHUNK_PAIRS = 256        # pairs per task: one round trip amortised over about 2 s of work
+# A chunk takes about 2 s (the first one also waits for the workers to start). One that has
+# not come back in this long has a worker that hangs without dying (a stopped process, a
+# native pool deadlocked in it): the workers are killed and the caller matches the rest.
+CHUNK_TIMEOUT_S = 300.0
 
 _worker: dict[str, Any] = {}
 
@@ -79,15 +85,38 @@ def match_in_processes(shared: tuple[StoreSnapshot, np.ndarray], candidates: np.
     chunks = [slice(k, min(k + CHUNK_PAIRS, n)) for k in range(0, n, CHUNK_PAIRS)]
     ctx = multiprocessing.get_context("spawn")
     try:
-        with ProcessPoolExecutor(processes, mp_context=ctx, initializer=_start_worker,
-                                 initargs=(snap, index, states, footprint_m, params, camera_yaw)) as pool:
-            window = 4 * processes
-            submit: Callable[[slice], Any] = lambda c: pool.submit(_match_chunk, candidates[c], pair_margin[c])
-            pending = deque(submit(c) for c in chunks[:window])
-            for k, c in enumerate(chunks):
-                res = pending.popleft().result()
-                if k + window < len(chunks):
-                    pending.append(submit(chunks[k + window]))
-                yield c, res
+        pool = ProcessPoolExecutor(processes, mp_context=ctx, initializer=_start_worker,
+                                   initargs=(snap, index, states, footprint_m, params, camera_yaw))
+    except (OSError, ValueError) as exc:
+        raise ProcessMatchingError(f"{type(exc).__name__}: {exc}") from exc
+    hung = False
+    try:
+        window = 4 * processes
+        submit: Callable[[slice], Any] = lambda c: pool.submit(_match_chunk, candidates[c], pair_margin[c])
+        pending = deque(submit(c) for c in chunks[:window])
+        for k, c in enumerate(chunks):
+            try:
+                res = pending.popleft().result(timeout=CHUNK_TIMEOUT_S)
+            except TimeoutError:
+                hung = True
+                raise ProcessMatchingError(f"no chunk of pairs came back in {CHUNK_TIMEOUT_S:g} s: "
+                                           "a worker process hangs") from None
+            if k + window < len(chunks):
+                pending.append(submit(chunks[k + window]))
+            yield c, res
     except (BrokenProcessPool, OSError, pickle.PicklingError, EOFError) as exc:
         raise ProcessMatchingError(f"{type(exc).__name__}: {exc}") from exc
+    finally:
+        if hung:
+            _kill_workers(pool)
+        pool.shutdown(wait=not hung, cancel_futures=True)
+
+
+def _kill_workers(pool: ProcessPoolExecutor) -> None:
+    """Kill the pool's processes: shutting a pool down waits for its running tasks, which a
+    hanging worker never ends. The executor has no public handle on its processes (Python
+    3.14 adds `terminate_workers`), hence the attribute, read defensively."""
+    procs = getattr(pool, "_processes", None) or {}
+    for proc in list(procs.values()):
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            proc.kill()

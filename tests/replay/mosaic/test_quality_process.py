@@ -53,6 +53,27 @@ def test_a_killed_worker_is_taken_over_with_nothing_lost(mission, monkeypatch, k
     assert len(meter.warnings) == 1 and "scored in the main process" in meter.warnings[0]
 
 
+def test_a_worker_that_hangs_is_taken_over_with_nothing_lost(mission, monkeypatch) -> None:
+    """The worker is stopped (SIGSTOP: alive, never answering) after a few batches: the
+    unanswered batch times out, the worker is killed and the rest is scored here."""
+    import os
+    import signal
+
+    frames, links, _ = mission
+    monkeypatch.setattr(qp, "BATCH", 4)
+    meter = qp.MeterProcess(links, RES)
+    proc = meter._proc
+    for k, f in enumerate(frames):
+        if k == 21:                          # the worker has answered (its start took longer than this timeout)
+            monkeypatch.setattr(qp, "ANSWER_TIMEOUT_S", 0.5)
+            os.kill(proc.pid, signal.SIGSTOP)
+        meter.add(*f)
+    q = meter.result()
+    same(q, score_links(frames, links, RES))
+    assert len(meter.warnings) == 1 and "process hangs" in meter.warnings[0]
+    assert not proc.is_alive()
+
+
 def test_a_worker_that_cannot_start(mission, monkeypatch) -> None:
     frames, links, _ = mission
 

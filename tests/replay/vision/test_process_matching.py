@@ -89,3 +89,37 @@ def test_a_pool_that_breaks_leaves_the_rest_to_this_process(mission, monkeypatch
     assert not one.warnings
     for name in ("links", "inliers", "sigma", "candidate_inliers"):
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
+
+
+def test_a_pool_that_hangs_leaves_the_rest_to_this_process(mission, monkeypatch):
+    """The workers are stopped (SIGSTOP: alive, never answering) once the first chunk is back:
+    the next chunk times out, the workers are killed, and this process matches the rest, with
+    the same links as one thread and a warning saying so."""
+    import multiprocessing
+    import os
+    import signal
+
+    view, states, model = mission
+    one = measure_links(view, states, model, workers=1)
+    monkeypatch.setattr(matching, "MIN_PAIRS", 0)
+    monkeypatch.setattr(pm, "CHUNK_PAIRS", 16)
+    stopped = []
+
+    def stalled(*args, **kwargs):
+        for k, item in enumerate(pm.match_in_processes(*args, **kwargs)):
+            if k == 0:                       # the workers have started: now a short timeout
+                monkeypatch.setattr(pm, "CHUNK_TIMEOUT_S", 1.0)
+                for child in multiprocessing.active_children():
+                    os.kill(child.pid, signal.SIGSTOP)
+                    stopped.append(child)
+            yield item
+
+    monkeypatch.setattr(matching, "match_in_processes", stalled)
+    two = measure_links(view, states, model, workers=1, processes=2)
+    assert stopped
+    assert len(two.warnings) == 1 and "a worker process hangs" in two.warnings[0]
+    for child in stopped:
+        child.join(timeout=5)
+        assert not child.is_alive()
+    for name in ("links", "inliers", "sigma", "candidate_inliers"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
