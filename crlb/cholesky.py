@@ -86,8 +86,8 @@ class CholeskyAnalysis:
             return None
         keys = pattern.row * pattern.n + pattern.indices
         pos = np.searchsorted(self._keys, keys)
-        if np.any(pos >= len(self._keys)) or not np.array_equal(self._keys[np.minimum(pos, len(self._keys) - 1)], keys):
-            return None
+        if len(keys) and (pos[-1] >= len(self._keys) or not np.array_equal(self._keys[pos], keys)):
+            return None                          # pos is increasing: only the last can be past the end
         return pos
 
 
@@ -95,9 +95,9 @@ class SparseCholesky:
     """A = R^T R of a symmetric positive definite matrix (see the module docstring).
 
     values : (nb, k, k) blocks of A on `analysis.pattern` (A's units; block b is
-    A[row node, column node]). Raises ValueError if a diagonal entry is not positive, and
-    NotPositiveDefiniteError if the factorisation breaks down (a pivot below
-    `crlb.selinv.PIVOT_TOL` of the unit equilibrated diagonal).
+    A[row node, column node]). Raises ValueError for values of another shape, and
+    NotPositiveDefiniteError if a diagonal entry is not positive or the factorisation breaks
+    down (a pivot below `crlb.selinv.PIVOT_TOL` of the unit equilibrated diagonal).
     """
 
     def __init__(self, analysis: CholeskyAnalysis, values: np.ndarray):
@@ -135,17 +135,17 @@ class SparseCholesky:
             factors[s] = None
             a, b = int(st[s]), int(st[s + 1])
             if L21 is None:
-                self._steps.append((a, b, W, None, None))
+                self._steps.append((a, b, W, None))
                 continue
             X = blas.dtrmm(-1.0, W, L21, side=1, lower=1, overwrite_b=1)       # -L_UP W
             u = (tree.rows[s][:, None] * k + ar).ravel()
-            self._steps.append((a, b, np.vstack([W, X]), u, np.r_[np.arange(a, b), u]))
+            self._steps.append((a, b, np.vstack([W, X]), np.r_[np.arange(a, b), u]))
             del W, X, L21
 
     def r_inverse(self, w: np.ndarray) -> np.ndarray:
         """R^-1 w = D P^T L^-T w (w in the tree's dof order; result in the pattern's)."""
         x = np.array(w, dtype=float, copy=True).reshape(self.n_dofs)
-        for a, b, G, _, dofs in reversed(self._steps):
+        for a, b, G, dofs in reversed(self._steps):
             x[a:b] = G.T @ (x[a:b] if dofs is None else x[dofs])      # W^T (x_P - L_UP^T x_U)
         out = np.empty_like(x)
         out[self.dof_order] = x
@@ -155,11 +155,12 @@ class SparseCholesky:
     def r_inverse_t(self, b: np.ndarray) -> np.ndarray:
         """R^-T b = L^-1 P D b (b in the pattern's dof order; result in the tree's)."""
         z = (np.asarray(b, dtype=float).reshape(self.n_dofs) * self.scale)[self.dof_order]
-        for a, e, G, u, _ in self._steps:
+        for a, e, G, dofs in self._steps:
             y = G @ z[a:e]                                            # [W b_P; -L_UP W b_P]
-            z[a:e] = y[:e - a]
-            if u is not None:
-                z[u] += y[e - a:]
+            p = e - a
+            z[a:e] = y[:p]
+            if dofs is not None:
+                z[dofs[p:]] += y[p:]
         return z
 
     def solve(self, b: np.ndarray) -> np.ndarray:

@@ -142,3 +142,14 @@ def test_not_positive_definite_names_the_nodes() -> None:
     with pytest.raises(NotPositiveDefiniteError) as err:
         SparseCholesky(CholeskyAnalysis(pattern, 2), sing_blocks)
     assert set(err.value.nodes.tolist()) & {3, 4}
+
+
+def test_bad_values_and_foreign_patterns_are_refused() -> None:
+    rng = np.random.default_rng(8)
+    pattern, values = node_blocks(grid_information(6, 5, rng))
+    a = CholeskyAnalysis(pattern, 2)
+    with pytest.raises(ValueError, match="values must be"):
+        SparseCholesky(a, part(values, (0, 1, 2)))
+    other, _ = node_blocks(grid_information(6, 6, rng))
+    assert a.slots(other) is None                         # another node count
+    assert np.array_equal(a.slots(pattern), np.arange(len(pattern.indices)))

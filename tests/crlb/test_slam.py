@@ -297,3 +297,21 @@ def test_preconditioner_is_a_square_root_of_the_inverse_information(coupled: boo
     assert all(analyses[name] is first[name] for name in first)
     M1 = np.column_stack([pre1.apply(eye[:, k]) for k in range(3 * n)])
     np.testing.assert_allclose(M1.T @ (J1.T @ J1).toarray() @ M1, eye, atol=1e-9)
+
+
+def test_a_singular_information_is_refused_with_its_reason() -> None:
+    """Relative rows only (no anchor, no compass): every state is measured, so no diagonal is
+    zero, but a common shift of all nodes is free. The factor breaks down and says why."""
+    import scipy.sparse as sp
+
+    from crlb.slam import _Preconditioner
+
+    n = 30
+    rows, cols, vals = [], [], []
+    for r, (i, a) in enumerate((i, a) for i in range(n - 1) for a in range(3)):
+        rows += [r, r]
+        cols += [3 * i + a, 3 * (i + 1) + a]
+        vals += [-1.0, 1.0]
+    J0 = sp.csr_matrix((vals, (rows, cols)), shape=(max(rows) + 1, 3 * n))
+    with pytest.raises(ValueError, match="not positive definite: some direction of the graph is not observed"):
+        _Preconditioner(J0)
