@@ -59,10 +59,12 @@ class NotPositiveDefiniteError(ArithmeticError):
 
 
 class CholeskyAnalysis:
-    """Symbolic analysis of a node-block pattern for k dofs per node: the nested-dissection
-    order, the supernode tree and the front maps, reusable by every matrix whose blocks lie
-    in the pattern (`slots`).
+    """Symbolic analysis of a node-block pattern: the nested-dissection order, the supernode
+    tree and the front maps (node level), reusable by every matrix whose blocks lie in the
+    pattern (`slots`), with any number of dofs per node.
 
+    k : dofs per node the tree is made for (its supernode sizes are counted in dofs); a matrix
+    with another k factorises on the same tree, exactly.
     order : a nested-dissection node order of the pattern's graph to reuse (for example of a
     graph with more edges: still fill-reducing), instead of a new METIS call.
     """
@@ -95,16 +97,17 @@ class SparseCholesky:
     """A = R^T R of a symmetric positive definite matrix (see the module docstring).
 
     values : (nb, k, k) blocks of A on `analysis.pattern` (A's units; block b is
-    A[row node, column node]). Raises ValueError for values of another shape, and
+    A[row node, column node]), any k. Raises ValueError for values of another shape, and
     NotPositiveDefiniteError if a diagonal entry is not positive or the factorisation breaks
     down (a pivot below `crlb.selinv.PIVOT_TOL` of the unit equilibrated diagonal).
     """
 
     def __init__(self, analysis: CholeskyAnalysis, values: np.ndarray):
-        pat, k, tree = analysis.pattern, analysis.k, analysis.tree
+        pat, tree = analysis.pattern, analysis.tree
         values = np.asarray(values, dtype=float)
-        if values.shape != (len(pat.indices), k, k):
-            raise ValueError(f"values must be ({len(pat.indices)}, {k}, {k}) blocks, got {values.shape}")
+        k = values.shape[1] if values.ndim == 3 else 0
+        if k < 1 or values.shape != (len(pat.indices), k, k):
+            raise ValueError(f"values must be ({len(pat.indices)}, k, k) blocks, got {values.shape}")
         ar = np.arange(k)
         diag = np.where(pat.diag[:, None] >= 0, values[pat.diag][:, ar, ar], 0.0)
         if not np.all(diag > 0):

@@ -82,7 +82,9 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -96,6 +98,8 @@ from .graph import PoseGraph
 from .node_blocks import node_blocks
 from .sensors import SensorModel
 
+#: Camera links whose Jacobian blocks are formed at a time (about 100 bytes each).
+JACOBIAN_CHUNK_LINKS = 65_536
 #: Normalised camera residual (sigma units) above which a link is flagged as an outlier.
 GATE_SIGMA = 3.0
 #: Solves at most (the first, then one per change of the set of links left out).
@@ -360,23 +364,49 @@ class SlamProblem:
         rel_r = np.repeat((ra + 1)[:, None], 2, axis=1)
         rel_c = np.stack([3 * i + 2, 3 * j + 2], axis=1)
         o += 2 * kc
-        self.rows = np.concatenate([odo_r.ravel(), cmp_r, az_r.ravel(), rel_r.ravel(), o + np.arange(3)])
-        self.cols = np.concatenate([odo_c.ravel(), cmp_c, np.stack(az_c, axis=1).ravel(), rel_c.ravel(),
-                                    np.arange(3)])
+        rows = np.concatenate([odo_r.ravel(), cmp_r, az_r.ravel(), rel_r.ravel(), o + np.arange(3)])
+        cols = np.concatenate([odo_c.ravel(), cmp_c, np.stack(az_c, axis=1).ravel(), rel_c.ravel(),
+                               np.arange(3)])
         self.shape = (self.m, 3 * self.n)
+        # The CSR layout, made once: `jacobian` writes each value straight to its CSR position
+        # (`_slot`, in the triplet order above) and shares these index arrays, read-only, between
+        # its matrices. Converting triplets instead took about 100 MB of transient per call at
+        # 100,000 nodes.
+        order = np.lexsort((cols, rows))
+        itype = np.int32 if max(self.shape[0], self.shape[1], len(rows)) < 2 ** 31 else np.int64
+        self._slot = np.empty(len(rows), itype)
+        self._slot[order] = np.arange(len(rows), dtype=itype)
+        self._indices = cols[order].astype(itype)
+        self._indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=self.m))].astype(itype)
+        r, c = rows[order], self._indices
+        self._canonical = not np.any((r[1:] == r[:-1]) & (c[1:] == c[:-1]))   # no repeated entry
+        for a in (self._slot, self._indices, self._indptr):
+            a.flags.writeable = False
+        self._segments = (len(odo_r.ravel()), nc, az_r.size, rel_r.size)
 
     def jacobian(self, x: np.ndarray) -> sp.csr_matrix:
         """(m, 3n) sparse Jacobian of `residuals` at x (per m or per rad)."""
         X = x.reshape(-1, 3)
         U = self.U
+        data = np.empty(len(self._slot))
+        n_odo, n_cmp, n_az, _ = self._segments
+        at = self._slot
         # d r_a / d [x_i, y_i, x_j, y_j] = [-U_a0, -U_a1, U_a0, U_a1] for row a
-        odo = np.concatenate([-U, U], axis=2).reshape(-1)                               # (ne*2*4)
+        data[at[:n_odo]] = np.concatenate([-U, U], axis=2).reshape(-1)                   # (ne*2*4)
+        data[at[n_odo:n_odo + n_cmp]] = self.w_compass
         c = self.links
-        G = camera_jacobians(X, c, self.frame) * self.w_cam[:, None, None]              # (k, 2, 6)
         az_cols = [0, 1, 2, 3, 4] if self.frame == "body" else [0, 1, 3, 4]
-        data = np.concatenate([odo, self.w_compass, G[:, 0, az_cols].ravel(), G[:, 1, [2, 5]].ravel(),
-                               np.full(3, self.w_anchor)])
-        return sp.csr_matrix((data, (self.rows, self.cols)), shape=self.shape)
+        o_az, o_rel = n_odo + n_cmp, n_odo + n_cmp + n_az
+        for a in range(0, len(c), JACOBIAN_CHUNK_LINKS):       # bounded transient (k, 2, 6) blocks
+            b = min(a + JACOBIAN_CHUNK_LINKS, len(c))
+            G = camera_jacobians(X, c[a:b], self.frame) * self.w_cam[a:b, None, None]
+            data[at[o_az + a * len(az_cols):o_az + b * len(az_cols)]] = G[:, 0, az_cols].ravel()
+            data[at[o_rel + 2 * a:o_rel + 2 * b]] = G[:, 1, [2, 5]].ravel()
+        data[at[-3:]] = self.w_anchor
+        J = sp.csr_matrix((data, self._indices, self._indptr), shape=self.shape, copy=False)
+        if self._canonical:
+            J.has_canonical_format = True
+        return J
 
 
 class _Preconditioner:
@@ -397,12 +427,16 @@ class _Preconditioner:
     factor takes 2.3 s and keeps 387 MB (measured on bench_slam's 100,000-node graph).
     """
 
-    def __init__(self, J0: sp.csr_matrix, analyses: dict[str, CholeskyAnalysis] | None = None):
-        """analyses : symbolic analyses of the blocks ("all", or "xy" and "theta"), reused when
-        their pattern holds the new one and made (then stored) when not. A solve passes one
+    def __init__(self, jacobian: Callable[[], sp.spmatrix], analyses: dict[str, CholeskyAnalysis] | None = None):
+        """jacobian : makes J0 (called once; J0 and A are dropped as soon as they are read, so that
+        they do not add to the factorisation's peak memory).
+        analyses : symbolic analyses of the blocks ("all", or "xy" and "theta" sharing one), reused
+        when their pattern holds the new one and made (then stored) when not. A solve passes one
         dict to all its factorisations: the later ones factorise graphs with a subset of the
         first one's links (outliers left out), whose blocks lie in the first pattern."""
+        J0 = jacobian()
         A = (J0.T @ J0).tocsc()
+        del J0
         diag = A.diagonal()
         free = np.flatnonzero(diag <= 0)
         if len(free):
@@ -414,25 +448,32 @@ class _Preconditioner:
         coupled = bool(np.any(values[:, :2, 2]) or np.any(values[:, 2, :2]))
         parts = {"all": (0, 1, 2)} if coupled else {"xy": (0, 1), "theta": (2,)}
         analyses = {} if analyses is None else analyses
+        analysis = analyses.get("all" if coupled else "xy")
+        slots = None if analysis is None else analysis.slots(pattern)
+        if analysis is None or slots is None:
+            # one analysis for both parts (the theta part on the position part's tree: one METIS
+            # call and one set of maps; any supernode tree of the pattern gives the exact factor)
+            analysis = CholeskyAnalysis(pattern, 3 if coupled else 2, None if analysis is None else analysis.order)
+            slots = np.arange(len(pattern.indices))
+        for name in parts:
+            analyses[name] = analysis
+        held = {}
+        for name, comps in parts.items():
+            c = np.asarray(comps)
+            held[name] = np.zeros((len(analysis.pattern.indices), len(c), len(c)))
+            held[name][slots] = values[:, c[:, None], c[None, :]]
+        del values, slots
         dof = np.arange(3 * pattern.n)
         self.blocks = []
         for name, comps in parts.items():
-            k = len(comps)
-            analysis = analyses.get(name)
-            slots = None if analysis is None else analysis.slots(pattern)
-            if analysis is None or slots is None:
-                analysis = CholeskyAnalysis(pattern, k, None if analysis is None else analysis.order)
-                analyses[name] = analysis
-                slots = np.arange(len(pattern.indices))
-            c = np.asarray(comps)
-            part = np.zeros((len(analysis.pattern.indices), k, k))
-            part[slots] = values[:, c[:, None], c[None, :]]
+            part = held.pop(name)
             try:
                 factor = SparseCholesky(analysis, part)
             except NotPositiveDefiniteError:
                 raise ValueError("the pose graph's information is not positive definite: some direction "
                                  "of the graph is not observed") from None
-            self.blocks.append((dof[np.isin(dof % 3, c)], factor))
+            del part
+            self.blocks.append((dof[np.isin(dof % 3, comps)], factor))
 
     def apply(self, y: np.ndarray) -> np.ndarray:
         """M y."""
@@ -503,7 +544,7 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
         short = rounds == 0          # one step per factorisation while far (from dead reckoning)
         while True:                                     # least_squares calls, each re-preconditioned
             pre = None                                  # one factor in memory at a time
-            pre = _Preconditioner(problem.jacobian(x.ravel()), analyses)
+            pre = _Preconditioner(partial(problem.jacobian, x.ravel()), analyses)
             factorisations += 1
             before = float(0.5 * np.sum(problem.residuals(x.ravel()) ** 2))
             last, x = _least_squares(problem, pre, x, xtol, ftol,
@@ -560,7 +601,7 @@ def _least_squares(problem: SlamProblem, pre: _Preconditioner, x: np.ndarray, xt
 
     def jacobian(y: np.ndarray) -> LinearOperator:
         J = problem.jacobian(x_ref + pre.apply(y))
-        JT = J.T.tocsr()
+        JT = J.T                    # a CSC view (no copy); its products sum in the order of J.T's CSR
         return LinearOperator(J.shape, matvec=lambda v: J @ pre.apply(np.ravel(v)),
                               rmatvec=lambda u: pre.apply_t(JT @ np.ravel(u)), dtype=float)
 

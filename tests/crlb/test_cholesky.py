@@ -57,14 +57,15 @@ def dense(pattern: NodePattern, values: np.ndarray) -> np.ndarray:
     return A
 
 
-@pytest.mark.parametrize("comps", [(0, 1, 2), (0, 1), (2,)])
-def test_factor_is_a_square_root_and_solves_match_dense(comps: tuple[int, ...]) -> None:
+@pytest.mark.parametrize("comps, tree_k", [((0, 1, 2), 3), ((0, 1), 2), ((2,), 1), ((2,), 2), ((0, 1), 3)])
+def test_factor_is_a_square_root_and_solves_match_dense(comps: tuple[int, ...], tree_k: int) -> None:
     """R^-1 applied to the identity gives M with M^T A M = I; r_inverse_t is its transpose;
-    solve equals numpy's dense solve. A 30 x 20 grid (600 nodes) splits into many supernodes."""
+    solve equals numpy's dense solve. A 30 x 20 grid (600 nodes) splits into many supernodes;
+    a tree made for another number of dofs per node serves as well."""
     rng = np.random.default_rng(len(comps))
     pattern, values = node_blocks(grid_information(30, 20, rng, extra=40))
     vals = part(values, comps)
-    analysis = CholeskyAnalysis(pattern, len(comps))
+    analysis = CholeskyAnalysis(pattern, tree_k)
     assert analysis.tree.n_supernodes > 10
     f = SparseCholesky(analysis, vals)
     A = dense(pattern, vals)
@@ -149,7 +150,9 @@ def test_bad_values_and_foreign_patterns_are_refused() -> None:
     pattern, values = node_blocks(grid_information(6, 5, rng))
     a = CholeskyAnalysis(pattern, 2)
     with pytest.raises(ValueError, match="values must be"):
-        SparseCholesky(a, part(values, (0, 1, 2)))
+        SparseCholesky(a, part(values, (0, 1, 2))[:-1])
+    with pytest.raises(ValueError, match="values must be"):
+        SparseCholesky(a, values[:, :2, :])
     other, _ = node_blocks(grid_information(6, 6, rng))
     assert a.slots(other) is None                         # another node count
     assert np.array_equal(a.slots(pattern), np.arange(len(pattern.indices)))

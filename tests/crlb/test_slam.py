@@ -117,15 +117,25 @@ def random_graph(rng: np.random.Generator, n: int = 8) -> tuple[PoseGraph, np.nd
     return PoseGraph(states, edges, cov, compass, links, rng.uniform(1e-3, 1e-2, len(links))), states
 
 
+@pytest.mark.parametrize("chunk", [65_536, 4])
 @pytest.mark.parametrize("frame", ["world", "body"])
-def test_jacobian_matches_central_differences(frame: str) -> None:
+def test_jacobian_matches_central_differences(frame: str, chunk: int, monkeypatch) -> None:
+    """Also with the links' blocks formed a few at a time (`JACOBIAN_CHUNK_LINKS`)."""
+    import crlb.slam as slam
+
+    monkeypatch.setattr(slam, "JACOBIAN_CHUNK_LINKS", chunk)
     rng = np.random.default_rng(3)
     graph, states = random_graph(rng)
     model = MODEL.with_(camera_frame=frame)
     x = (states + rng.normal(scale=0.05, size=states.shape)).ravel()
     d = draw(states, graph, model.anchor_information, rng, frame)
     p = SlamProblem(graph, measurements(d), model)
-    J = p.jacobian(x).toarray()
+    Js = p.jacobian(x)
+    C = Js.copy()
+    C.has_canonical_format = False
+    C.sum_duplicates()                       # scipy's own canonical form: nothing to sum or sort
+    assert C.nnz == Js.nnz and np.array_equal(C.indices, Js.indices)
+    J = Js.toarray()
     assert J.shape == (p.m, x.size)
     h = 1e-6
     fd = np.empty_like(J)
@@ -278,7 +288,7 @@ def test_preconditioner_is_a_square_root_of_the_inverse_information(coupled: boo
         row([dof], [1.0])
     r, c, v = (np.array(x) for x in zip(*entries))
     J0 = sp.csr_matrix((v, (r, c)), shape=(r.max() + 1, 3 * n))
-    pre = _Preconditioner(J0)
+    pre = _Preconditioner(lambda: J0)
     assert len(pre.blocks) == (1 if coupled else 2)
     eye = np.eye(3 * n)
     M = np.column_stack([pre.apply(eye[:, k]) for k in range(3 * n)])
@@ -288,12 +298,12 @@ def test_preconditioner_is_a_square_root_of_the_inverse_information(coupled: boo
     np.testing.assert_allclose(Mt, M.T, rtol=1e-12, atol=1e-14 * np.abs(M).max())
     # A factorisation with links left out (an outlier round) reuses the first analysis.
     analyses: dict = {}
-    _Preconditioner(J0, analyses)
+    _Preconditioner(lambda: J0, analyses)
     first = dict(analyses)
     keep = np.ones(J0.shape[0], dtype=bool)
     keep[rng.choice(J0.shape[0] - 3 * n, 30, replace=False)] = False
     J1 = J0[np.flatnonzero(keep)]
-    pre1 = _Preconditioner(J1, analyses)
+    pre1 = _Preconditioner(lambda: J1, analyses)
     assert all(analyses[name] is first[name] for name in first)
     M1 = np.column_stack([pre1.apply(eye[:, k]) for k in range(3 * n)])
     np.testing.assert_allclose(M1.T @ (J1.T @ J1).toarray() @ M1, eye, atol=1e-9)
@@ -314,4 +324,4 @@ def test_a_singular_information_is_refused_with_its_reason() -> None:
         vals += [-1.0, 1.0]
     J0 = sp.csr_matrix((vals, (rows, cols)), shape=(max(rows) + 1, 3 * n))
     with pytest.raises(ValueError, match="not positive definite: some direction of the graph is not observed"):
-        _Preconditioner(J0)
+        _Preconditioner(lambda: J0)
