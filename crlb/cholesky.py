@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg.blas as blas
 
-from .node_blocks import NodePattern, diagonal_scale, permuted_pattern
+from .node_blocks import NodePattern, permuted_pattern
 from .ordering import SupernodeTree, dissection_tree, nested_dissection_order
 from .selinv import FactorBreakdown, cholesky_factor, front_maps, single_threaded_blas
 
@@ -113,7 +113,7 @@ class SparseCholesky:
         if not np.all(diag > 0):
             bad = np.flatnonzero(np.any(~(diag > 0), axis=1))
             raise NotPositiveDefiniteError(bad, float(np.min(np.where(np.isfinite(diag), diag, np.nan))))
-        scale = diagonal_scale(pat, values)
+        scale = 1.0 / np.sqrt(diag)                     # D, per node and dof (diag checked positive)
         eb = analysis.entry_block
         V = values[eb]
         V *= scale[pat.row[eb]][:, :, None]

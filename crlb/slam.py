@@ -382,14 +382,14 @@ class SlamProblem:
         self._canonical = not np.any((r[1:] == r[:-1]) & (c[1:] == c[:-1]))   # no repeated entry
         for a in (self._slot, self._indices, self._indptr):
             a.flags.writeable = False
-        self._segments = (len(odo_r.ravel()), nc, az_r.size, rel_r.size)
+        self._segments = (odo_r.size, nc, az_r.size)     # entries of odometry, compass, azimuth
 
     def jacobian(self, x: np.ndarray) -> sp.csr_matrix:
         """(m, 3n) sparse Jacobian of `residuals` at x (per m or per rad)."""
         X = x.reshape(-1, 3)
         U = self.U
         data = np.empty(len(self._slot))
-        n_odo, n_cmp, n_az, _ = self._segments
+        n_odo, n_cmp, n_az = self._segments
         at = self._slot
         # d r_a / d [x_i, y_i, x_j, y_j] = [-U_a0, -U_a1, U_a0, U_a1] for row a
         data[at[:n_odo]] = np.concatenate([-U, U], axis=2).reshape(-1)                   # (ne*2*4)

@@ -89,7 +89,6 @@ def match_in_processes(shared: tuple[StoreSnapshot, np.ndarray], candidates: np.
                                    initargs=(snap, index, states, footprint_m, params, camera_yaw))
     except (OSError, ValueError) as exc:
         raise ProcessMatchingError(f"{type(exc).__name__}: {exc}") from exc
-    hung = False
     try:
         window = 4 * processes
         submit: Callable[[slice], Any] = lambda c: pool.submit(_match_chunk, candidates[c], pair_margin[c])
@@ -98,7 +97,8 @@ def match_in_processes(shared: tuple[StoreSnapshot, np.ndarray], candidates: np.
             try:
                 res = pending.popleft().result(timeout=CHUNK_TIMEOUT_S)
             except TimeoutError:
-                hung = True
+                _kill_workers(pool)
+                pool.shutdown(wait=False, cancel_futures=True)    # waiting would wait for ever
                 raise ProcessMatchingError(f"no chunk of pairs came back in {CHUNK_TIMEOUT_S:g} s: "
                                            "a worker process hangs") from None
             if k + window < len(chunks):
@@ -107,9 +107,7 @@ def match_in_processes(shared: tuple[StoreSnapshot, np.ndarray], candidates: np.
     except (BrokenProcessPool, OSError, pickle.PicklingError, EOFError) as exc:
         raise ProcessMatchingError(f"{type(exc).__name__}: {exc}") from exc
     finally:
-        if hung:
-            _kill_workers(pool)
-        pool.shutdown(wait=not hung, cancel_futures=True)
+        pool.shutdown(cancel_futures=True)                        # a no-op after the one above
 
 
 def _kill_workers(pool: ProcessPoolExecutor) -> None:
