@@ -156,9 +156,11 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
         raise ValueError(f"ordering must be 'auto', 'dissection' or 'levels', got {ordering!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    handed = [_checked_csc(J)]      # in a list, so that no frame but the callee's holds the checked J
-    del J
-    with dense_work_allocation(release=handed[0].nnz > RELEASE_FROM_NNZ):
+    # The check allocates too: inside the context, where numpy's large arrays do not ask for
+    # huge pages (their compaction stalled the check for 1-2 s on the 100,000-node surveys).
+    with dense_work_allocation(release=(J.nnz if sp.issparse(J) else np.size(J)) > RELEASE_FROM_NNZ):
+        handed = [_checked_csc(J)]  # in a list, so that no frame but the callee's holds the checked J
+        del J
         return _node_covariances(handed, max_block_bytes, headings, ordering,
                                  usable_cpus() if workers is None else workers, stats)
 
