@@ -21,7 +21,10 @@ again. A subtree depends on the rest of the tree at its root only:
    node blocks of its nodes.
 
 So only two dense blocks per subtree root, and the child's result rows, cross a
-pipe, and each factor block lives in one process. If a child fails or dies (out
+pipe, and each factor block lives in one process. The blocks go as their raw bytes
+after a small pickled header (`send_blocks`), not pickled: pickling copied each
+one twice and was measured at 0.2-0.8 s for a 32 MB block on the 100,000-node
+L = 100 m survey, while both processes waited. If a child fails or dies (out
 of memory, killed), the parent does that group's work itself and warns; a
 Cholesky breakdown in any group is raised as in one process (the lowest
 supernode's). Used on Linux only (fork is the default start method there and
@@ -36,6 +39,8 @@ import warnings
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
+
+import numpy as np
 
 from .allocation import return_free_pages
 from .selinv import FactorBreakdown
@@ -66,11 +71,11 @@ def _child(engine, roots: list, conn) -> None:
     try:
         supernodes = engine.subtree_supernodes(roots)
         engine.factor_all(supernodes)
-        conn.send(("updates", [(r, engine.root_update(r)) for r in roots]))
+        send_blocks(conn, "updates", [(r, engine.root_update(r)) for r in roots])
         message = conn.recv()
         if message[0] != "fronts":
             return
-        engine.given.update({r: G for r, G in message[1] if G is not None})
+        engine.given.update({r: G for r, G in receive_blocks(conn, message[1]) if G is not None})
         engine.select_all(supernodes[::-1])
         conn.send(("cov", [(a, b, engine.cov[a:b]) for a, b in engine.node_ranges(roots)]))
     except FactorBreakdown as exc:
@@ -81,10 +86,40 @@ def _child(engine, roots: list, conn) -> None:
         conn.close()
 
 
-def _receive(worker: _Worker, expected: str):
-    """The worker's next message if it is `expected`, else None (the failure is noted)."""
+def send_blocks(conn: Connection, tag: str, items: list) -> None:
+    """Send (key, float array or None) items: a pickled header of keys and shapes, then
+    each array's bytes in Fortran order, straight from the array's memory."""
+    arrays = [None if a is None else np.asfortranarray(a, dtype=float) for _, a in items]
+    conn.send((tag, [(key, None if a is None else a.shape) for (key, _), a in zip(items, arrays)]))
+    for a in arrays:
+        if a is not None and a.size:
+            conn.send_bytes(_bytes_of(a))
+
+
+def receive_blocks(conn: Connection, header: list) -> list:
+    """The (key, array or None) items of `send_blocks`, after its header was received.
+    Raises EOFError if the sender ended before every block arrived."""
+    items = []
+    for key, shape in header:
+        a = None if shape is None else np.empty(shape, order="F")
+        if a is not None and a.size and conn.recv_bytes_into(_bytes_of(a)) != a.nbytes:
+            raise EOFError(f"block of {key!r} arrived short")
+        items.append((key, a))
+    return items
+
+
+def _bytes_of(a: np.ndarray) -> memoryview:
+    """The bytes of a Fortran-contiguous array, as a writable view when the array is."""
+    return memoryview(a.reshape(-1, order="F")).cast("B")
+
+
+def _receive(worker: _Worker, expected: str, blocks: bool = False):
+    """The worker's next message if it is `expected`, else None (the failure is noted);
+    with `blocks`, the items `send_blocks` sent under that header."""
     try:
         message = worker.conn.recv()
+        if message[0] == expected and blocks:
+            return receive_blocks(worker.conn, message[1])
     except (EOFError, OSError) as exc:
         worker.failure = f"worker process ended ({type(exc).__name__}, exit code {worker.process.exitcode})"
         return None
@@ -127,7 +162,7 @@ def run_forked(engine, groups: list, top: list) -> None:
             breakdowns.append(exc)
         for w in workers:
             try:
-                updates = _receive(w, "updates") if w.started else None
+                updates = _receive(w, "updates", blocks=True) if w.started else None
             except FactorBreakdown as exc:
                 breakdowns.append(exc)
                 continue
@@ -147,7 +182,7 @@ def run_forked(engine, groups: list, top: list) -> None:
             if not w.inline:
                 w.fronts = [(r, engine.root_front(r)) for r in w.roots]
                 try:
-                    w.conn.send(("fronts", w.fronts))
+                    send_blocks(w.conn, "fronts", w.fronts)
                 except OSError:
                     w.failure = "worker process ended before the inversion"
         engine.select_all(own[::-1])

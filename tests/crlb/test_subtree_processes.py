@@ -96,8 +96,15 @@ def _dies_at_once(engine, roots, conn):
 def _dies_after_updates(engine, roots, conn):
     supernodes = engine.subtree_supernodes(roots)
     engine.factor_all(supernodes)
-    conn.send(("updates", [(r, engine.root_update(r)) for r in roots]))
+    subtree_processes.send_blocks(conn, "updates", [(r, engine.root_update(r)) for r in roots])
     conn.recv()
+    os._exit(7)
+
+
+def _dies_within_the_updates(engine, roots, conn):
+    supernodes = engine.subtree_supernodes(roots)
+    engine.factor_all(supernodes)
+    conn.send(("updates", [(r, (3, 3)) for r in roots]))     # the header, then no block
     os._exit(7)
 
 
@@ -106,7 +113,8 @@ def _reports_an_error(engine, roots, conn):
     conn.close()
 
 
-@pytest.mark.parametrize("child", [_dies_at_once, _dies_after_updates, _reports_an_error])
+@pytest.mark.parametrize("child", [_dies_at_once, _dies_after_updates, _dies_within_the_updates,
+                                   _reports_an_error])
 def test_a_failed_worker_is_replaced_by_the_main_process(square_J, always_parallel, monkeypatch, child):
     reference = node_covariances(square_J, workers=1, ordering="dissection")
     monkeypatch.setattr(subtree_processes, "_child", child)
@@ -176,3 +184,31 @@ def test_factor_over_budget_stays_in_one_process(square_J, always_parallel):
     assert stats["recomputed"] and stats["workers"] == 1
     assert np.array_equal(C, node_covariances(square_J, workers=1, ordering="dissection",
                                               max_block_bytes=budget, headings=False), equal_nan=True)
+
+
+def test_blocks_cross_a_pipe_as_they_were():
+    import multiprocessing
+
+    a, b = multiprocessing.Pipe()
+    rng = np.random.default_rng(3)
+    F = np.asfortranarray(rng.standard_normal((5, 4)))
+    C = rng.standard_normal((3, 3))                      # C order: sent as its Fortran copy
+    items = [(1, F), (2, None), (3, np.zeros((0, 0))), (4, C)]
+    subtree_processes.send_blocks(a, "fronts", items)
+    tag, header = b.recv()
+    got = subtree_processes.receive_blocks(b, header)
+    assert tag == "fronts" and [k for k, _ in got] == [1, 2, 3, 4]
+    assert np.array_equal(got[0][1], F) and got[0][1].flags.f_contiguous
+    assert got[1][1] is None and got[2][1].shape == (0, 0)
+    assert np.array_equal(got[3][1], C)
+
+
+def test_a_block_cut_short_is_an_end_of_stream():
+    import multiprocessing
+
+    a, b = multiprocessing.Pipe()
+    a.send(("updates", [(7, (2, 2))]))
+    a.close()
+    tag, header = b.recv()
+    with pytest.raises(EOFError):
+        subtree_processes.receive_blocks(b, header)
