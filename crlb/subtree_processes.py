@@ -110,7 +110,7 @@ def receive_blocks(conn: Connection, header: list) -> list:
 
 def _bytes_of(a: np.ndarray) -> memoryview:
     """The bytes of a Fortran-contiguous array, as a writable view when the array is."""
-    return memoryview(a.reshape(-1, order="F")).cast("B")
+    return a.reshape(-1, order="F").data.cast("B")
 
 
 def _receive(worker: _Worker, expected: str, blocks: bool = False):
