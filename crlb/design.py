@@ -394,17 +394,26 @@ class ProcessMap:
         return self.parallel
 
     def __call__(self, func: Callable, cells: Iterable) -> Iterator:
-        from collections import deque
+        """func over cells, in input order. A chunk is submitted as soon as any chunk in
+        flight finishes, not only the oldest: cells differ in cost by 30x (1,113 to 38,544
+        camera links over the demo grid), and waiting on the oldest left a worker idle
+        behind it (40 x 40 sweep, 2 workers: 24.7 s, with 42 CPU s of work)."""
+        from concurrent.futures import FIRST_COMPLETED, wait
 
         cells = list(cells)
         chunks = [cells[i:i + self.chunksize] for i in range(0, len(cells), self.chunksize)]
-        window: deque = deque()
+        running: dict = {}                 # future -> chunk index, at most `parallel` of them
+        finished: dict = {}                # chunk index -> future, until its turn comes
         nxt = 0
-        while nxt < len(chunks) or window:
-            while nxt < len(chunks) and len(window) < self.parallel:
-                window.append(self.pool.submit(_apply_chunk, func, chunks[nxt]))
-                nxt += 1
-            yield from window.popleft().result()
+        for turn in range(len(chunks)):
+            while turn not in finished:
+                while nxt < len(chunks) and len(running) < self.parallel:
+                    running[self.pool.submit(_apply_chunk, func, chunks[nxt])] = nxt
+                    nxt += 1
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for f in done:
+                    finished[running.pop(f)] = f
+            yield from finished.pop(turn).result()
 
 
 @contextlib.contextmanager

@@ -67,3 +67,32 @@ def test_sweep_sizes_workers_by_the_densest_cell():
     assert rec.told == pytest.approx(cell_memory_bytes([0.3], [0.4], 60, model, 3.0), rel=0.01)
     assert rec.told > 0
     assert np.all(np.isfinite(res.max_std_m))
+
+
+def test_process_map_keeps_workers_busy_behind_a_slow_chunk():
+    # Cell 0 finishes only once cell 3 has run: with two chunks in flight, that needs the
+    # map to submit chunks 2 and 3 while chunk 0 is still running. Never more than two run.
+    import threading
+
+    last_ran = threading.Event()
+    lock = threading.Lock()
+    active = [0, 0]                     # now, most ever
+
+    def cell(x):
+        with lock:
+            active[0] += 1
+            active[1] = max(active[1], active[0])
+        try:
+            if x == 0:
+                assert last_ran.wait(timeout=10), "chunk 0 held the others back"
+            if x == 3:
+                last_ran.set()
+            return -x
+        finally:
+            with lock:
+                active[0] -= 1
+
+    with ThreadPoolExecutor(4) as pool:
+        pm = ProcessMap(pool, jobs=2, chunksize=1)
+        assert list(pm(cell, range(5))) == [0, -1, -2, -3, -4]
+    assert active[1] == 2
