@@ -10,6 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .graph import PoseGraph
+from .node_blocks import NodePattern
 from .sensors import SensorModel
 
 
@@ -86,19 +87,18 @@ def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
     return J
 
 
-def _assembled(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bool) -> sp.csc_matrix:
-    """The information of the camera links `links` (rows of graph.camera_links), plus the
-    odometry, compass and anchor when `rest`; canonical CSC."""
-    n = graph.n_nodes
-    parts = []
+def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bool) -> list:
+    """(i, j, G, W) of each kind of pairwise factor: the odometry (when `rest`), then the
+    camera links `links` (rows of graph.camera_links) as two kinds, azimuth and relative
+    heading. G (k, m, 6) is the Jacobian w.r.t. [X_i, X_j] and W (k, m, m) or (m, m) its weight."""
+    kinds = []
     # Odometry z = x_j - x_i: G = [-I 0 | I 0] on xy.
     e = graph.odometry_edges if rest else np.zeros((0, 2), np.int64)
     if len(e):
         G = np.zeros((len(e), 2, 6))
         G[:, 0, 0] = G[:, 1, 1] = -1.0
         G[:, 0, 3] = G[:, 1, 4] = 1.0
-        parts.append(_scatter_pairwise(e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov), n))
-    # Camera links.
+        kinds.append((e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov)))
     c = graph.camera_links[links]
     if len(c):
         G = camera_jacobians(graph.states, c, model.camera_frame)
@@ -106,13 +106,26 @@ def _assembled(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bo
         # The two components have independent noise (diagonal W), so each row is its own
         # factor: the azimuth touches xy (and theta_i in the body frame), the relative
         # heading only the thetas. 20 entries per link instead of 36 in the world frame.
-        parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G[:, :1], w, n))
-        parts.append(_scatter_pairwise(c[:, 0], c[:, 1], G[:, 1:], w, n))
+        kinds.append((c[:, 0], c[:, 1], G[:, :1], w))
+        kinds.append((c[:, 0], c[:, 1], G[:, 1:], w))
+    return kinds
+
+
+def _diagonal_information(graph: PoseGraph, model: SensorModel) -> np.ndarray:
+    """(3n,) compass information on each theta and the anchor's on node 0 (the gauge)."""
+    diag = np.zeros(3 * graph.n_nodes)
+    diag[2::3] = 1.0 / graph.compass_sigma ** 2      # inf sigma -> 0 information
+    diag[0:3] += model.anchor_information
+    return diag
+
+
+def _assembled(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bool) -> sp.csc_matrix:
+    """The information of the camera links `links` (rows of graph.camera_links), plus the
+    odometry, compass and anchor when `rest`; canonical CSC."""
+    n = graph.n_nodes
+    parts = [_scatter_pairwise(i, j, G, W, n) for i, j, G, W in _pairwise_factors(graph, model, links, rest)]
     if rest:                                         # compass and anchor: diagonal
-        diag = np.zeros(3 * n)
-        diag[2::3] = 1.0 / graph.compass_sigma ** 2      # inf sigma -> 0 information
-        diag[0:3] += model.anchor_information
-        parts.append(sp.diags(diag, format="coo"))
+        parts.append(sp.diags(_diagonal_information(graph, model), format="coo"))
     # One conversion of all triplets (it sums duplicates): adding the parts one by one
     # would hold several converted copies at once.
     itype = np.int32 if 3 * n < 2 ** 31 else np.int64
@@ -125,3 +138,103 @@ def _assembled(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bo
     J.sum_duplicates()          # canonical: sorted indices, no duplicates
     J.eliminate_zeros()         # structural zeros of a factor kind (e.g. odometry x-y)
     return J
+
+
+def fisher_blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np.ndarray]:
+    """The J of `fisher_information` as 3 x 3 node blocks: the block pattern (CSR over
+    nodes, both triangles, sorted, every node's diagonal block present) and (nb, 3, 3)
+    values, block b = J[node row, node column] (units of J).
+
+    What `crlb.node_block_covariances` reads. A factor on nodes (i, j) with Jacobian
+    G (m x 6 over [X_i, X_j]) and weight W adds H_ab = sum_rs G_ra W_rs G_sb to
+    entry (a mod 3, b mod 3) of block (i or j, i or j). Each H_ab is one vector
+    product over all factors of a kind, for the entries G does not leave zero, and
+    the blocks are summed with one bincount per chunk: no scalar triplets, no sparse
+    conversion and no reading of J back into blocks (a 1,060-node design cell: 6.0 +
+    2.2 ms that way). Equal to `node_blocks` of `fisher_information` up to the order
+    of the sums (rounding).
+    """
+    n = graph.n_nodes
+    diag = np.zeros((n, 9))
+    diag[:, [0, 4, 8]] = _diagonal_information(graph, model).reshape(n, 3)
+    keys: list = []                       # upper off-diagonal blocks (min, max) as min n + max ...
+    sums: list = []                       # ... and their (9,) sums, per chunk
+    nc = len(graph.camera_links)
+    for start in range(0, max(nc, 1), LINKS_PER_CHUNK):      # bounded transients, as fisher_information
+        links = np.arange(start, min(start + LINKS_PER_CHUNK, nc))
+        kinds = _pairwise_factors(graph, model, links, start == 0)
+        if not kinds:
+            continue
+        pair = np.concatenate([np.minimum(i, j) * n + np.maximum(i, j) for i, j, _, _ in kinds]).astype(np.int64)
+        o = np.argsort(pair)
+        first = np.r_[True, pair[o][1:] != pair[o][:-1]]
+        slot = np.empty(len(pair), dtype=np.int64)
+        slot[o] = np.cumsum(first) - 1                        # the chunk's pair of each factor
+        d_at, d_val, o_at, o_val = [], [], [], []
+        offset = 0
+        for i, j, G, W in kinds:
+            i = np.asarray(i, dtype=np.int64)
+            j = np.asarray(j, dtype=np.int64)
+            up = i < j
+            kslot = slot[offset:offset + len(i)] * 9
+            offset += len(i)
+            for a, b, h in _information_entries(G, W):
+                da, db = a % 3, b % 3
+                if b < 3 or a >= 3:                           # a diagonal block, of i or of j
+                    node9 = (i if a < 3 else j) * 9
+                    d_at.append(node9 + (3 * da + db))
+                    d_val.append(h)
+                    if da != db:
+                        d_at.append(node9 + (3 * db + da))
+                        d_val.append(h)
+                else:                                         # block (i, j): the upper block or its transpose
+                    o_at.append(kslot + np.where(up, 3 * da + db, 3 * db + da))
+                    o_val.append(h)
+        diag += np.bincount(np.concatenate(d_at), weights=np.concatenate(d_val), minlength=9 * n).reshape(n, 9)
+        keys.append(pair[o][first])
+        sums.append(np.bincount(np.concatenate(o_at), weights=np.concatenate(o_val),
+                                minlength=9 * int(first.sum())).reshape(-1, 9))
+    if len(keys) == 1:                    # one chunk: its pairs are unique and sorted already
+        key, val = keys[0], sums[0]
+    else:
+        key, val = _summed_by_key(np.concatenate(keys) if keys else np.zeros(0, np.int64),
+                                  np.concatenate(sums) if sums else np.zeros((0, 9)))
+    r, c = key // n, key % n
+    nodes = np.arange(n, dtype=np.int64)
+    rows = np.concatenate([nodes, r, c])
+    cols = np.concatenate([nodes, c, r])
+    values = np.concatenate([diag, val, val[:, [0, 3, 6, 1, 4, 7, 2, 5, 8]]]).reshape(-1, 3, 3)
+    o = np.argsort(rows * n + cols)
+    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))]
+    return NodePattern(indptr, cols[o], n), values[o]
+
+
+def _information_entries(G: np.ndarray, W: np.ndarray) -> list:
+    """(a, b, H_ab) for a <= b of H = G^T W G per factor (G (k, m, 6), W (k, m, m) or
+    (m, m)), each H_ab a (k,) vector, for the entries that are not zero for every factor.
+    Vector products: numpy's batched products of small matrices were 10x slower here."""
+    k, m, _ = G.shape
+    W = np.broadcast_to(W, (k, m, m))
+    live = np.asarray(G.any(axis=0))                          # (m, 6): G_ra not always zero
+    out = []
+    for a in range(6):
+        for b in range(a, 6):
+            h = None
+            for r in range(m):
+                for s in range(m):
+                    if live[r, a] and live[s, b]:
+                        t = G[:, r, a] * W[:, r, s] * G[:, s, b]
+                        h = t if h is None else h + t
+            if h is not None:
+                out.append((a, b, h))
+    return out
+
+
+def _summed_by_key(keys: np.ndarray, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique keys (sorted) and the sum of the rows of `vals` of each."""
+    if len(keys) == 0:
+        return keys, vals
+    o = np.argsort(keys, kind="stable")
+    ks = keys[o]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    return ks[starts], np.add.reduceat(vals[o], starts, axis=0)

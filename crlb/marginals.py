@@ -152,17 +152,70 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     SingularInformationError : J not positive definite (after equilibration).
     ValueError : J not square 3n x 3n, not finite, or not symmetric; bad `ordering`.
     """
+    _check_options(ordering, workers)
+    # The check allocates too: inside the context, where numpy's large arrays do not ask for
+    # huge pages (their compaction stalled the check for 1-2 s on the 100,000-node surveys).
+    with dense_work_allocation(release=(J.nnz if sp.issparse(J) else np.size(J)) > RELEASE_FROM_NNZ):
+        J = _checked_csc(J)
+        pat, values = node_blocks(J)
+        del J                       # this frame's copy of the checked J is not needed again
+        return _block_covariances(pat, values, True, max_block_bytes, headings, ordering,
+                                  usable_cpus() if workers is None else workers, stats)
+
+
+def node_block_covariances(pattern: NodePattern, values: np.ndarray, *, max_block_bytes: int = MAX_BLOCK_BYTES,
+                           headings: bool = True, ordering: str = "auto", workers: int | None = None,
+                           stats: dict | None = None) -> np.ndarray:
+    """`node_covariances` of J given as 3 x 3 node blocks (`crlb.fisher.fisher_blocks`):
+    `pattern` (CSR over the n nodes, both triangles, sorted) and values (nb, 3, 3),
+    block b = J[pattern.row[b], pattern.indices[b]]. Same options, result and errors;
+    `values` is not modified.
+
+    It skips J's sparse form: the design sweep's cells spend 2 ms of their 20 there.
+    Raises ValueError if the blocks are not finite or J not symmetric (a block
+    without its mirror, or one that differs from its mirror's transpose).
+    """
+    _check_options(ordering, workers)
+    values = np.asarray(values, dtype=float)
+    _check_blocks(pattern, values)
+    with dense_work_allocation(release=values.size > RELEASE_FROM_NNZ):
+        return _block_covariances(pattern, values, False, max_block_bytes, headings, ordering,
+                                  usable_cpus() if workers is None else workers, stats)
+
+
+def _check_options(ordering: str, workers: int | None) -> None:
     if ordering not in ("auto", "dissection", "levels"):
         raise ValueError(f"ordering must be 'auto', 'dissection' or 'levels', got {ordering!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    # The check allocates too: inside the context, where numpy's large arrays do not ask for
-    # huge pages (their compaction stalled the check for 1-2 s on the 100,000-node surveys).
-    with dense_work_allocation(release=(J.nnz if sp.issparse(J) else np.size(J)) > RELEASE_FROM_NNZ):
-        handed = [_checked_csc(J)]  # in a list, so that no frame but the callee's holds the checked J
-        del J
-        return _node_covariances(handed, max_block_bytes, headings, ordering,
-                                 usable_cpus() if workers is None else workers, stats)
+
+
+def _check_blocks(pat: NodePattern, values: np.ndarray) -> None:
+    """Node blocks of a finite symmetric J: every block has its mirror, and is its
+    mirror's transpose up to rounding (1e-10 of the block's largest entry)."""
+    nb = len(pat.indices)
+    if values.shape != (nb, 3, 3):
+        raise ValueError(f"values must be ({nb}, 3, 3) for this pattern, got {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("J holds non-finite entries")
+    ids = sp.csr_matrix((np.arange(1, nb + 1, dtype=float), pat.indices, pat.indptr), shape=(pat.n, pat.n))
+    if not ids.has_sorted_indices or ids.nnz != nb:
+        raise ValueError("the block pattern must be sorted by row, then column, without repeats")
+    T = ids.T.tocsr()                                      # sorted: block b of T is the mirror of block b
+    if not (np.array_equal(T.indptr, ids.indptr) and np.array_equal(T.indices, ids.indices)):
+        raise ValueError("J is not symmetric: a block has no mirror block")
+    # Rounding of the sums, on the scale of the blocks: sqrt(J_aa J_bb) bounds |J_ab| for a
+    # positive semidefinite J; per block, the largest diagonal entry of its row and column node.
+    mirrored = np.swapaxes(values[T.data.astype(np.int64) - 1], 1, 2)
+    if np.array_equal(values, mirrored):              # exactly (as `crlb.fisher.fisher_blocks` makes them)
+        return
+    has = pat.diag >= 0
+    d = np.zeros((pat.n, 3))
+    d[has] = np.abs(values[pat.diag[has]][:, [0, 1, 2], [0, 1, 2]])
+    root = np.sqrt(d.max(axis=1))                          # per node: bounds its blocks' entries
+    tol = 1e-10 * root[pat.row] * root[pat.indices] + np.finfo(float).tiny
+    if np.any(np.abs(values - mirrored) > tol[:, None, None]):
+        raise ValueError("J is not symmetric")
 
 
 def usable_cpus() -> int:
@@ -175,16 +228,14 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _node_covariances(handed: list, max_block_bytes: int, headings: bool, ordering: str,
-                      workers: int, stats: dict | None) -> np.ndarray:
-    J = handed.pop()
-    n = J.shape[0] // 3
-    pat, values = node_blocks(J)
-    del J
+def _block_covariances(pat: NodePattern, values: np.ndarray, owned: bool, max_block_bytes: int,
+                       headings: bool, ordering: str, workers: int, stats: dict | None) -> np.ndarray:
+    """The method on J's node blocks (`owned`: values may be changed in place)."""
+    n = pat.n
     coupled = bool(np.any(values[:, :2, 2]) or np.any(values[:, 2, :2]))
     if coupled:
         # positions and headings coupled (body frame)
-        parts: list[tuple[tuple[int, ...], np.ndarray]] = [((0, 1, 2), values)]
+        parts: list[tuple[tuple[int, ...], np.ndarray]] = [((0, 1, 2), values if owned else values.copy())]
     else:
         parts = [((0, 1), np.ascontiguousarray(values[:, :2, :2]))]
         if headings:

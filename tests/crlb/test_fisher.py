@@ -288,3 +288,37 @@ def test_information_assembled_by_chunks_of_links_is_the_same(monkeypatch) -> No
         np.testing.assert_array_equal(chunked.indptr, whole.indptr)
         np.testing.assert_array_equal(chunked.indices, whole.indices)
         np.testing.assert_allclose(chunked.data, whole.data, rtol=1e-13, atol=0)
+
+
+def _dense_of_blocks(pattern, values) -> np.ndarray:
+    n = pattern.n
+    J = np.zeros((3 * n, 3 * n))
+    for b, (r, c) in enumerate(zip(pattern.row, pattern.indices)):
+        J[3 * r:3 * r + 3, 3 * c:3 * c + 3] += values[b]
+    return J
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_fisher_blocks_are_the_blocks_of_fisher_information(frame, monkeypatch) -> None:
+    """The node blocks summed per pair equal scipy's assembly of the scalar triplets,
+    also by chunks of links, with a node that has no compass and one with no links."""
+    import crlb.fisher as F
+    from crlb.fisher import fisher_blocks
+
+    model = SensorModel(camera_frame=frame)
+    g = planned_graph(boustrophedon(0.3, 0.5, 120, line_length=3.0), model)
+    g.compass_sigma[7] = np.inf
+    reference = fisher_information(g, model).toarray()
+    for chunk in (10 ** 9, 7):
+        monkeypatch.setattr(F, "LINKS_PER_CHUNK", chunk)
+        pattern, values = fisher_blocks(g, model)
+        assert pattern.n == 120 and np.all(pattern.diag >= 0)
+        key = pattern.row * pattern.n + pattern.indices
+        assert np.all(np.diff(key) > 0)                            # sorted, no repeats
+        np.testing.assert_allclose(_dense_of_blocks(pattern, values), reference,
+                                   rtol=0, atol=1e-13 * np.abs(reference).max())
+    lone = PoseGraph(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.array([[0, 1]]),
+                     np.eye(2)[None] * 0.01, np.full(3, DEG))
+    pattern, values = fisher_blocks(lone, model)
+    np.testing.assert_allclose(_dense_of_blocks(pattern, values), fisher_information(lone, model).toarray(),
+                               rtol=1e-15, atol=0)

@@ -644,3 +644,52 @@ def test_engine_on_random_spd_block_chain_with_any_partition(k):
         tree = SupernodeTree(np.arange(n), st_, par, update_rows(g, st_, par), "test")
         C = diagonal_inverse_blocks(BlockMatrix(ip, ix, vals), tree, front_maps(tree, ip, ix))
         np.testing.assert_allclose(C, ref, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_node_block_covariances_equal_the_dense_inverse(frame):
+    """J given as node blocks (crlb.fisher_blocks): the dense inverse of the same J,
+    with and without headings, and the caller's values are left as they were."""
+    from crlb import fisher_blocks, node_block_covariances
+    from crlb.marginals import dense_node_covariances
+
+    model = SensorModel(camera_frame=frame)
+    g = planned_graph(boustrophedon_states(0.4, 0.5, 150, 5.0), model)
+    pattern, values = fisher_blocks(g, model)
+    kept = values.copy()
+    reference = dense_node_covariances(fisher_information(g, model))
+    for ordering in ("levels", "dissection"):
+        C = node_block_covariances(pattern, values, ordering=ordering)
+        assert rel_err(C, reference) < 1e-8
+    xy = node_block_covariances(pattern, values, headings=False)
+    assert rel_err(xy[:, :2, :2], reference[:, :2, :2]) < 1e-8
+    np.testing.assert_array_equal(values, kept)
+
+
+def test_node_blocks_of_a_bad_matrix_are_rejected():
+    from crlb import fisher_blocks, node_block_covariances
+    from crlb.node_blocks import NodePattern
+
+    model = SensorModel()
+    s, e, c = chain(5)
+    pattern, values = fisher_blocks(PoseGraph(s, e, c, np.full(5, DEG)), model)
+    off = np.flatnonzero(pattern.row != pattern.indices)[0]
+    bad = values.copy()
+    bad[off, 0, 1] += 1e-3 * np.abs(values).max()
+    with pytest.raises(ValueError, match="not symmetric"):
+        node_block_covariances(pattern, bad)
+    bad = values.copy()
+    bad[0, 1, 1] = np.inf
+    with pytest.raises(ValueError, match="non-finite"):
+        node_block_covariances(pattern, bad)
+    with pytest.raises(ValueError, match=r"\(13, 3, 3\)"):
+        node_block_covariances(pattern, values[:-1])
+    keep = np.ones(len(values), bool)
+    keep[off] = False                                   # a block without its mirror
+    indptr = np.r_[0, np.cumsum(np.bincount(pattern.row[keep], minlength=5))]
+    with pytest.raises(ValueError, match="no mirror"):
+        node_block_covariances(NodePattern(indptr, pattern.indices[keep], 5), values[keep])
+    swapped = pattern.indices.copy()
+    swapped[[0, 1]] = swapped[[1, 0]]                   # row 0's columns out of order
+    with pytest.raises(ValueError, match="sorted"):
+        node_block_covariances(NodePattern(pattern.indptr, swapped, 5), values)
