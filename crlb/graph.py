@@ -105,11 +105,10 @@ def predicted_links(positions: np.ndarray, c_thresh: float) -> np.ndarray:
     pairs = cKDTree(pos).query_pairs(r=c_thresh, output_type="ndarray")
     if len(pairs) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = np.sort(pairs.astype(np.int64), axis=1)
+    pairs = pairs.astype(np.int64)                        # i < j in each pair (query_pairs)
     d = np.linalg.norm(pos[pairs[:, 1]] - pos[pairs[:, 0]], axis=1)
     pairs = pairs[(d < c_thresh) & (d >= COINCIDENT_M)]   # strict threshold
-    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-    return pairs[order]
+    return pairs[np.argsort(pairs[:, 0] * len(pos) + pairs[:, 1])]   # unique keys: one order
 
 
 def predicted_camera_links(states: np.ndarray, model: SensorModel,
