@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .allocation import dense_work_allocation
 from .graph import PoseGraph
 from .node_blocks import NodePattern
 from .sensors import SensorModel
@@ -66,6 +67,10 @@ def camera_jacobians(states: np.ndarray, links: np.ndarray, frame: str = "world"
 #: predicted links of a day-long survey held 1 GB for a 150 MB J. By chunks the transient is
 #: bounded by one chunk, and J is the sum of the chunks' canonical parts.
 LINKS_PER_CHUNK = 200_000
+#: Camera links summed into node blocks at a time (`fisher_blocks`): about 1 kB of vectors per
+#: link until they are added in. 1.98M links (a 100,000-node square survey): 5.2 s and +673 MB
+#: peak, against 8.7 s and +724 MB for fisher_information and the reading of its blocks.
+BLOCK_LINKS_PER_CHUNK = 65_536
 
 
 def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
@@ -88,9 +93,10 @@ def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
 
 
 def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bool) -> list:
-    """(i, j, G, W) of each kind of pairwise factor: the odometry (when `rest`), then the
-    camera links `links` (rows of graph.camera_links) as two kinds, azimuth and relative
-    heading. G (k, m, 6) is the Jacobian w.r.t. [X_i, X_j] and W (k, m, m) or (m, m) its weight."""
+    """(i, j, G, W, pair) of each kind of pairwise factor: the odometry (when `rest`), then
+    the camera links `links` (rows of graph.camera_links) as two kinds, azimuth and relative
+    heading. G (k, m, 6) is the Jacobian w.r.t. [X_i, X_j], W (k, m, m) or (m, m) its weight,
+    and pair each factor's row in [odometry edges; camera links]."""
     kinds = []
     # Odometry z = x_j - x_i: G = [-I 0 | I 0] on xy.
     e = graph.odometry_edges if rest else np.zeros((0, 2), np.int64)
@@ -98,7 +104,7 @@ def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, r
         G = np.zeros((len(e), 2, 6))
         G[:, 0, 0] = G[:, 1, 1] = -1.0
         G[:, 0, 3] = G[:, 1, 4] = 1.0
-        kinds.append((e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov)))
+        kinds.append((e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov), np.arange(len(e))))
     c = graph.camera_links[links]
     if len(c):
         G = camera_jacobians(graph.states, c, model.camera_frame)
@@ -106,8 +112,9 @@ def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, r
         # The two components have independent noise (diagonal W), so each row is its own
         # factor: the azimuth touches xy (and theta_i in the body frame), the relative
         # heading only the thetas. 20 entries per link instead of 36 in the world frame.
-        kinds.append((c[:, 0], c[:, 1], G[:, :1], w))
-        kinds.append((c[:, 0], c[:, 1], G[:, 1:], w))
+        pair = len(graph.odometry_edges) + np.asarray(links, dtype=np.int64)
+        kinds.append((c[:, 0], c[:, 1], G[:, :1], w, pair))
+        kinds.append((c[:, 0], c[:, 1], G[:, 1:], w, pair))
     return kinds
 
 
@@ -123,7 +130,7 @@ def _assembled(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bo
     """The information of the camera links `links` (rows of graph.camera_links), plus the
     odometry, compass and anchor when `rest`; canonical CSC."""
     n = graph.n_nodes
-    parts = [_scatter_pairwise(i, j, G, W, n) for i, j, G, W in _pairwise_factors(graph, model, links, rest)]
+    parts = [_scatter_pairwise(i, j, G, W, n) for i, j, G, W, _ in _pairwise_factors(graph, model, links, rest)]
     if rest:                                         # compass and anchor: diagonal
         parts.append(sp.diags(_diagonal_information(graph, model), format="coo"))
     # One conversion of all triplets (it sums duplicates): adding the parts one by one
@@ -154,30 +161,35 @@ def fisher_blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np
     2.2 ms that way). Equal to `node_blocks` of `fisher_information` up to the order
     of the sums (rounding).
     """
+    with dense_work_allocation(release=False):       # large arrays without huge-page compaction stalls
+        return _blocks(graph, model)
+
+
+def _blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np.ndarray]:
     n = graph.n_nodes
     diag = np.zeros((n, 9))
     diag[:, [0, 4, 8]] = _diagonal_information(graph, model).reshape(n, 3)
-    keys: list = []                       # upper off-diagonal blocks (min, max) as min n + max ...
-    sums: list = []                       # ... and their (9,) sums, per chunk
+    # Every node pair a factor joins, once: the upper block (min, max) has key min n + max.
+    ends = np.concatenate([graph.odometry_edges, graph.camera_links]).astype(np.int64)
+    pair = ends.min(axis=1) * n + ends.max(axis=1)
+    del ends
+    o = np.argsort(pair)
+    first = np.ones(len(pair), dtype=bool)
+    first[1:] = pair[o][1:] != pair[o][:-1]
+    key = pair[o][first]
+    slot = np.empty(len(pair), dtype=np.int64)
+    slot[o] = np.cumsum(first) - 1                            # each factor's pair, in key order
+    del o, first, pair
+    upper = np.zeros(9 * len(key))                            # the upper blocks' sums, flat
     nc = len(graph.camera_links)
-    for start in range(0, max(nc, 1), LINKS_PER_CHUNK):      # bounded transients, as fisher_information
-        links = np.arange(start, min(start + LINKS_PER_CHUNK, nc))
-        kinds = _pairwise_factors(graph, model, links, start == 0)
-        if not kinds:
-            continue
-        pair = np.concatenate([np.minimum(i, j) * n + np.maximum(i, j) for i, j, _, _ in kinds]).astype(np.int64)
-        o = np.argsort(pair)
-        first = np.r_[True, pair[o][1:] != pair[o][:-1]]
-        slot = np.empty(len(pair), dtype=np.int64)
-        slot[o] = np.cumsum(first) - 1                        # the chunk's pair of each factor
+    for start in range(0, max(nc, 1), BLOCK_LINKS_PER_CHUNK):
+        links = np.arange(start, min(start + BLOCK_LINKS_PER_CHUNK, nc))
         d_at, d_val, o_at, o_val = [], [], [], []
-        offset = 0
-        for i, j, G, W in kinds:
+        for i, j, G, W, factors in _pairwise_factors(graph, model, links, start == 0):
             i = np.asarray(i, dtype=np.int64)
             j = np.asarray(j, dtype=np.int64)
             up = i < j
-            kslot = slot[offset:offset + len(i)] * 9
-            offset += len(i)
+            at9 = slot[factors] * 9
             for a, b, h in _information_entries(G, W):
                 da, db = a % 3, b % 3
                 if b < 3 or a >= 3:                           # a diagonal block, of i or of j
@@ -188,25 +200,30 @@ def fisher_blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np
                         d_at.append(node9 + (3 * db + da))
                         d_val.append(h)
                 else:                                         # block (i, j): the upper block or its transpose
-                    o_at.append(kslot + np.where(up, 3 * da + db, 3 * db + da))
+                    o_at.append(at9 + np.where(up, 3 * da + db, 3 * db + da))
                     o_val.append(h)
-        diag += np.bincount(np.concatenate(d_at), weights=np.concatenate(d_val), minlength=9 * n).reshape(n, 9)
-        keys.append(pair[o][first])
-        sums.append(np.bincount(np.concatenate(o_at), weights=np.concatenate(o_val),
-                                minlength=9 * int(first.sum())).reshape(-1, 9))
-    if len(keys) == 1:                    # one chunk: its pairs are unique and sorted already
-        key, val = keys[0], sums[0]
-    else:
-        key, val = _summed_by_key(np.concatenate(keys) if keys else np.zeros(0, np.int64),
-                                  np.concatenate(sums) if sums else np.zeros((0, 9)))
+        if d_at:
+            diag += np.bincount(np.concatenate(d_at), weights=np.concatenate(d_val), minlength=9 * n).reshape(n, 9)
+        if o_at:
+            np.add.at(upper, np.concatenate(o_at), np.concatenate(o_val))
+    del slot
+    val = upper.reshape(-1, 9)
     r, c = key // n, key % n
     nodes = np.arange(n, dtype=np.int64)
     rows = np.concatenate([nodes, r, c])
     cols = np.concatenate([nodes, c, r])
-    values = np.concatenate([diag, val, val[:, [0, 3, 6, 1, 4, 7, 2, 5, 8]]]).reshape(-1, 3, 3)
-    o = np.argsort(rows * n + cols)
+    at = np.empty(len(rows), dtype=np.int64)            # where each block goes in the sorted pattern
+    at[np.argsort(rows * n + cols)] = np.arange(len(rows))
     indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))]
-    return NodePattern(indptr, cols[o], n), values[o]
+    indices = np.empty_like(cols)
+    indices[at] = cols
+    del rows, cols, r, c
+    values = np.empty((len(at), 9))                       # written in place: no concatenated copy
+    p = len(key)
+    values[at[:n]] = diag
+    values[at[n:n + p]] = val
+    values[at[n + p:]] = val[:, [0, 3, 6, 1, 4, 7, 2, 5, 8]]   # the lower blocks, transposed
+    return NodePattern(indptr, indices, n), values.reshape(-1, 3, 3)
 
 
 def _information_entries(G: np.ndarray, W: np.ndarray) -> list:
@@ -228,13 +245,3 @@ def _information_entries(G: np.ndarray, W: np.ndarray) -> list:
             if h is not None:
                 out.append((a, b, h))
     return out
-
-
-def _summed_by_key(keys: np.ndarray, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unique keys (sorted) and the sum of the rows of `vals` of each."""
-    if len(keys) == 0:
-        return keys, vals
-    o = np.argsort(keys, kind="stable")
-    ks = keys[o]
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-    return ks[starts], np.add.reduceat(vals[o], starts, axis=0)

@@ -82,6 +82,7 @@ EPS = np.finfo(float).eps
 MIN_BLOCK_DOFS = 48                 # smallest supernode (dofs) the orderings aim for: below, call overhead dominates
 MAX_BLOCK_BYTES = 6 * 2 ** 30       # memory for stored dense factor blocks, bytes (more: subtrees recomputed)
 RELEASE_FROM_NNZ = 2_000_000        # from this many entries of J, free heap pages go back to the system after
+CHECK_BLOCKS = 1 << 18              # node blocks compared with their mirrors at a time (18 MB each)
 
 
 class UnboundedNodesError(ValueError):
@@ -192,7 +193,7 @@ def _check_options(ordering: str, workers: int | None) -> None:
 
 def _check_blocks(pat: NodePattern, values: np.ndarray) -> None:
     """Node blocks of a finite symmetric J: every block has its mirror, and is its
-    mirror's transpose up to rounding (1e-10 of the block's largest entry)."""
+    mirror's transpose up to rounding (1e-10 of sqrt(J_aa J_bb), the bound on |J_ab|)."""
     nb = len(pat.indices)
     if values.shape != (nb, 3, 3):
         raise ValueError(f"values must be ({nb}, 3, 3) for this pattern, got {values.shape}")
@@ -206,16 +207,20 @@ def _check_blocks(pat: NodePattern, values: np.ndarray) -> None:
         raise ValueError("J is not symmetric: a block has no mirror block")
     # Rounding of the sums, on the scale of the blocks: sqrt(J_aa J_bb) bounds |J_ab| for a
     # positive semidefinite J; per block, the largest diagonal entry of its row and column node.
-    mirrored = np.swapaxes(values[T.data.astype(np.int64) - 1], 1, 2)
-    if np.array_equal(values, mirrored):              # exactly (as `crlb.fisher.fisher_blocks` makes them)
-        return
     has = pat.diag >= 0
     d = np.zeros((pat.n, 3))
     d[has] = np.abs(values[pat.diag[has]][:, [0, 1, 2], [0, 1, 2]])
-    root = np.sqrt(d.max(axis=1))                          # per node: bounds its blocks' entries
-    tol = 1e-10 * root[pat.row] * root[pat.indices] + np.finfo(float).tiny
-    if np.any(np.abs(values - mirrored) > tol[:, None, None]):
-        raise ValueError("J is not symmetric")
+    root = np.sqrt(d.max(axis=1))
+    mirror = T.data.astype(np.int64) - 1
+    del ids, T
+    for a in range(0, nb, CHECK_BLOCKS):                  # bounded temporaries on day-long surveys
+        b = min(a + CHECK_BLOCKS, nb)
+        mirrored = np.swapaxes(values[mirror[a:b]], 1, 2)
+        if np.array_equal(values[a:b], mirrored):         # exactly (as `crlb.fisher.fisher_blocks` makes them)
+            continue
+        tol = 1e-10 * root[pat.row[a:b]] * root[pat.indices[a:b]] + np.finfo(float).tiny
+        if np.any(np.abs(values[a:b] - mirrored) > tol[:, None, None]):
+            raise ValueError("J is not symmetric")
 
 
 def usable_cpus() -> int:

@@ -322,3 +322,13 @@ def test_fisher_blocks_are_the_blocks_of_fisher_information(frame, monkeypatch) 
     pattern, values = fisher_blocks(lone, model)
     np.testing.assert_allclose(_dense_of_blocks(pattern, values), fisher_information(lone, model).toarray(),
                                rtol=1e-15, atol=0)
+
+
+def test_fisher_blocks_of_a_single_node() -> None:
+    from crlb.fisher import fisher_blocks
+
+    model = SensorModel()
+    g = PoseGraph(np.zeros((1, 3)), np.zeros((0, 2), np.int64), np.zeros((0, 2, 2)), np.full(1, DEG))
+    pattern, values = fisher_blocks(g, model)
+    assert pattern.n == 1 and list(pattern.indices) == [0]
+    np.testing.assert_array_equal(values[0], fisher_information(g, model).toarray())
