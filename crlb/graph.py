@@ -99,16 +99,24 @@ def separated(positions: np.ndarray, links: np.ndarray) -> np.ndarray:
 def predicted_links(positions: np.ndarray, c_thresh: float) -> np.ndarray:
     """(k, 2) all node pairs i < j closer than c_thresh metres (KD-tree), rows sorted, without
     coincident pairs (COINCIDENT_M)."""
+    return _close_pairs(np.asarray(positions, dtype=float)[:, :2], c_thresh)[0]
+
+
+def _close_pairs(pos: np.ndarray, c_thresh: float) -> tuple[np.ndarray, np.ndarray]:
+    """`predicted_links` of (n, 2) positions and the pairs' distances, metres."""
     from scipy.spatial import cKDTree
 
-    pos = np.asarray(positions, dtype=float)[:, :2]
     pairs = cKDTree(pos).query_pairs(r=c_thresh, output_type="ndarray")
     if len(pairs) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    pairs = pairs.astype(np.int64)                        # i < j in each pair (query_pairs)
-    d = np.linalg.norm(pos[pairs[:, 1]] - pos[pairs[:, 0]], axis=1)
-    pairs = pairs[(d < c_thresh) & (d >= COINCIDENT_M)]   # strict threshold
-    return pairs[np.argsort(pairs[:, 0] * len(pos) + pairs[:, 1])]   # unique keys: one order
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
+    i = pairs[:, 0].astype(np.int64)                     # i < j in each pair (query_pairs)
+    j = pairs[:, 1].astype(np.int64)
+    dx = pos[j, 0] - pos[i, 0]
+    dy = pos[j, 1] - pos[i, 1]
+    d = np.sqrt(dx * dx + dy * dy)                        # as np.linalg.norm, on 1-D columns (faster)
+    keep = np.flatnonzero((d < c_thresh) & (d >= COINCIDENT_M))   # strict threshold
+    o = keep[np.argsort(i[keep] * len(pos) + j[keep])]   # unique keys: one order
+    return np.stack([i[o], j[o]], axis=1), d[o]
 
 
 def predicted_camera_links(states: np.ndarray, model: SensorModel,
@@ -118,10 +126,10 @@ def predicted_camera_links(states: np.ndarray, model: SensorModel,
     nodes that take an image (default: all). Returns (links (k, 2), sigma (k,))."""
     s = np.asarray(states, dtype=float).reshape(-1, 3)
     cam = np.arange(len(s)) if camera_mask is None else np.flatnonzero(camera_mask)
-    links = cam[predicted_links(s[cam, :2], model.c_thresh)] if len(cam) > 1 \
-        else np.zeros((0, 2), dtype=np.int64)
-    r = np.linalg.norm(s[links[:, 1], :2] - s[links[:, 0], :2], axis=1)
-    return links, model.camera_sigma(r)
+    if len(cam) < 2:
+        return np.zeros((0, 2), dtype=np.int64), model.camera_sigma(np.zeros(0))
+    pairs, r = _close_pairs(s[cam, :2], model.c_thresh)
+    return cam[pairs], model.camera_sigma(r)
 
 
 def planned_graph(states: np.ndarray, model: SensorModel,
