@@ -23,9 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from crlb import SensorModel, fisher_information, planned_graph
+from crlb import SensorModel, fisher_blocks, fisher_information, node_block_covariances, planned_graph
 from crlb.design import sweep
-from crlb.marginals import node_covariances
 from crlb.metrics import xy_std
 from crlb.survey import boustrophedon
 
@@ -54,12 +53,14 @@ def main() -> int:
         t0 = time.perf_counter()
         g = planned_graph(boustrophedon(dv, hv, args.nodes, line_length=30.0), model)
         t1 = time.perf_counter()
-        J = fisher_information(g, model)
+        blocks = fisher_blocks(g, model)                   # as the sweep does (crlb.evaluate)
         t2 = time.perf_counter()
-        cov = node_covariances(J, headings=False)          # as the sweep does
+        cov = node_block_covariances(*blocks, headings=False)
         t3 = time.perf_counter()
-        Sd = np.linalg.inv(J.toarray())
-        t4 = time.perf_counter()
+        J = fisher_information(g, model).toarray()         # the same J, dense (not timed)
+        t3b = time.perf_counter()
+        Sd = np.linalg.inv(J)
+        t4 = time.perf_counter() - (t3b - t3)
         xy_std(cov)
         t_graph += t1 - t0
         t_fisher += t2 - t1
@@ -71,7 +72,7 @@ def main() -> int:
     per_cell = (t_graph + t_fisher + t_marg) / m
     print(f"sample of {m} cells ({min(links)}..{max(links)} camera links):")
     print(f"  plan + graph  {1e3 * t_graph / m:8.1f} ms/cell")
-    print(f"  fisher        {1e3 * t_fisher / m:8.1f} ms/cell")
+    print(f"  fisher blocks {1e3 * t_fisher / m:8.1f} ms/cell")
     print(f"  marginals     {1e3 * t_marg / m:8.1f} ms/cell   (dense inv baseline {1e3 * t_dense / m:.1f} ms/cell, "
           f"ratio {t_dense / t_marg:.1f}x)")
     projected = per_cell * len(cells) / max(args.jobs, 1)
