@@ -158,9 +158,11 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
     # huge pages (their compaction stalled the check for 1-2 s on the 100,000-node surveys).
     with dense_work_allocation(release=(J.nnz if sp.issparse(J) else np.size(J)) > RELEASE_FROM_NNZ):
         J = _checked_csc(J)
-        pat, values = node_blocks(J)
-        del J                       # this frame's copy of the checked J is not needed again
-        return _block_covariances(pat, values, True, max_block_bytes, headings, ordering,
+        # handed over in a list, so that no frame but the callee's holds the blocks (it drops
+        # them once split into parts: 290 MB of the 100,000-node L = 100 m survey's peak)
+        handed = list(node_blocks(J))
+        del J
+        return _block_covariances(handed, True, max_block_bytes, headings, ordering,
                                   usable_cpus() if workers is None else workers, stats)
 
 
@@ -180,7 +182,7 @@ def node_block_covariances(pattern: NodePattern, values: np.ndarray, *, max_bloc
     values = np.asarray(values, dtype=float)
     _check_blocks(pattern, values)
     with dense_work_allocation(release=values.size > RELEASE_FROM_NNZ):
-        return _block_covariances(pattern, values, False, max_block_bytes, headings, ordering,
+        return _block_covariances([pattern, values], False, max_block_bytes, headings, ordering,
                                   usable_cpus() if workers is None else workers, stats)
 
 
@@ -233,9 +235,12 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _block_covariances(pat: NodePattern, values: np.ndarray, owned: bool, max_block_bytes: int,
-                       headings: bool, ordering: str, workers: int, stats: dict | None) -> np.ndarray:
-    """The method on J's node blocks (`owned`: values may be changed in place)."""
+def _block_covariances(handed: list, owned: bool, max_block_bytes: int, headings: bool, ordering: str,
+                       workers: int, stats: dict | None) -> np.ndarray:
+    """The method on J's node blocks, handed as [pattern, values] (`owned`: the values may
+    be changed in place)."""
+    pat, values = handed
+    handed.clear()
     n = pat.n
     coupled = _coupled(values)
     if coupled:
