@@ -69,6 +69,7 @@ import scipy.sparse.linalg as spla
 
 from . import ordering as ordering_
 from .allocation import dense_work_allocation
+from .metis_process import PendingOrder
 from .node_blocks import NodePattern, diagonal_scale, node_blocks, permuted_pattern
 from .selinv import (
     PIVOT_TOL,  # noqa: F401  (re-exported: it was defined here)
@@ -243,22 +244,28 @@ def _block_covariances(handed: list, owned: bool, max_block_bytes: int, headings
     handed.clear()
     n = pat.n
     coupled = _coupled(values)
-    if coupled:
-        # positions and headings coupled (body frame)
-        parts: list[tuple[tuple[int, ...], np.ndarray]] = [((0, 1, 2), values if owned else values.copy())]
-    else:
-        parts = [((0, 1), _sub_blocks(values, (0, 1)))]
-        if headings:
-            parts.append(((2,), _sub_blocks(values, (2,))))
-    del values
-    bad = np.unique(np.concatenate([_unbounded_nodes(pat, vals) for _, vals in parts]))
-    if len(bad):
-        raise UnboundedNodesError(bad)
-    out = np.zeros((n, 3, 3)) if len(parts) > 1 or coupled else np.full((n, 3, 3), np.nan)
-    if n == 0:
-        return out
-    k_main = len(parts[0][0])
-    tree = _choose_tree(pat.graph, k_main, ordering)
+    k_main = 3 if coupled else 2
+    # the ordering first: METIS, where it runs, overlaps the split and the checks below
+    choice = _TreeChoice(pat.graph, k_main, ordering) if n else None
+    try:
+        if coupled:
+            # positions and headings coupled (body frame)
+            parts: list[tuple[tuple[int, ...], np.ndarray]] = [((0, 1, 2), values if owned else values.copy())]
+        else:
+            parts = [((0, 1), _sub_blocks(values, (0, 1)))]
+            if headings:
+                parts.append(((2,), _sub_blocks(values, (2,))))
+        del values
+        bad = np.unique(np.concatenate([_unbounded_nodes(pat, vals) for _, vals in parts]))
+        if len(bad):
+            raise UnboundedNodesError(bad)
+        out = np.zeros((n, 3, 3)) if len(parts) > 1 or coupled else np.full((n, 3, 3), np.nan)
+        if choice is None:
+            return out
+        tree = choice.tree()
+    finally:
+        if choice is not None:
+            choice.close()
     pattern_new, block_of = permuted_pattern(pat, tree.order)
     maps = front_maps(tree, pattern_new[0], pattern_new[1])
     entry_block = block_of[maps.entry_block]          # original block of every front entry
@@ -452,23 +459,48 @@ def _tree_estimate(tree: ordering_.SupernodeTree, k: int) -> float:
 
 
 def _choose_tree(graph: sp.csr_matrix, k: int, ordering: str) -> ordering_.SupernodeTree:
-    min_nodes = max(1, -(-MIN_BLOCK_DOFS // k))
-    if ordering == "levels":
-        return ordering_.level_tree(graph, min_nodes)
-    if ordering == "dissection":
-        return ordering_.dissection_tree(graph, min_nodes, k)
-    levels = ordering_.bfs_levels(graph)
-    t_levels = _level_estimate(levels, k, min_nodes)
-    t_metis = DISSECTION_SECONDS_PER_EDGE * graph.nnz
-    # Below BAND_ALWAYS_SECONDS the band wins outright: building the dissection tree alone
-    # (METIS, the symbolic analysis, a Python step per supernode) costs about as much as the
-    # band's whole run on design-sweep plans (1060 nodes: 27 ms against 14 ms, measured).
-    if t_levels <= max(t_metis, BAND_ALWAYS_SECONDS):
-        return ordering_.level_tree(graph, min_nodes, levels)
-    nd = ordering_.dissection_tree(graph, min_nodes, k)
-    if _tree_estimate(nd, k) <= t_levels:
-        return nd
-    return ordering_.level_tree(graph, min_nodes, levels)
+    choice = _TreeChoice(graph, k, ordering)
+    try:
+        return choice.tree()
+    finally:
+        choice.close()
+
+
+class _TreeChoice:
+    """The supernode tree for `ordering`, begun early: where the dissection may be needed,
+    METIS starts in a forked process (`crlb.metis_process`) and the caller goes on with
+    its checks until it asks for `tree()`. "auto" takes the band where its estimate wins
+    outright, else the cheaper of the two by the cost model."""
+
+    def __init__(self, graph: sp.csr_matrix, k: int, ordering: str):
+        self.graph, self.k, self.ordering = graph, k, ordering
+        self.min_nodes = max(1, -(-MIN_BLOCK_DOFS // k))
+        self.levels: tuple[np.ndarray, np.ndarray] | None = None
+        self.metis: PendingOrder | None = None
+        self.t_levels = float("inf")
+        if ordering == "dissection":
+            self.metis = PendingOrder(graph)
+        elif ordering == "auto":
+            self.levels = ordering_.bfs_levels(graph)
+            self.t_levels = _level_estimate(self.levels, k, self.min_nodes)
+            t_metis = DISSECTION_SECONDS_PER_EDGE * graph.nnz
+            # Below BAND_ALWAYS_SECONDS the band wins outright: building the dissection tree
+            # alone (METIS, the symbolic analysis, a Python step per supernode) costs about as
+            # much as the band's whole run on design-sweep plans (1060 nodes: 27 ms against 14).
+            if self.t_levels > max(t_metis, BAND_ALWAYS_SECONDS):
+                self.metis = PendingOrder(graph)
+
+    def tree(self) -> ordering_.SupernodeTree:
+        if self.metis is None:
+            return ordering_.level_tree(self.graph, self.min_nodes, self.levels)
+        nd = ordering_.dissection_tree(self.graph, self.min_nodes, self.k, order=self.metis.result())
+        if self.ordering == "dissection" or _tree_estimate(nd, self.k) <= self.t_levels:
+            return nd
+        return ordering_.level_tree(self.graph, self.min_nodes, self.levels)
+
+    def close(self) -> None:
+        if self.metis is not None:
+            self.metis.close()
 
 
 # ------------------------------------------------------------------ memory
