@@ -155,11 +155,13 @@ def fisher_blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np
     What `crlb.node_block_covariances` reads. A factor on nodes (i, j) with Jacobian
     G (m x 6 over [X_i, X_j]) and weight W adds H_ab = sum_rs G_ra W_rs G_sb to
     entry (a mod 3, b mod 3) of block (i or j, i or j). Each H_ab is one vector
-    product over all factors of a kind, for the entries G does not leave zero, and
-    the blocks are summed with one bincount per chunk: no scalar triplets, no sparse
-    conversion and no reading of J back into blocks (a 1,060-node design cell: 6.0 +
-    2.2 ms that way). Equal to `node_blocks` of `fisher_information` up to the order
-    of the sums (rounding).
+    product over all factors of a kind, for the entries G does not leave zero; per
+    chunk of links the diagonal blocks are summed with one bincount and the pairs'
+    upper blocks added in place at the slot of their pair (numbered once, by one sort
+    of all pairs). No scalar triplets, no sparse conversion and no reading of J back
+    into blocks (a 1,060-node design cell: 6.0 + 2.2 ms that way, 4.1 ms this way).
+    Equal to `node_blocks` of `fisher_information` up to the order of the sums
+    (rounding); the lower blocks are the upper ones transposed, exactly.
     """
     with dense_work_allocation(release=False):       # large arrays without huge-page compaction stalls
         return _blocks(graph, model)
