@@ -181,8 +181,8 @@ def node_block_covariances(pattern: NodePattern, values: np.ndarray, *, max_bloc
     """
     _check_options(ordering, workers)
     values = np.asarray(values, dtype=float)
-    _check_blocks(pattern, values)
-    with dense_work_allocation(release=values.size > RELEASE_FROM_NNZ):
+    with dense_work_allocation(release=values.size > RELEASE_FROM_NNZ):   # the check allocates too
+        _check_blocks(pattern, values)
         return _block_covariances([pattern, values], False, max_block_bytes, headings, ordering,
                                   usable_cpus() if workers is None else workers, stats)
 
