@@ -12,13 +12,12 @@ the same either way.
 from __future__ import annotations
 
 import multiprocessing
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
 
 from .ordering import nested_dissection_order
-from .subtree_processes import can_fork
+from .subtree_processes import can_fork, start_forked
 
 # Below this many graph entries METIS is quicker than a fork (and design-sweep plans,
 # about 40,000 entries, take the band ordering anyway).
@@ -45,16 +44,11 @@ class PendingOrder:
         context = multiprocessing.get_context("fork")
         receive, send = context.Pipe(duplex=False)
         process = context.Process(target=_child, args=(graph, send), daemon=True, name="crlb-metis")
-        try:
-            with warnings.catch_warnings():   # Python 3.12+ warns on forking a threaded process;
-                warnings.filterwarnings(      # the child takes no lock another thread could hold
-                    "ignore", category=DeprecationWarning, message=r".*fork\(\).*")
-                process.start()
-        except (OSError, AssertionError):    # no process to be had: METIS runs here when asked
-            receive.close()
-            send.close()
-            return
+        failure = start_forked(process)
         send.close()
+        if failure:                          # no process to be had: METIS runs here when asked
+            receive.close()
+            return
         self._process, self._conn = process, receive
 
     def result(self) -> np.ndarray:

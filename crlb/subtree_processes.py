@@ -65,6 +65,19 @@ class _Worker:
     fronts: list = field(default_factory=list)   # the roots' blocks of S, kept until the child's result is in
 
 
+def start_forked(process: BaseProcess) -> str:
+    """Start a fork-context process; "" if it started, else why not (no process to be had:
+    EAGAIN, ENOMEM, a daemonic parent)."""
+    try:
+        with warnings.catch_warnings():   # Python 3.12+ warns on forking a threaded process;
+            warnings.filterwarnings(      # the child takes no lock another thread could hold
+                "ignore", category=DeprecationWarning, message=r".*fork\(\).*")
+            process.start()
+    except (OSError, AssertionError) as exc:
+        return str(exc) or type(exc).__name__
+    return ""
+
+
 def _child(engine, roots: list, conn) -> None:
     """Body of a forked worker: factorise, send the roots' updates, receive the roots'
     blocks of S, invert, send the diagonal blocks."""
@@ -145,13 +158,9 @@ def run_forked(engine, groups: list, top: list) -> None:
             process = context.Process(target=_child, args=(engine, roots, child_end), daemon=True,
                                       name="crlb-subtrees")
             worker = _Worker(roots, process, parent_end)
-            try:
-                with warnings.catch_warnings():   # Python 3.12+ warns on forking a threaded process;
-                    warnings.filterwarnings(      # the child takes no lock another thread could hold
-                        "ignore", category=DeprecationWarning, message=r".*fork\(\).*")
-                    process.start()
-            except (OSError, AssertionError) as exc:   # no process to be had (EAGAIN, ENOMEM, daemonic)
-                worker.failure = f"could not start: {exc}"
+            failure = start_forked(process)
+            if failure:
+                worker.failure = f"could not start: {failure}"
                 worker.started = False
             child_end.close()
             workers.append(worker)
