@@ -95,6 +95,9 @@ class UnboundedNodesError(ValueError):
         super().__init__(f"{len(self.nodes)} node(s) have no constraint tying them to node 0 "
                          f"(unbounded uncertainty): {shown}")
 
+    def __reduce__(self):          # picklable (sent back by a forked process, dask workers)
+        return type(self), (self.nodes,)
+
 
 class SingularInformationError(ValueError):
     """The Fisher information is not (numerically) positive definite.
@@ -115,6 +118,9 @@ class SingularInformationError(ValueError):
             f"the Fisher information is not positive definite ({why}): some direction of the "
             f"pose graph is unobserved near node(s) {shown}; add measurements there or drop "
             f"those nodes")
+
+    def __reduce__(self):          # picklable (sent back by a forked process, dask workers)
+        return type(self), (self.nodes, self.pivot)
 
 
 def dense_node_covariances(J: sp.spmatrix) -> np.ndarray:

@@ -10,6 +10,8 @@
 """
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -300,6 +302,16 @@ def test_unobserved_direction_raises_singular():
         node_covariances(fisher_information(g, model))
     assert 8 in exc.value.nodes
     assert "not positive definite" in str(exc.value)
+
+
+def test_errors_survive_pickling():
+    # A dask or process-pool worker sends its exception back pickled; with a custom
+    # __init__ and no __reduce__ that failed (ValueError / TypeError on unpickling).
+    for exc in (UnboundedNodesError(np.array([10, 11])), SingularInformationError(np.array([8]), 1e-15)):
+        back = pickle.loads(pickle.dumps(exc))
+        assert type(back) is type(exc) and str(back) == str(exc)
+        np.testing.assert_array_equal(back.nodes, exc.nodes)
+    assert pickle.loads(pickle.dumps(SingularInformationError(np.array([8]), 1e-15))).pivot == 1e-15
 
 
 def test_bad_matrices_rejected():
