@@ -484,22 +484,28 @@ class _TreeChoice:
         self.levels: tuple[np.ndarray, np.ndarray] | None = None
         self.metis: PendingOrder | None = None
         self.t_levels = float("inf")
-        if ordering == "dissection":
-            self.metis = PendingOrder(graph)
-        elif ordering == "auto":
-            self.levels = ordering_.bfs_levels(graph)
+        if ordering == "levels":
+            return
+        # METIS first (in another process where the graph is large; a small one's runs when
+        # asked), then the breadth-first levels beside it: the band estimate needs them, and
+        # the dissection tree reuses them. METIS is stopped if the band wins outright.
+        self.metis = PendingOrder(graph)
+        self.levels = ordering_.bfs_levels(graph)
+        if ordering == "auto":
             self.t_levels = _level_estimate(self.levels, k, self.min_nodes)
             t_metis = DISSECTION_SECONDS_PER_EDGE * graph.nnz
             # Below BAND_ALWAYS_SECONDS the band wins outright: building the dissection tree
             # alone (METIS, the symbolic analysis, a Python step per supernode) costs about as
             # much as the band's whole run on design-sweep plans (1060 nodes: 27 ms against 14).
-            if self.t_levels > max(t_metis, BAND_ALWAYS_SECONDS):
-                self.metis = PendingOrder(graph)
+            if not self.t_levels > max(t_metis, BAND_ALWAYS_SECONDS):
+                self.metis.close()
+                self.metis = None
 
     def tree(self) -> ordering_.SupernodeTree:
         if self.metis is None:
             return ordering_.level_tree(self.graph, self.min_nodes, self.levels)
-        nd = ordering_.dissection_tree(self.graph, self.min_nodes, self.k, order=self.metis.result())
+        nd = ordering_.dissection_tree(self.graph, self.min_nodes, self.k, order=self.metis.result(),
+                                       levels=self.levels)
         if self.ordering == "dissection" or _tree_estimate(nd, self.k) <= self.t_levels:
             return nd
         return ordering_.level_tree(self.graph, self.min_nodes, self.levels)

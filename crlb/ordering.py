@@ -101,17 +101,10 @@ class SupernodeTree:
         return 8 * (p * p + p * u)
 
 
-def _permuted(graph: sp.csr_matrix, order: np.ndarray) -> sp.csr_matrix:
-    """P G P^T for new position i = old node order[i] (sorted indices)."""
-    pg = graph[order][:, order]
-    pg.sort_indices()
-    return pg
-
-
 def update_rows(pgraph: sp.csr_matrix, starts: np.ndarray, parent: np.ndarray) -> list:
     """U(s) for every supernode (see the module docstring), bottom-up.
 
-    pgraph : node graph in the new order (symmetric CSR, sorted indices).
+    pgraph : node graph in the new order (symmetric CSR; each row's indices in any order).
     """
     ns = len(starts) - 1
     ip, ix = pgraph.indptr, pgraph.indices
@@ -166,7 +159,7 @@ def level_tree(graph: sp.csr_matrix, min_nodes: int,
         starts = np.delete(starts, -2)              # merge a tiny last block
     ns = len(starts) - 1
     parent = np.r_[np.arange(1, ns), -1].astype(np.int64)
-    rows = update_rows(_permuted(graph, order), starts, parent)
+    rows = update_rows(_rows_in_order(graph, order), starts, parent)
     return SupernodeTree(order.astype(np.int64), starts, parent, rows, "levels")
 
 
@@ -183,13 +176,19 @@ def nested_dissection_order(graph: sp.csr_matrix) -> np.ndarray:
     return np.asarray(perm, dtype=np.int64)
 
 
-def elimination_tree(pgraph: sp.csr_matrix) -> np.ndarray:
-    """Elimination tree parent[j] (-1 for roots) of a symmetric pattern in its order."""
+def elimination_tree(pgraph: sp.csr_matrix, rank: np.ndarray | None = None) -> np.ndarray:
+    """Elimination tree parent[j] (-1 for roots) of a symmetric pattern in its order, or,
+    given `rank` (new position of every node), of `pgraph` renumbered by it (no permuted
+    copy is made)."""
     n = pgraph.shape[0]
-    up = sp.triu(pgraph, 1, format="coo")
-    if up.nnz == 0:
+    coo = pgraph.tocoo()
+    r, c = (coo.row, coo.col) if rank is None else (rank[coo.row], rank[coo.col])
+    up = r < c
+    if not np.any(up):
         return np.full(n, -1, dtype=np.int64)
-    w = sp.csr_matrix((up.col.astype(float) + 1.0, (up.row, up.col)), shape=(n, n))
+    r, c = r[up], c[up]
+    w = sp.csr_matrix((c.astype(float) + 1.0, (r, c)), shape=(n, n))
+    del coo, r, c, up
     forest = csgraph.minimum_spanning_tree(w).tocoo()
     lo = np.minimum(forest.row, forest.col)
     hi = np.maximum(forest.row, forest.col)
@@ -205,6 +204,16 @@ def elimination_tree(pgraph: sp.csr_matrix) -> np.ndarray:
             parent[r] = i
             anc[r] = i
     return np.asarray(parent, dtype=np.int64)
+
+
+def _rows_in_order(graph: sp.csr_matrix, order: np.ndarray) -> sp.csr_matrix:
+    """The graph renumbered by `order` (new -> old) with its column indices left unsorted:
+    what `update_rows` reads (it sorts each supernode's rows itself), without the column
+    permutation and sort of a full renumbering (0.5 s on the 100,000-node surveys)."""
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    rows = graph[order]
+    return sp.csr_matrix((rows.data, rank[rows.indices], rows.indptr), shape=graph.shape)
 
 
 def _postorder(parent: np.ndarray) -> np.ndarray:
@@ -260,9 +269,13 @@ def _partition(parent: np.ndarray, leaf_nodes: int) -> tuple[np.ndarray, np.ndar
     return st, sparent
 
 
-def _amalgamate(starts: np.ndarray, sparent: np.ndarray, rows: list, k: int) -> tuple[np.ndarray, np.ndarray]:
+def _amalgamate(starts: np.ndarray, sparent: np.ndarray, rows: list,
+                k: int) -> tuple[np.ndarray, np.ndarray, list]:
     """Merge a child into its parent where it is the parent's last child (so the merged
-    range stays contiguous) and the merge is cheap in explicit zeros (AMALGAMATE_*)."""
+    range stays contiguous) and the merge is cheap in explicit zeros (AMALGAMATE_*).
+    Returns the new starts and parents, and the old supernode each new one grew from
+    (the top of its merged chain: its update rows are the merged supernode's, since a
+    child's update rows lie in its parent's pivots and update rows)."""
     ns = len(starts) - 1
     a = starts[:-1].tolist()
     b = starts[1:].tolist()
@@ -312,36 +325,43 @@ def _amalgamate(starts: np.ndarray, sparent: np.ndarray, rows: list, k: int) -> 
     for s in keep:
         q = root_alive(par[s])
         sp_new.append(new_id[q] if q >= 0 else -1)
-    return st, np.asarray(sp_new, dtype=np.int64)
+    return st, np.asarray(sp_new, dtype=np.int64), keep
 
 
 def dissection_tree(graph: sp.csr_matrix, min_nodes: int, k: int,
-                    order: np.ndarray | None = None) -> SupernodeTree:
+                    order: np.ndarray | None = None,
+                    levels: tuple[np.ndarray, np.ndarray] | None = None) -> SupernodeTree:
     """METIS nested dissection with the supernode tree of its elimination tree.
 
     min_nodes: subtrees at the leaves of at most this many nodes become one supernode.
     k: dofs per node (used by the amalgamation thresholds, counted in dofs).
     order: a nested-dissection order of `graph` already computed (`nested_dissection_order`,
     e.g. of a graph with more edges), instead of a new METIS call.
+    levels: `bfs_levels(graph)`, if already computed.
     """
     order = nested_dissection_order(graph) if order is None else np.asarray(order, dtype=np.int64)
-    pg = _permuted(graph, order)
-    parent = elimination_tree(pg)
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    parent = elimination_tree(graph, rank)
     post = _postorder(parent)
     if not np.array_equal(post, np.arange(len(post))):
         parent = _relabel_tree(parent, post)
         order = order[post]
-        pg = _permuted(graph, order)
     starts, sparent = _partition(parent, max(1, min_nodes))
-    rows = update_rows(pg, starts, sparent)
-    starts, sparent = _amalgamate(starts, sparent, rows, k)
-    within = _along_separators(graph, order, starts)
+    rows = update_rows(_rows_in_order(graph, order), starts, sparent)
+    starts, sparent, kept = _amalgamate(starts, sparent, rows, k)
+    within = _along_separators(graph, order, starts, levels)
     order = order[within]
-    rows = update_rows(_permuted(graph, order), starts, sparent)
+    # the kept supernodes' update rows, in the positions after `within` (sorted again:
+    # `within` reorders inside each supernode only)
+    moved = np.empty(len(within), dtype=np.int64)
+    moved[within] = np.arange(len(within))
+    rows = [np.sort(moved[rows[s]]) for s in kept]
     return SupernodeTree(order, starts, sparent, rows, "dissection")
 
 
-def _along_separators(graph: sp.csr_matrix, order: np.ndarray, starts: np.ndarray) -> np.ndarray:
+def _along_separators(graph: sp.csr_matrix, order: np.ndarray, starts: np.ndarray,
+                      levels: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """A reordering of the nodes inside each supernode (positions new -> newer) that
     sorts a separator along its length.
 
@@ -353,7 +373,7 @@ def _along_separators(graph: sp.csr_matrix, order: np.ndarray, starts: np.ndarra
     sorted by whichever of d1, d2, d1 + d2, d1 - d2 spreads most over it.
     """
     n = graph.shape[0]
-    label, d1 = bfs_levels(graph)
+    label, d1 = bfs_levels(graph) if levels is None else levels
     far = np.lexsort((d1, label))
     far = far[np.r_[np.flatnonzero(np.diff(label[far])), n - 1]]
     d2 = csgraph.dijkstra(graph, unweighted=True, indices=far, min_only=True).astype(np.int64)
