@@ -53,9 +53,7 @@ definite, e.g. a bearing-only cluster with a free direction) raises
 Parallelism: on large graphs independent subtrees of the tree (proportional
 mapping, `crlb.selinv.parallel_plan`) are factorised and inverted in forked
 processes (`crlb.subtree_processes`),
-BLAS on one thread each (threadpoolctl); the position and heading parts go through
-the same processes in one pass (`crlb.selinv.diagonal_inverse_parts`: the heading
-part fills the waits of the position part). The result does not depend on the
+BLAS on one thread each (threadpoolctl); the result does not depend on the
 number of processes. Where the factor does not fit `max_block_bytes` it runs in
 one process: memory binds there. Large dense blocks are allocated without huge-page
 compaction or per-block mmap (`crlb.allocation`).
@@ -76,7 +74,7 @@ from .node_blocks import NodePattern, diagonal_scale, node_blocks, permuted_patt
 from .selinv import (
     PIVOT_TOL,  # noqa: F401  (re-exported: it was defined here)
     FactorBreakdown,
-    diagonal_inverse_parts,
+    diagonal_inverse_entries,
     front_maps,
     single_threaded_blas,
 )
@@ -284,49 +282,35 @@ def _block_covariances(handed: list, owned: bool, max_block_bytes: int, headings
         stats.update(ordering=tree.method, supernodes=tree.n_supernodes, largest_front=int(np.max(p + u)),
                      gflops=sum(sum(tree.flops(len(c))) for c, _ in parts) / 1e9,
                      factor_gb=min(need["factor"], max_block_bytes) / 1e9, recomputed=False)
-    comps_of = [c for c, _ in parts]
-    scales = []
-    if need["minimum"] > max_block_bytes:
-        covs = []
-        while parts:
-            _, vals = parts.pop(0)                    # drop each part once it is solved
-            scales.append(diagonal_scale(pat, vals))
-            _equilibrate(pat, vals, scales[-1])
-            covs.append(_fallback(pat, vals, tree, need, max_block_bytes))
-            del vals
-    else:
-        entries = []
-        while parts:
+    while parts:
+        comps, vals = parts.pop(0)                    # drop each part once it is solved
+        k = len(comps)
+        scale = diagonal_scale(pat, vals)
+        if need["minimum"] > max_block_bytes:
+            _equilibrate(pat, vals, scale)
+            cov = _fallback(pat, vals, tree, need, max_block_bytes)
+        else:
             # equilibrated values of the front entries only (about half the blocks)
-            _, vals = parts.pop(0)
-            scale = diagonal_scale(pat, vals)
             r, c = pat.row[entry_block], pat.indices[entry_block]
             V = vals[entry_block]
             del vals
             V *= scale[r][:, :, None]
             V *= scale[c][:, None, :]
             del r, c
-            scales.append(scale)
-            entries.append((V.reshape(-1), V.shape[1]))
+            with single_threaded_blas():
+                try:
+                    cov_new = diagonal_inverse_entries(V.reshape(-1), k, tree, maps, workers,
+                                                       budget=max_block_bytes, stats=stats)
+                except FactorBreakdown as exc:
+                    raise SingularInformationError(np.sort(tree.order[exc.nodes]), exc.pivot) from None
             del V
-        with single_threaded_blas():
-            try:
-                # the parts together, in one pass of the subtree processes where they fit
-                covs_new = diagonal_inverse_parts(entries, tree, maps, workers, budget=max_block_bytes, stats=stats)
-            except FactorBreakdown as exc:
-                raise SingularInformationError(np.sort(tree.order[exc.nodes]), exc.pivot) from None
-        del entries
-        covs = []
-        while covs_new:
-            cov_new = covs_new.pop(0)
             cov = np.empty_like(cov_new)
             cov[tree.order] = cov_new
-            covs.append(cov)
-            del cov_new, cov
-    for comps, scale, cov in zip(comps_of, scales, covs):
+            del cov_new
         cov *= scale[:, :, None] * scale[:, None, :]
         idx = np.asarray(comps)
         out[:, idx[:, None], idx[None, :]] = cov
+        del cov
     return out
 
 

@@ -60,8 +60,7 @@ class FactorBreakdown(ArithmeticError):
     positions in the tree's order); `pivot` is the offending pivot (NaN or <= 0 if
     potrf failed outright)."""
 
-    def __init__(self, supernode: int, nodes: np.ndarray, pivot: float, part: int = 0):
-        self.part = int(part)              # which of the matrices run together (`diagonal_inverse_parts`)
+    def __init__(self, supernode: int, nodes: np.ndarray, pivot: float):
         self.supernode = int(supernode)
         self.nodes = np.asarray(nodes, dtype=np.int64)
         self.pivot = float(pivot)
@@ -475,56 +474,6 @@ def recompute_plan(tree: SupernodeTree, k: int, budget: float) -> tuple[np.ndarr
     return redo_root, first
 
 
-def diagonal_inverse_parts(parts: list, tree: SupernodeTree, maps: FrontMaps, workers: int = 1,
-                           budget: float = float("inf"), stats: dict | None = None) -> list:
-    """`diagonal_inverse_entries` of several matrices on one tree: parts is a list of
-    (front entries' values, k), e.g. the position (k = 2) and heading (k = 1) parts of J.
-
-    Where the stored factors of all of them fit `budget` together, they run in one pass
-    of the subtree processes: each process factorises its subtrees of every matrix
-    before any inversion, so one matrix's work fills the waits of the other (the top of
-    the tree, which the main process alone factorises, the end of the uneven halves)
-    and the processes are forked once. Otherwise one after the other, each within
-    `budget`. The results are those of `diagonal_inverse_entries`, bit for bit, and
-    a Cholesky breakdown is raised as if the parts ran in turn (the first part's
-    first)."""
-    together = sum(float(tree.factor_bytes(k).sum()) for _, k in parts) <= budget
-    if len(parts) < 2 or not together:
-        return [diagonal_inverse_entries(v, k, tree, maps, workers, budget, stats) for v, k in parts]
-    engines = [_Engine(tree, maps, k, workers) for _, k in parts]
-    covs = _run_engines(engines, [v for v, _ in parts], budget)
-    if stats is not None:
-        stats["workers"] = max(stats.get("workers", 1), engines[0].used_workers)
-    return covs
-
-
-def _run_engines(engines: list, values: list, budget: float) -> list:
-    """Run engines on one tree (and one worker count): in subtree processes where the
-    plan splits the tree and no factor is recomputed, else in this process, in turn."""
-    from .subtree_processes import can_fork, run_forked
-
-    for engine, v in zip(engines, values):
-        engine.start(v, budget)
-    first = engines[0]
-    ns = first.tree.n_supernodes
-    # Memory first: where a factor does not fit its budget (the largest surveys), two
-    # processes would each hold a chain of the largest fronts and their own freed heap
-    # (1,000,000 nodes: 18.8 GB in use against 11.8 GB in one process), so one process.
-    recomputed = any(e.recomputed for e in engines)
-    groups, top = ([], None) if recomputed else parallel_plan(first.tree, first.k, first.workers)
-    used = 1
-    if len(groups) > 1 and can_fork():
-        used = len(groups)
-        run_forked(engines, groups, np.flatnonzero(np.asarray(top)).tolist())
-    else:
-        for engine in engines:
-            engine.factor_all(range(ns))
-            engine.select_all(range(ns - 1, -1, -1))
-    for engine in engines:
-        engine.used_workers = used
-    return [engine.finish() for engine in engines]
-
-
 class _Engine:
     """Factorisation and selected inversion of one matrix on one tree (see the module
     docstring). The triangular inverse W = L_PP^-1 is formed once (trtri) and kept in
@@ -541,8 +490,6 @@ class _Engine:
         self.par = tree.parent.tolist()
         self.ulen = [len(r) * k for r in tree.rows]
         self.diag_idx: dict = {}
-        self.used_workers = 1
-        self.recomputed = False
 
     def run(self, values: np.ndarray, budget: float = float("inf")) -> np.ndarray:
         """Factorise, then invert from the root down. If the factor does not fit
@@ -555,10 +502,8 @@ class _Engine:
         matrix and its block of S cross a pipe. A parent adds its children's updates
         in the children's order whoever computed them, so the arithmetic, and the
         result, are those of one process."""
-        return _run_engines([self], [values], budget)[0]
+        from .subtree_processes import can_fork, run_forked
 
-    def start(self, values: np.ndarray, budget: float) -> None:
-        """Set up the state of one run on `values` (see `run`)."""
         ns = self.tree.n_supernodes
         self.values = values
         self.redo_root, self.first = recompute_plan(self.tree, self.k, budget)
@@ -569,9 +514,17 @@ class _Engine:
         self.given: dict = {}
         self.waiting = np.bincount(self.tree.parent[self.tree.parent >= 0], minlength=ns).tolist()
         self.cov = np.empty((self.st[-1], self.k, self.k))
-
-    def finish(self) -> np.ndarray:
-        """The run's (n, k, k) diagonal blocks; the run's state is dropped."""
+        # Memory first: where the factor does not fit its budget (the largest surveys), two
+        # processes would each hold a chain of the largest fronts and their own freed heap
+        # (1,000,000 nodes: 18.8 GB in use against 11.8 GB in one process), so one process.
+        groups, top = ([], None) if self.recomputed else parallel_plan(self.tree, self.k, self.workers)
+        if len(groups) > 1 and can_fork():
+            self.used_workers = len(groups)
+            run_forked(self, groups, np.flatnonzero(np.asarray(top)).tolist())
+        else:
+            self.used_workers = 1
+            self.factor_all(range(ns))
+            self.select_all(range(ns - 1, -1, -1))
         cov = self.cov
         del self.values, self.factors, self.pending, self.fronts, self.given, self.cov
         if self.k > 1:

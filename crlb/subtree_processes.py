@@ -21,11 +21,7 @@ again. A subtree depends on the rest of the tree at its root only:
    node blocks of its nodes.
 
 So only two dense blocks per subtree root, and the child's result rows, cross a
-pipe, and each factor block lives in one process. Several matrices on the same tree
-(the position and heading parts of J) share one pass: each step above is done for
-each matrix in turn, so the processes are forked once and the heading part's work
-fills the waits of the position part's (measured on the 100,000-node L = 100 m
-survey: the two parts 7.9 s -> 7.3 s). The blocks go as their raw bytes
+pipe, and each factor block lives in one process. The blocks go as their raw bytes
 after a small pickled header (`send_blocks`), not pickled: pickling copied each
 one twice and was measured at 0.2-0.8 s for a 32 MB block on the 100,000-node
 L = 100 m survey, while both processes waited. If a child fails or dies (out
@@ -82,34 +78,21 @@ def start_forked(process: BaseProcess) -> str:
     return ""
 
 
-def _factor_parts(engines: list, supernodes: list) -> None:
-    """Factorise `supernodes` of every engine in turn; a breakdown says in which part."""
-    for i, engine in enumerate(engines):
-        try:
-            engine.factor_all(supernodes)
-        except FactorBreakdown as exc:
-            exc.part = i
-            raise
-
-
-def _child(engines: list, roots: list, conn) -> None:
-    """Body of a forked worker: factorise (every engine's matrix), send the roots' updates,
-    receive the roots' blocks of S, invert, send the diagonal blocks."""
+def _child(engine, roots: list, conn) -> None:
+    """Body of a forked worker: factorise, send the roots' updates, receive the roots'
+    blocks of S, invert, send the diagonal blocks."""
     try:
-        supernodes = engines[0].subtree_supernodes(roots)
-        _factor_parts(engines, supernodes)
-        send_blocks(conn, "updates", [((i, r), e.root_update(r)) for i, e in enumerate(engines) for r in roots])
+        supernodes = engine.subtree_supernodes(roots)
+        engine.factor_all(supernodes)
+        send_blocks(conn, "updates", [(r, engine.root_update(r)) for r in roots])
         message = conn.recv()
         if message[0] != "fronts":
             return
-        for (i, r), G in receive_blocks(conn, message[1]):
-            if G is not None:
-                engines[i].given[r] = G
-        for engine in engines:
-            engine.select_all(supernodes[::-1])
-        conn.send(("cov", [(i, a, b, e.cov[a:b]) for i, e in enumerate(engines) for a, b in e.node_ranges(roots)]))
+        engine.given.update({r: G for r, G in receive_blocks(conn, message[1]) if G is not None})
+        engine.select_all(supernodes[::-1])
+        conn.send(("cov", [(a, b, engine.cov[a:b]) for a, b in engine.node_ranges(roots)]))
     except FactorBreakdown as exc:
-        conn.send(("breakdown", exc.supernode, exc.nodes, exc.pivot, exc.part))
+        conn.send(("breakdown", exc.supernode, exc.nodes, exc.pivot))
     except BaseException as exc:              # reported to the parent, which does the work itself
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
@@ -154,28 +137,25 @@ def _receive(worker: _Worker, expected: str, blocks: bool = False):
         worker.failure = f"worker process ended ({type(exc).__name__}, exit code {worker.process.exitcode})"
         return None
     if message[0] == "breakdown":
-        raise FactorBreakdown(*message[1:])
+        raise FactorBreakdown(message[1], message[2], message[3])
     if message[0] != expected:
         worker.failure = message[1] if message[0] == "error" else f"unexpected message {message[0]!r}"
         return None
     return message[1]
 
 
-def run_forked(engines: list, groups: list, top: list) -> None:
-    """Run `engines` (`crlb.selinv` engines set up on one tree, one per matrix) over
-    `groups` of subtree roots, groups[0] and the `top` supernodes in this process and
-    every other group in a forked child. Each process factorises its subtrees of every
-    matrix before it inverts any. A Cholesky breakdown is raised as if the matrices ran
-    in turn: the first part's, else the next's (in a part, the lowest supernode's)."""
+def run_forked(engine, groups: list, top: list) -> None:
+    """Run `engine` (a `crlb.selinv` engine set up for one matrix) over `groups` of
+    subtree roots, groups[0] and the `top` supernodes in this process and every
+    other group in a forked child."""
     context = multiprocessing.get_context("fork")
     workers: list[_Worker] = []
     breakdowns: list[FactorBreakdown] = []
-    first = engines[0]
     return_free_pages()                       # free heap pages must not be shared with the children
     try:
         for roots in groups[1:]:
             parent_end, child_end = context.Pipe()
-            process = context.Process(target=_child, args=(engines, roots, child_end), daemon=True,
+            process = context.Process(target=_child, args=(engine, roots, child_end), daemon=True,
                                       name="crlb-subtrees")
             worker = _Worker(roots, process, parent_end)
             failure = start_forked(process)
@@ -184,9 +164,9 @@ def run_forked(engines: list, groups: list, top: list) -> None:
                 worker.started = False
             child_end.close()
             workers.append(worker)
-        own = first.subtree_supernodes(groups[0])
+        own = engine.subtree_supernodes(groups[0])
         try:
-            _factor_parts(engines, own)
+            engine.factor_all(own)
         except FactorBreakdown as exc:
             breakdowns.append(exc)
         for w in workers:
@@ -198,46 +178,35 @@ def run_forked(engines: list, groups: list, top: list) -> None:
             if updates is None:               # the parent factorises the group (before the top needs it)
                 _warn(w)
                 w.inline = True
-                try:
-                    _factor_parts(engines, first.subtree_supernodes(w.roots))
-                except FactorBreakdown as exc:
-                    breakdowns.append(exc)
+                engine.factor_all(engine.subtree_supernodes(w.roots))
                 continue
-            for (i, r), C in updates:
+            for r, C in updates:
                 if C is not None:
-                    engines[i].pending[engines[i].par[r]].append((r, C))
-        for i, engine in enumerate(engines):  # in turn, as if each part ran alone
-            mine = [b for b in breakdowns if b.part == i]
-            if mine:
-                raise min(mine, key=lambda e: e.supernode)
-            engine.factor_all(top)
-        for engine in engines:
-            engine.select_all(top[::-1])
+                    engine.pending[engine.par[r]].append((r, C))
+        if breakdowns:
+            raise min(breakdowns, key=lambda e: e.supernode)
+        engine.factor_all(top)
+        engine.select_all(top[::-1])
         for w in workers:
             if not w.inline:
-                w.fronts = [((i, r), e.root_front(r)) for i, e in enumerate(engines) for r in w.roots]
+                w.fronts = [(r, engine.root_front(r)) for r in w.roots]
                 try:
                     send_blocks(w.conn, "fronts", w.fronts)
                 except OSError:
                     w.failure = "worker process ended before the inversion"
-        for engine in engines:
-            engine.select_all(own[::-1])
+        engine.select_all(own[::-1])
         for w in workers:
             if not w.inline and not w.failure:
                 blocks = _receive(w, "cov")
                 if blocks is not None:
-                    for i, a, b, block in blocks:
-                        engines[i].cov[a:b] = block
+                    for a, b, block in blocks:
+                        engine.cov[a:b] = block
                     continue
             if not w.inline:                  # lost after the top: factorise again, its updates not needed
                 _warn(w)
-                for (i, r), G in w.fronts:
-                    if G is not None:
-                        engines[i].given[r] = G
-                for engine in engines:
-                    engine.refactor(w.roots)
-            for engine in engines:
-                engine.select_all(first.subtree_supernodes(w.roots)[::-1])
+                engine.given.update({r: G for r, G in w.fronts if G is not None})
+                engine.refactor(w.roots)
+            engine.select_all(engine.subtree_supernodes(w.roots)[::-1])
     finally:
         for w in workers:
             w.conn.close()

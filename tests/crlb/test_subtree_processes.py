@@ -89,29 +89,26 @@ def test_small_graphs_stay_in_one_process(square_J):
     assert stats["workers"] == 1
 
 
-def _dies_at_once(engines, roots, conn):
+def _dies_at_once(engine, roots, conn):
     os._exit(7)
 
 
-def _dies_after_updates(engines, roots, conn):
-    supernodes = engines[0].subtree_supernodes(roots)
-    for e in engines:
-        e.factor_all(supernodes)
-    subtree_processes.send_blocks(conn, "updates", [((i, r), e.root_update(r)) for i, e in enumerate(engines)
-                                                    for r in roots])
+def _dies_after_updates(engine, roots, conn):
+    supernodes = engine.subtree_supernodes(roots)
+    engine.factor_all(supernodes)
+    subtree_processes.send_blocks(conn, "updates", [(r, engine.root_update(r)) for r in roots])
     conn.recv()
     os._exit(7)
 
 
-def _dies_within_the_updates(engines, roots, conn):
-    supernodes = engines[0].subtree_supernodes(roots)
-    for e in engines:
-        e.factor_all(supernodes)
-    conn.send(("updates", [((0, r), (3, 3)) for r in roots]))     # the header, then no block
+def _dies_within_the_updates(engine, roots, conn):
+    supernodes = engine.subtree_supernodes(roots)
+    engine.factor_all(supernodes)
+    conn.send(("updates", [(r, (3, 3)) for r in roots]))     # the header, then no block
     os._exit(7)
 
 
-def _reports_an_error(engines, roots, conn):
+def _reports_an_error(engine, roots, conn):
     conn.send(("error", "MemoryError: simulated"))
     conn.close()
 
@@ -152,10 +149,9 @@ def _first_node_of(tree, root) -> int:
 
 
 @pytest.mark.parametrize("broken", [{"worker": 2}, {"worker": 2, "main": 0}, {"worker": 0, "main": 2}])
-def test_breakdowns_in_both_parts_are_raised_as_one_part_after_the_other(square_J, always_parallel, broken):
-    """The position and heading parts run in one pass of the processes: a breakdown in the
-    heading part alone is named, and where both break, the position part's (the one a
-    run of one part after the other meets first) whichever process found which."""
+def test_breakdowns_in_both_parts_are_named_as_in_one_process(square_J, always_parallel, broken):
+    """A breakdown in the heading part alone is named; where both parts break, the position
+    part's, whichever process met which."""
     tree = _choose_tree(node_blocks(square_J)[0].graph, 2, "dissection")
     groups, _ = selinv.parallel_plan(tree, 2, 2)
     where = {"main": _first_node_of(tree, groups[0][0]), "worker": _first_node_of(tree, groups[1][0])}
@@ -173,21 +169,6 @@ def test_breakdowns_in_both_parts_are_raised_as_one_part_after_the_other(square_
     expected = where[position[0]] if position else where["worker"]
     assert expected in errors[0]
     assert np.array_equal(errors[0], errors[1])
-
-
-def test_parts_run_in_one_pass_of_the_processes(square_J, always_parallel, monkeypatch):
-    """One fork per worker for both parts, and the numbers of one process."""
-    started = []
-    real = subtree_processes.start_forked
-
-    def counting(process):
-        started.append(process.name)
-        return real(process)
-
-    monkeypatch.setattr(subtree_processes, "start_forked", counting)
-    C2 = node_covariances(square_J, workers=2, ordering="dissection")
-    assert started == ["crlb-subtrees"]
-    assert np.array_equal(C2, node_covariances(square_J, workers=1, ordering="dissection"))
 
 
 def test_workers_must_be_positive(square_J):
