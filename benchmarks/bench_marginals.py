@@ -12,6 +12,9 @@
    process included), the peak resident memory of the main process and of the worker
    (ru_maxrss; J itself included; pages they share count in both), and the peak of
    their summed PSS (shared pages once, sampled every 1 s): what they cost together.
+   Each run is paired with one of node_block_covariances on J's node blocks (read
+   before the clock starts): the form crlb.evaluate hands over from fisher_blocks,
+   without the sparse J's checks and block conversion ("from blocks").
    Targets < 10 s, < 3 GB.
 3. With --million: 1,000,000 nodes over a square (L = 300 m, about 300 m x 332 m).
    Goal < 3 min, < 16 GB; must fit in 24 GB.
@@ -124,16 +127,25 @@ def _build(case: str, path: str) -> None:
                       "rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20}))
 
 
-def _solve(path: str) -> None:
+def _solve(path: str, blocks: bool = False) -> None:
+    """One timed run in this (fresh) process: node_covariances(J), or with `blocks`
+    node_block_covariances of J's node blocks (read before the clock starts), the form
+    crlb.evaluate hands over from crlb.fisher_blocks."""
     import scipy.sparse as sp
     from _process_memory import TreePssPeak
 
     J = sp.load_npz(path)
+    if blocks:
+        from crlb import node_block_covariances
+        from crlb.node_blocks import node_blocks
+
+        pattern, values = node_blocks(J.tocsc())
+        del J
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     stats: dict = {}
     with TreePssPeak(interval_s=1.0) as pss:
         t, c = time.perf_counter(), time.process_time()
-        C = node_covariances(J, stats=stats)
+        C = node_block_covariances(pattern, values, stats=stats) if blocks else node_covariances(J, stats=stats)
         dt, dc = time.perf_counter() - t, time.process_time() - c
     std = np.sqrt(np.linalg.eigvalsh(C[:, :2, :2])[:, -1])
     worker = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -162,11 +174,15 @@ def large(case: str, repeats: int, cache: str | None) -> dict:
               f"{b['extent'][0]:.0f} m x {b['extent'][1]:.0f} m")
         print(f"   graph {b['t_graph']:.1f} s, fisher_information {b['t_fisher']:.1f} s "
               f"({b['links']} links, nnz {b['nnz']}; that process peaked at {b['rss_gb']:.2f} GB)")
-        runs = []
+        runs, block_runs = [], []
         for _ in range(repeats):
             out = subprocess.run(me + ["--_solve", path], check=True, capture_output=True, text=True).stdout
             runs.append(json.loads(out.strip().splitlines()[-1]))
+            out = subprocess.run(me + ["--_solve", path, "--blocks"], check=True, capture_output=True,
+                                 text=True).stdout
+            block_runs.append(json.loads(out.strip().splitlines()[-1]))
     s = min(runs, key=lambda r: r["wall"])
+    sb = min(block_runs, key=lambda r: r["wall"])
     st = s["stats"]
     print(f"   node_covariances {s['wall']:.1f} s wall ({s['cpu']:.1f} s CPU, worker included), best of "
           f"{repeats}; peak RSS {s['rss_gb']:.2f} GB (J loaded: {s['rss0_gb']:.2f} GB), subtree worker "
@@ -176,8 +192,11 @@ def large(case: str, repeats: int, cache: str | None) -> dict:
           f"{st['gflops']:.0f} GFlop, stored factor {st['factor_gb']:.2f} GB"
           f"{', recomputed subtrees' if st.get('recomputed') else ''}; max std {s['max_std']:.4f} m, "
           f"finite {s['finite']}")
+    print(f"   node_block_covariances (J as node blocks, as crlb.evaluate gives them) {sb['wall']:.1f} s wall "
+          f"({sb['cpu']:.1f} s CPU), best of {repeats}; peak RSS {sb['rss_gb']:.2f} GB, worker "
+          f"{sb['worker_rss_gb']:.2f} GB")
     print(f"   {load()} (at the best run: {s['load']:.1f})")
-    return {"case": case, "nodes": nodes, "L": L, "extent": b["extent"], **s}
+    return {"case": case, "nodes": nodes, "L": L, "extent": b["extent"], "blocks_wall": sb["wall"], **s}
 
 
 def main() -> None:
@@ -191,11 +210,12 @@ def main() -> None:
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--_build", help=argparse.SUPPRESS)
     ap.add_argument("--_solve", help=argparse.SUPPRESS)
+    ap.add_argument("--blocks", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a._build:
         return _build(a.case, a._build)
     if a._solve:
-        return _solve(a._solve)
+        return _solve(a._solve, a.blocks)
     print(f"{os.cpu_count()} CPUs, {load()}")
     if not a.skip_plan_g:
         plan_g(max(1, a.repeat))
@@ -207,13 +227,14 @@ def main() -> None:
     if a.cache:
         os.makedirs(a.cache, exist_ok=True)
     rows = [large(c, max(1, a.repeat if c != "million" else 1), a.cache) for c in cases]
-    print("\n| case | nodes | L (m) | area (m) | wall (s) | CPU (s) | peak RSS main, worker (GB) "
+    print("\n| case | nodes | L (m) | area (m) | wall (s) | from blocks (s) | CPU (s) | peak RSS main, worker (GB) "
           "| peak summed PSS (GB) | target | load |")
-    print("| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | --- | ---: |")
+    print("| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: |")
     for r in rows:
         target = "< 180 s, < 16 GB" if r["nodes"] >= 1_000_000 else "< 10 s, < 3 GB"
         print(f"| {r['case']} | {r['nodes']:,} | {r['L']:g} | {r['extent'][0]:.0f} x {r['extent'][1]:.0f} | "
-              f"{r['wall']:.1f} | {r['cpu']:.1f} | {r['rss_gb']:.2f}, {r['worker_rss_gb']:.2f} | {r['pss_gb']:.2f} | "
+              f"{r['wall']:.1f} | {r['blocks_wall']:.1f} | {r['cpu']:.1f} |"
+              f" {r['rss_gb']:.2f}, {r['worker_rss_gb']:.2f} | {r['pss_gb']:.2f} | "
               f"{target} | {r['load']:.1f} |")
 
 
