@@ -486,9 +486,10 @@ class _TreeChoice:
         self.t_levels = float("inf")
         if ordering == "levels":
             return
-        # METIS first (in another process where the graph is large; a small one's runs when
-        # asked), then the breadth-first levels beside it: the band estimate needs them, and
-        # the dissection tree reuses them. METIS is stopped if the band wins outright.
+        # METIS first (in another process where the graph is large; for a small graph it runs
+        # here when the tree is asked for), then the breadth-first levels beside it: the band
+        # estimate needs them, and the dissection tree reuses them. METIS is stopped if the
+        # band wins outright.
         self.metis = PendingOrder(graph)
         self.levels = ordering_.bfs_levels(graph)
         if ordering == "auto":

@@ -123,35 +123,17 @@ def test_a_failed_worker_is_replaced_by_the_main_process(square_J, always_parall
     assert np.array_equal(C, reference)
 
 
-def test_breakdown_in_a_worker_names_the_same_nodes(square_J, always_parallel):
-    """A node made indefinite inside the worker's subtrees: the same error as one process."""
-    tree = _choose_tree(node_blocks(square_J)[0].graph, 2, "dissection")
-    groups, _ = selinv.parallel_plan(tree, 2, 2)
-    first = selinv.subtree_sums(tree.parent, np.zeros(tree.n_supernodes))[2]
-    r = groups[1][0]
-    position = tree.starts[first[r]]                             # a node of the worker's first subtree
-    node = int(tree.order[position])
-    J = square_J.tolil()
-    J[3 * node, 3 * node] = 1e-9 * J[3 * node, 3 * node]         # x of that node: indefinite
-    J = J.tocsc()
-    errors = []
-    for workers in (1, 2):
-        with pytest.raises(SingularInformationError) as exc:
-            node_covariances(J, workers=workers, ordering="dissection")
-        errors.append(exc.value.nodes)
-    assert node in errors[0]
-    assert np.array_equal(errors[0], errors[1])
-
-
 def _first_node_of(tree, root) -> int:
     first = selinv.subtree_sums(tree.parent, np.zeros(tree.n_supernodes))[2]
     return int(tree.order[tree.starts[first[root]]])
 
 
-@pytest.mark.parametrize("broken", [{"worker": 2}, {"worker": 2, "main": 0}, {"worker": 0, "main": 2}])
-def test_breakdowns_in_both_parts_are_named_as_in_one_process(square_J, always_parallel, broken):
-    """A breakdown in the heading part alone is named; where both parts break, the position
-    part's, whichever process met which."""
+@pytest.mark.parametrize("broken", [{"worker": 0}, {"worker": 2}, {"worker": 2, "main": 0},
+                                    {"worker": 0, "main": 2}])
+def test_breakdown_in_a_worker_names_the_same_nodes(square_J, always_parallel, broken):
+    """A node made indefinite (its x: dof 0, its theta: dof 2) inside the worker's or the
+    main process's subtrees: the same error as one process. Where both parts break, the
+    position part's, whichever process met which."""
     tree = _choose_tree(node_blocks(square_J)[0].graph, 2, "dissection")
     groups, _ = selinv.parallel_plan(tree, 2, 2)
     where = {"main": _first_node_of(tree, groups[0][0]), "worker": _first_node_of(tree, groups[1][0])}
