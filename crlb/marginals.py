@@ -70,7 +70,7 @@ import scipy.sparse.linalg as spla
 from . import ordering as ordering_
 from .allocation import dense_work_allocation
 from .metis_process import PendingOrder
-from .node_blocks import NodePattern, diagonal_scale, node_blocks, permuted_pattern
+from .node_blocks import NodePattern, diagonal_scale, mirror_blocks, node_blocks, permuted_pattern
 from .selinv import (
     PIVOT_TOL,  # noqa: F401  (re-exported: it was defined here)
     FactorBreakdown,
@@ -208,11 +208,10 @@ def _check_blocks(pat: NodePattern, values: np.ndarray) -> None:
         raise ValueError(f"values must be ({nb}, 3, 3) for this pattern, got {values.shape}")
     if not np.all(np.isfinite(values)):
         raise ValueError("J holds non-finite entries")
-    ids = sp.csr_matrix((np.arange(1, nb + 1, dtype=float), pat.indices, pat.indptr), shape=(pat.n, pat.n))
-    if not ids.has_sorted_indices or ids.nnz != nb:
+    if np.any((np.diff(pat.indices) <= 0) & (pat.row[1:] == pat.row[:-1])):
         raise ValueError("the block pattern must be sorted by row, then column, without repeats")
-    T = ids.T.tocsr()                                      # sorted: block b of T is the mirror of block b
-    if not (np.array_equal(T.indptr, ids.indptr) and np.array_equal(T.indices, ids.indices)):
+    mirror = mirror_blocks(pat.indptr, pat.indices, pat.n)
+    if mirror is None:
         raise ValueError("J is not symmetric: a block has no mirror block")
     # Rounding of the sums, on the scale of the blocks: sqrt(J_aa J_bb) bounds |J_ab| for a
     # positive semidefinite J; per block, the largest diagonal entry of its row and column node.
@@ -220,8 +219,6 @@ def _check_blocks(pat: NodePattern, values: np.ndarray) -> None:
     d = np.zeros((pat.n, 3))
     d[has] = np.abs(values[pat.diag[has]][:, [0, 1, 2], [0, 1, 2]])
     root = np.sqrt(d.max(axis=1))
-    mirror = T.data.astype(np.int64) - 1
-    del ids, T
     for a in range(0, nb, CHECK_BLOCKS):                  # bounded temporaries on day-long surveys
         b = min(a + CHECK_BLOCKS, nb)
         mirrored = np.swapaxes(values[mirror[a:b]], 1, 2)

@@ -54,15 +54,25 @@ def node_blocks(J: sp.csc_matrix) -> tuple[NodePattern, np.ndarray]:
     Jt = sp.csr_matrix((J.data, J.indices, J.indptr), shape=J.shape)
     B = Jt.tobsr(blocksize=(3, 3))
     B.sort_indices()
-    ids = sp.csr_matrix((np.arange(1, len(B.indices) + 1, dtype=float), B.indices, B.indptr), shape=(n, n))
-    T = ids.T.tocsr()                                   # sorted: the transposed pattern
-    if not (np.array_equal(T.indptr, ids.indptr) and np.array_equal(T.indices, ids.indices)):
+    if mirror_blocks(B.indptr, B.indices, n) is None:
         S = (B + B.T.tobsr(blocksize=(3, 3))) * 0.5     # structural symmetrisation (values averaged)
         S = S.tobsr(blocksize=(3, 3))
         S.sort_indices()
         B = S
     # block (i, j) of J^T is J_ji^T, which is J_ij for symmetric J
     return NodePattern(B.indptr, B.indices, n), B.data
+
+
+def mirror_blocks(indptr: np.ndarray, indices: np.ndarray, n: int) -> np.ndarray | None:
+    """For a block pattern (CSR over n nodes, sorted, no repeats): the index of each
+    block's mirror (block (j, i) of block (i, j)), or None where some block has none.
+    The transpose of a sorted pattern is sorted, so a structurally symmetric pattern
+    is its own transpose, and the transposed block numbers are the mirrors."""
+    ids = sp.csr_matrix((np.arange(1, len(indices) + 1, dtype=float), indices, indptr), shape=(n, n))
+    T = ids.T.tocsr()
+    if not (np.array_equal(T.indptr, ids.indptr) and np.array_equal(T.indices, ids.indices)):
+        return None
+    return T.data.astype(np.int64) - 1
 
 
 def diagonal_scale(pat: NodePattern, vals: np.ndarray) -> np.ndarray:
