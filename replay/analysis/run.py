@@ -64,7 +64,9 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
 
 class _Stages:
     """Runs one stage between `stage_started` and `stage_finished` events, and gives the pages
-    it freed back to the system before the next one (`release_freed_memory`)."""
+    it freed back to the system (`release_freed_memory`): before the observers hear of its
+    result, and again after them, so that the next stage starts from the results alone (the
+    recorder's temporaries for the flown bounds of a 100,000-image mission are about 200 MB)."""
 
     def __init__(self, observer: Observer) -> None:
         self.observer = observer
@@ -74,4 +76,5 @@ class _Stages:
         result = fn(*args)
         release_freed_memory()
         self.observer.stage_finished(name, result)
+        release_freed_memory()
         return result
