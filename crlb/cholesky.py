@@ -118,32 +118,31 @@ class SparseCholesky:
         V = values[eb]
         V *= scale[pat.row[eb]][:, :, None]
         V *= scale[pat.indices[eb]][:, None, :]
-        with single_threaded_blas():
-            try:
-                factors = cholesky_factor(V.reshape(-1), k, tree, analysis.maps)
-            except FactorBreakdown as exc:
-                raise NotPositiveDefiniteError(np.sort(tree.order[exc.nodes]), exc.pivot) from None
-        del V
         self.n_dofs = pat.n * k
         # dof of position t in the tree's order: k order[node] + c
         self.dof_order = (tree.order[:, None] * k + ar).ravel()
         self.scale = scale.reshape(-1)                   # D, per dof in the pattern's order
         st = tree.starts * k
-        # Per supernode, G = [W; -L_UP W] ((p + u) x p) and the dofs [P; U]: then each solve is
-        # one matrix-vector product per supernode (the Python step per supernode, not the
-        # flops, is the solves' cost below about 50,000 nodes).
-        self._steps = []
-        for s in range(tree.n_supernodes):
-            W, L21 = factors[s]
-            factors[s] = None
+
+        def step(s: int, W: np.ndarray, L21: np.ndarray | None) -> tuple:
+            # Per supernode, G = [W; -L_UP W] ((p + u) x p) and the dofs [P; U]: then each solve
+            # is one matrix-vector product per supernode (the Python step per supernode, not the
+            # flops, is the solves' cost below about 50,000 nodes). Made as each supernode is
+            # factorised: repacked at the end instead, the new blocks could not reuse the freed
+            # ones and the heap held the factor twice (100,000 nodes: 290 MB more at the peak).
             a, b = int(st[s]), int(st[s + 1])
             if L21 is None:
-                self._steps.append((a, b, W, None))
-                continue
+                return a, b, W, None
             X = blas.dtrmm(-1.0, W, L21, side=1, lower=1, overwrite_b=1)       # -L_UP W
             u = (tree.rows[s][:, None] * k + ar).ravel()
-            self._steps.append((a, b, np.vstack([W, X]), np.r_[np.arange(a, b), u]))
-            del W, X, L21
+            return a, b, np.vstack([W, X]), np.r_[np.arange(a, b), u]
+
+        with single_threaded_blas():
+            try:
+                self._steps = cholesky_factor(V.reshape(-1), k, tree, analysis.maps, keep=step)
+            except FactorBreakdown as exc:
+                raise NotPositiveDefiniteError(np.sort(tree.order[exc.nodes]), exc.pivot) from None
+        del V
 
     def r_inverse(self, w: np.ndarray) -> np.ndarray:
         """R^-1 w = D P^T L^-T w (w in the tree's dof order; result in the pattern's)."""

@@ -156,3 +156,24 @@ def test_bad_values_and_foreign_patterns_are_refused() -> None:
     other, _ = node_blocks(grid_information(6, 6, rng))
     assert a.slots(other) is None                         # another node count
     assert np.array_equal(a.slots(pattern), np.arange(len(pattern.indices)))
+
+
+def test_cholesky_factor_hands_over_each_supernode_in_order_with_the_same_blocks() -> None:
+    """`keep` is called once per supernode, in the factorisation's order, with the blocks the
+    plain call returns (the caller may overwrite them: SparseCholesky repacks them in place)."""
+    from crlb.selinv import cholesky_factor
+
+    rng = np.random.default_rng(5)
+    pattern, values = node_blocks(grid_information(20, 12, rng, extra=10))
+    a = CholeskyAnalysis(pattern, 2)
+    V = part(values, (0, 1))[a.entry_block]
+    V /= np.abs(V).max()
+    V += 4.0 * np.eye(2) * (pattern.row == pattern.indices)[a.entry_block][:, None, None]   # diagonally dominant
+    plain = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps)
+    seen = []
+    kept = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps,
+                           keep=lambda s, W, L: seen.append(s) or (W.copy(), None if L is None else -L))
+    assert seen == list(range(a.tree.n_supernodes))
+    for (W0, L0), (W1, L1) in zip(plain, kept):
+        np.testing.assert_array_equal(W0, W1)
+        assert (L0 is None) == (L1 is None) and (L0 is None or np.array_equal(L0, -L1))
