@@ -8,6 +8,8 @@ result to the sinks.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,7 @@ from ..analysis import (
     run_analysis,
 )
 from ..analysis.config import DEFAULT_MOSAIC_RESOLUTION_M
+from ..analysis.memory import release_freed_memory
 from ..analysis.observers import Observer
 from ..errors import ConfigError
 from ..logs.logfile import open_log
@@ -202,6 +205,16 @@ class Outcome:
     timings: dict[str, float]
 
 
+@contextmanager
+def _output_step(timer: StageTimer, name: str) -> Iterator[None]:
+    """Time one output's writing, then give the pages it freed back to the system, as between
+    the stages: the mosaic picture and the summary figure are each a few hundred MB on a
+    day-long mission, and the next output's peak would come on top of them."""
+    with timer.timed(name):
+        yield
+    release_freed_memory()
+
+
 def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
                 stages: dict[str, Any] | None = None) -> Outcome:
     """Analyse a log and write every output: the recording streams during the run, then the
@@ -240,19 +253,19 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
             if paths.mosaic_png is not None:
                 from ..output.mosaic import write_mosaic
 
-                with timer.timed("write mosaic"):
+                with _output_step(timer, "write mosaic"):
                     if analysis.mosaic is None or write_mosaic(paths.mosaic_png, analysis.mosaic) is None:
                         paths = replace(paths, mosaic_png=None, mosaic_pgw=None)    # nothing was seen
-            with timer.timed("report"):
+            with _output_step(timer, "report"):
                 body = report_body(analysis, paths)
             recorder.report(report_markdown(body))
-            with timer.timed("write csv"):
+            with _output_step(timer, "write csv"):
                 write_nodes_csv(paths.nodes_csv, analysis)
                 write_waypoints_csv(paths.waypoints_csv, analysis)
             if paths.png is not None:
                 from ..output.summary import render_summary
 
-                with timer.timed("summary png"):
+                with _output_step(timer, "summary png"):
                     render_summary(paths.png, analysis)
             ok = True
         finally:
