@@ -10,6 +10,7 @@ from .marginals import (
     SingularInformationError,
     UnboundedNodesError,
     dense_node_covariances,
+    handed_block_covariances,
     node_block_covariances,
     node_covariances,
 )
@@ -27,7 +28,7 @@ __all__ = [
     "arc_length", "path_length", "wrap_angle",
     # marginals and metrics (crlb.marginals, crlb.metrics)
     "FOOTPRINT_AREA_DEFINITION", "SingularInformationError", "dense_node_covariances", "footprint_union_area",
-    "fisher_blocks", "node_block_covariances",
+    "fisher_blocks", "handed_block_covariances", "node_block_covariances",
     # survey design (crlb.survey, crlb.design)
     "PLAN_AREA_DEFINITION", "PlanResult", "SweepResult", "best_plan", "boustrophedon", "boustrophedon_waypoints",
     "evaluate_plan", "extend_boustrophedon", "pareto_front", "plan_area", "sweep",

@@ -14,7 +14,7 @@ import numpy as np
 
 from .fisher import fisher_blocks
 from .graph import PoseGraph
-from .marginals import node_block_covariances
+from .marginals import handed_block_covariances
 from .sensors import SensorModel
 
 METRIC_DEFINITION = ("std_m = sqrt(largest eigenvalue of the node's 2x2 xy covariance block of "
@@ -156,7 +156,7 @@ def evaluate(graph: PoseGraph, model: SensorModel,
     headings=False may skip the heading variances (NaN in `cov`) where they
     decouple from the positions; the xy metrics are unchanged.
     """
-    cov = node_block_covariances(*fisher_blocks(graph, model), headings=headings)
+    cov = handed_block_covariances(list(fisher_blocks(graph, model)), headings=headings)   # blocks freed early
     std, det_std = xy_std(cov)
     pos = graph.positions if camera_mask is None else graph.positions[np.asarray(camera_mask, bool)]
     return Evaluation(cov, std, det_std, camera_positions=pos, footprint_m=model.c_thresh)

@@ -678,6 +678,38 @@ def test_node_block_covariances_equal_the_dense_inverse(frame):
     np.testing.assert_array_equal(values, kept)
 
 
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_handed_blocks_equal_the_dense_inverse_and_are_released(frame):
+    """Blocks handed over as a list: the dense inverse of the same J, with and without
+    headings; the list is emptied and nothing keeps the values (crlb.evaluate's memory), also
+    when they are refused."""
+    import weakref
+
+    from crlb import fisher_blocks, handed_block_covariances
+    from crlb.marginals import dense_node_covariances
+
+    model = SensorModel(camera_frame=frame)
+    g = planned_graph(boustrophedon_states(0.4, 0.5, 150, 5.0), model)
+    reference = dense_node_covariances(fisher_information(g, model))
+    for ordering, headings in (("levels", True), ("dissection", True), ("auto", False)):
+        blocks = list(fisher_blocks(g, model))
+        values = weakref.ref(blocks[1])
+        C = handed_block_covariances(blocks, ordering=ordering, headings=headings)
+        k = 3 if headings else 2
+        assert rel_err(C[:, :k, :k], reference[:, :k, :k]) < 1e-8
+        assert blocks == [] and values() is None
+    pattern, bad = fisher_blocks(g, model)
+    bad[0, 0, 0] = np.nan
+    blocks = [pattern, bad]
+    del bad
+    values = weakref.ref(blocks[1])
+    with pytest.raises(ValueError, match="non-finite"):
+        handed_block_covariances(blocks)
+    assert blocks == [] and values() is None
+    with pytest.raises(ValueError, match="a list"):
+        handed_block_covariances(tuple(fisher_blocks(g, model)))
+
+
 def test_node_blocks_of_a_bad_matrix_are_rejected():
     from crlb import fisher_blocks, node_block_covariances
     from crlb.node_blocks import NodePattern
