@@ -208,8 +208,9 @@ class Outcome:
 @contextmanager
 def _output_step(timer: StageTimer, name: str) -> Iterator[None]:
     """Time one output's writing, then give the pages it freed back to the system, as between
-    the stages: the mosaic picture and the summary figure are each a few hundred MB on a
-    day-long mission, and the next output's peak would come on top of them."""
+    the stages: the next output's peak would come on top of what the last one left in the heap
+    (the mosaic picture's 70 MB at 10,000 images; the summary figure takes about 300 MB at
+    100,000)."""
     with timer.timed(name):
         yield
     release_freed_memory()
