@@ -129,7 +129,8 @@ class SparseCholesky:
             # is one matrix-vector product per supernode (the Python step per supernode, not the
             # flops, is the solves' cost below about 50,000 nodes). Made as each supernode is
             # factorised: repacked at the end instead, the new blocks could not reuse the freed
-            # ones and the heap held the factor twice (100,000 nodes: 290 MB more at the peak).
+            # ones and the heap grew by up to a second factor (a refactorisation's peak on
+            # bench_slam's 100,000-node graph was 1,093 MB, now 913-1,027 MB).
             a, b = int(st[s]), int(st[s + 1])
             if L21 is None:
                 return a, b, W, None

@@ -185,12 +185,8 @@ def node_block_covariances(pattern: NodePattern, values: np.ndarray, *, max_bloc
     Raises ValueError if the blocks are not finite or J not symmetric (a block
     without its mirror, or one that differs from its mirror's transpose).
     """
-    _check_options(ordering, workers)
-    values = np.asarray(values, dtype=float)
-    with dense_work_allocation(release=values.size > RELEASE_FROM_NNZ):   # the check allocates too
-        _check_blocks(pattern, values)
-        return _block_covariances([pattern, values], False, max_block_bytes, headings, ordering,
-                                  usable_cpus() if workers is None else workers, stats)
+    return _listed_covariances([pattern, np.asarray(values, dtype=float)], False, max_block_bytes, headings,
+                               ordering, workers, stats)
 
 
 def handed_block_covariances(blocks: list, *, max_block_bytes: int = MAX_BLOCK_BYTES, headings: bool = True,
@@ -202,17 +198,24 @@ def handed_block_covariances(blocks: list, *, max_block_bytes: int = MAX_BLOCK_B
     factorisation (`crlb.evaluate`: 174 MB less at the peak of a 100,000-node survey with
     1.2 million links, 837 -> 662 MB). Same options, result and errors; a list whose values
     are refused is emptied all the same."""
-    _check_options(ordering, workers)
     if not isinstance(blocks, list) or len(blocks) != 2:
         raise ValueError("blocks must be a list [pattern, values]")
-    blocks[1] = np.asarray(blocks[1], dtype=float)
     try:
-        with dense_work_allocation(release=blocks[1].size > RELEASE_FROM_NNZ):   # the check allocates too
-            _check_blocks(*blocks)
-            return _block_covariances(blocks, True, max_block_bytes, headings, ordering,
-                                      usable_cpus() if workers is None else workers, stats)
+        blocks[1] = np.asarray(blocks[1], dtype=float)
+        return _listed_covariances(blocks, True, max_block_bytes, headings, ordering, workers, stats)
     finally:
         blocks.clear()
+
+
+def _listed_covariances(blocks: list, owned: bool, max_block_bytes: int, headings: bool, ordering: str,
+                        workers: int | None, stats: dict | None) -> np.ndarray:
+    """The checks, then the method, on blocks [pattern, values] (`owned`: the values may be
+    changed in place, and the list is emptied as they are read)."""
+    _check_options(ordering, workers)
+    with dense_work_allocation(release=blocks[1].size > RELEASE_FROM_NNZ):   # the check allocates too
+        _check_blocks(*blocks)
+        return _block_covariances(blocks, owned, max_block_bytes, headings, ordering,
+                                  usable_cpus() if workers is None else workers, stats)
 
 
 def _check_options(ordering: str, workers: int | None) -> None:
