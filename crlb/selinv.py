@@ -345,26 +345,18 @@ def diagonal_inverse_entries(values: np.ndarray, k: int, tree: SupernodeTree, ma
 
 
 def cholesky_factor(values: np.ndarray, k: int, tree: SupernodeTree, maps: FrontMaps,
-                    keep: Callable[[int, np.ndarray, np.ndarray | None], Any] | None = None) -> list:
+                    keep: Callable[[int, np.ndarray, np.ndarray | None], Any]) -> list:
     """The supernodal Cholesky factor A = L L^T alone, from the front entries' values
-    (`entry_values`): per supernode s, (W, L_UP) with W = L_PP^-1 (p x p, lower, its upper
-    triangle zero) and L_UP (u x p, None if s has no update rows), rows in the order of
-    `tree.rows[s]`, dofs node-major. Raises FactorBreakdown as `diagonal_inverse_blocks`.
-    One process; call it with BLAS limited as there.
-
-    keep : if given, the list holds keep(s, W, L_UP) instead, called as soon as s is
-    factorised (W and L_UP are then the callee's to overwrite): a caller that repacks each
-    supernode's factor does it while the next fronts can reuse the memory it frees, instead
-    of holding two copies of the whole factor at the end."""
+    (`entry_values`), supernode by supernode: keep(s, W, L_UP) is called as soon as s is
+    factorised, with W = L_PP^-1 (p x p, lower, its upper triangle zero) and L_UP (u x p, None
+    if s has no update rows), rows in the order of `tree.rows[s]`, dofs node-major; both are
+    keep's to overwrite. Returns the list of what keep returned. A caller that repacks each
+    supernode's factor thus does it while the next fronts can reuse the memory it frees,
+    instead of holding two copies of the whole factor at the end. Raises FactorBreakdown as
+    `diagonal_inverse_blocks`. One process; call it with BLAS limited as there."""
     engine = _Engine(tree, maps, k)
-    ns = tree.n_supernodes
-    pending: list = [[] for _ in range(ns)]
-    factors = []
-    for s in range(ns):
-        W, L21 = engine.factor(s, values, pending)
-        factors.append((W, L21) if keep is None else keep(s, W, L21))
-        del W, L21
-    return factors
+    pending: list = [[] for _ in range(tree.n_supernodes)]
+    return [keep(s, *engine.factor(s, values, pending)) for s in range(tree.n_supernodes)]
 
 
 # Python bookkeeping of one supernode (extend-add set-up, a dozen BLAS/LAPACK calls), in

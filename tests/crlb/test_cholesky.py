@@ -159,8 +159,8 @@ def test_bad_values_and_foreign_patterns_are_refused() -> None:
 
 
 def test_cholesky_factor_hands_over_each_supernode_in_order_with_the_same_blocks() -> None:
-    """`keep` is called once per supernode, in the factorisation's order, with the blocks the
-    plain call returns (the caller may overwrite them: SparseCholesky repacks them in place)."""
+    """`keep` is called once per supernode, in the factorisation's order, with the same blocks
+    whatever it does with them (it may overwrite them: SparseCholesky repacks them in place)."""
     from crlb.selinv import cholesky_factor
 
     rng = np.random.default_rng(5)
@@ -169,7 +169,7 @@ def test_cholesky_factor_hands_over_each_supernode_in_order_with_the_same_blocks
     V = part(values, (0, 1))[a.entry_block]
     V /= np.abs(V).max()
     V += 4.0 * np.eye(2) * (pattern.row == pattern.indices)[a.entry_block][:, None, None]   # diagonally dominant
-    plain = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps)
+    plain = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps, keep=lambda s, W, L: (W, L))
     seen = []
     kept = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps,
                            keep=lambda s, W, L: seen.append(s) or (W.copy(), None if L is None else -L))
