@@ -3,6 +3,7 @@ complete), a Rerun viewer spawned for the run, and/or a running viewer at a URL.
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import socket
 import sys
@@ -15,6 +16,27 @@ from ..output.files import atomic_path
 from .layout import APP_ID, blueprint
 
 SPAWN_PORT = 9876
+
+# The Rerun SDK's native library allocates with its own mimalloc, which keeps freed pages
+# resident: it purges them only at a collection at least a second after the free (a thread
+# that stops allocating may not collect again), and then only whole 2 MiB huge pages. Those
+# pages are not glibc's, so the analysis's later stages cannot reuse them. Purged at once, in
+# 4 KiB pages, they go back: logging the links and ellipses of a 60,000-node survey and
+# flushing them left 106 MB resident with mimalloc's defaults and 29 MB with these
+# (tests/replay/record/test_stream.py). mimalloc reads its options when the library loads,
+# so they are set before the first import; a value the user set in the environment is kept.
+RERUN_ALLOCATOR_ENV = {"MIMALLOC_PURGE_DELAY": "0", "MIMALLOC_ALLOW_THP": "0"}
+
+
+def import_rerun() -> Any:
+    """The `rerun` module, its allocator first set to give freed memory back
+    (RERUN_ALLOCATOR_ENV). Without effect when the SDK was loaded before."""
+    if "rerun_bindings" not in sys.modules:
+        for name, value in RERUN_ALLOCATOR_ENV.items():
+            os.environ.setdefault(name, value)
+    import rerun
+
+    return rerun
 
 
 def check_viewer(url: str) -> None:
@@ -47,8 +69,7 @@ class RecordingStream:
             return
         if connect:        # before any file is created
             check_viewer(connect)
-        import rerun as rr
-
+        rr = import_rerun()
         self.rec = rr.RecordingStream(APP_ID)
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
