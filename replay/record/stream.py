@@ -24,18 +24,22 @@ SPAWN_PORT = 9876
 # 4 KiB pages, they go back: logging the links and ellipses of a 60,000-node survey and
 # flushing them left 106 MB resident with mimalloc's defaults and 29 MB with these
 # (tests/replay/record/test_stream.py). mimalloc reads its options when the library loads,
-# so they are set before the first import; a value the user set in the environment is kept.
+# so they are set for the first import only; a value the user set in the environment is kept.
 RERUN_ALLOCATOR_ENV = {"MIMALLOC_PURGE_DELAY": "0", "MIMALLOC_ALLOW_THP": "0"}
 
 
 def import_rerun() -> Any:
     """The `rerun` module, its allocator first set to give freed memory back
-    (RERUN_ALLOCATOR_ENV). Without effect when the SDK was loaded before."""
-    if "rerun_bindings" not in sys.modules:
-        for name, value in RERUN_ALLOCATOR_ENV.items():
-            os.environ.setdefault(name, value)
-    import rerun
-
+    (RERUN_ALLOCATOR_ENV). Without effect when the SDK was loaded before. The environment is
+    left as it was: a viewer spawned later (`--spawn`) runs with mimalloc's defaults."""
+    loaded = "rerun_bindings" in sys.modules
+    added = [] if loaded else [name for name in RERUN_ALLOCATOR_ENV if name not in os.environ]
+    os.environ.update({name: RERUN_ALLOCATOR_ENV[name] for name in added})
+    try:
+        import rerun
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
     return rerun
 
 

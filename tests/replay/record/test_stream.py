@@ -1,7 +1,8 @@
-"""The recording stream's import of the Rerun SDK: its allocator gives freed memory back, and a
-setting the user made in the environment wins. Measured in fresh interpreters (mimalloc reads
-its options when the SDK's library loads), on the resident anonymous memory that logging a
-large survey's links and ellipses leaves behind once flushed to the file."""
+"""The recording stream's import of the Rerun SDK: its allocator gives freed memory back, a
+setting the user made in the environment wins, and the environment is left as it was.
+Measured in fresh interpreters (mimalloc reads its options when the SDK's library loads), on
+the resident anonymous memory that logging a large survey's links and ellipses leaves behind
+once flushed to the file."""
 from __future__ import annotations
 
 import json
@@ -65,7 +66,7 @@ def retained(tmp_path: Path, env: dict[str, str]) -> dict:
 
 def test_the_sdk_gives_freed_memory_back_and_a_users_setting_is_kept(tmp_path: Path) -> None:
     ours = retained(tmp_path, {})
-    assert ours["env"] == RERUN_ALLOCATOR_ENV                 # set before the SDK loaded
+    assert ours["env"] == dict.fromkeys(RERUN_ALLOCATOR_ENV)   # set for the import only
     user = {"MIMALLOC_PURGE_DELAY": "1000", "MIMALLOC_ALLOW_THP": "1"}   # mimalloc's own defaults
     theirs = retained(tmp_path, user)
     assert theirs["env"] == user                               # not overridden
