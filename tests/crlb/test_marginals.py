@@ -737,3 +737,31 @@ def test_node_blocks_of_a_bad_matrix_are_rejected():
     swapped[[0, 1]] = swapped[[1, 0]]                   # row 0's columns out of order
     with pytest.raises(ValueError, match="sorted"):
         node_block_covariances(NodePattern(pattern.indptr, swapped, 5), values)
+
+
+def test_bad_blocks_stop_the_ordering_begun_beside_their_check(monkeypatch):
+    """The checks of handed blocks run while METIS orders the graph in a forked child: a
+    block that fails them raises as before, and leaves no child behind."""
+    import multiprocessing
+
+    from crlb import fisher_blocks, node_block_covariances
+    from crlb.metis_process import FORK_FROM_NNZ
+
+    model = SensorModel()
+    g = planned_graph(boustrophedon_states(0.2, 0.5, 14_000, 30.0), model)
+    pattern, values = fisher_blocks(g, model)
+    assert pattern.graph.nnz >= FORK_FROM_NNZ                 # METIS runs in a child for this graph
+    started = []
+    real = marginals._TreeChoice.__init__
+
+    def spy(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        started.append(self.metis is not None and self.metis._process is not None)
+
+    monkeypatch.setattr(marginals._TreeChoice, "__init__", spy)
+    off = np.flatnonzero(pattern.row != pattern.indices)[len(pattern.indices) // 3]
+    values[off, 0, 1] += 1e-3 * np.abs(values).max()
+    with pytest.raises(ValueError, match="not symmetric"):
+        node_block_covariances(pattern, values, ordering="dissection")
+    assert started == [True]
+    assert not [p for p in multiprocessing.active_children() if p.name == "crlb-metis"]
