@@ -35,8 +35,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-#: nodes -> (wall s, peak RSS MB, recording MB) targets of issue 10.
-TARGETS = {10_000: (150.0, 600.0, None), 100_000: (1800.0, 1536.0, 500.0)}
+#: nodes -> (wall s, peak RSS MB, recording MB) targets of issue 10; MB are 10^6 bytes, so
+#: "1.5 GB" is 1,500 MB (1,431 MiB), the stricter reading.
+TARGETS = {10_000: (150.0, 600.0, None), 100_000: (1800.0, 1500.0, 500.0)}
 SIMULATE = ["--d", "0.3", "--h", "0.5", "--line-length", "30", "--featureless", "10,3,20,8", "--seed", "5"]
 
 
@@ -113,7 +114,7 @@ def main() -> int:
             print(f"analysis failed with exit code {os.waitstatus_to_exitcode(status)}")
             return 1
         cpu = usage.ru_utime + usage.ru_stime
-        rss_mb = usage.ru_maxrss / 1024.0      # Linux: kilobytes
+        rss_mb = usage.ru_maxrss * 1024 / 1e6  # Linux: KiB
         report = json.loads((out / f"{log.stem}.report.json").read_text())
         rrd = out / f"{log.stem}.rrd"
         rrd_mb = rrd.stat().st_size / 1e6 if rrd.exists() else 0.0
@@ -137,7 +138,8 @@ def main() -> int:
         print(f"end to end wall (incl. interpreter start): {wall:8.1f} s  = {1e3 * wall / n:.1f} ms/image"
               f"{verdict(wall, wall_t)}")
         print(f"end to end CPU (user + system):            {cpu:8.1f} s  = {1e3 * cpu / n:.1f} ms/image")
-        print(f"peak RSS of the analysis process:          {rss_mb:8.0f} MB{verdict(rss_mb, rss_t)}")
+        print(f"peak RSS of the analysis process:          {rss_mb:8.0f} MB ({usage.ru_maxrss / 1024:.0f} MiB)"
+              f"{verdict(rss_mb, rss_t)}")
         print(f"recording:                                 {rrd_mb:8.1f} MB{verdict(rrd_mb, rrd_t)}")
         print(f"floor (decode + CLAHE + ORB, {args.workers} threads):     {floor_wall:8.1f} s wall, "
               f"{floor_cpu:.1f} s CPU = {1e3 * floor_cpu / n:.1f} ms/image CPU")
