@@ -209,8 +209,9 @@ def handed_block_covariances(blocks: list, *, max_block_bytes: int = MAX_BLOCK_B
 
 def _listed_covariances(blocks: list, owned: bool, max_block_bytes: int, headings: bool, ordering: str,
                         workers: int | None, stats: dict | None) -> np.ndarray:
-    """The checks, then the method, on blocks [pattern, values] (`owned`: the values may be
-    changed in place, and the list is emptied as they are read)."""
+    """The method on blocks [pattern, values], checked (the shape here, the rest beside the
+    ordering: `_block_covariances`); `owned`: the values may be changed in place, and the
+    list is emptied as they are read."""
     _check_options(ordering, workers)
     _check_shape(*blocks)
     with dense_work_allocation(release=blocks[1].size > RELEASE_FROM_NNZ):   # the check allocates too
@@ -226,6 +227,7 @@ def _check_options(ordering: str, workers: int | None) -> None:
 
 
 def _check_shape(pat: NodePattern, values: np.ndarray) -> None:
+    """(nb, 3, 3) values for the pattern's nb blocks."""
     nb = len(pat.indices)
     if values.shape != (nb, 3, 3):
         raise ValueError(f"values must be ({nb}, 3, 3) for this pattern, got {values.shape}")

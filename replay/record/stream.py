@@ -22,7 +22,7 @@ SPAWN_PORT = 9876
 # that stops allocating may not collect again), and then only whole 2 MiB huge pages. Those
 # pages are not glibc's, so the analysis's later stages cannot reuse them. Purged at once, in
 # 4 KiB pages, they go back: logging the links and ellipses of a 60,000-node survey and
-# flushing them left 106 MB resident with mimalloc's defaults and 29 MB with these
+# flushing them left 106-128 MB resident with mimalloc's defaults and 29 MB with these
 # (tests/replay/record/test_stream.py). mimalloc reads its options when the library loads,
 # so they are set for the first import only; a value the user set in the environment is kept.
 RERUN_ALLOCATOR_ENV = {"MIMALLOC_PURGE_DELAY": "0", "MIMALLOC_ALLOW_THP": "0"}
