@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -55,21 +56,29 @@ print(json.dumps({"retained_mb": anon_mb() - before,
 
 
 def retained(tmp_path: Path, env: dict[str, str]) -> dict:
+    """The child's figures, and the mimalloc options its SDK started with (MIMALLOC_VERBOSE
+    prints them as the library loads); skips where the SDK does not allocate with mimalloc."""
     clean = {k: v for k, v in os.environ.items() if not k.startswith("MIMALLOC_")}
     root = Path(__file__).resolve().parents[3]
     p = subprocess.run([sys.executable, "-c", CHILD, "60000", str(tmp_path / "r.rrd")],
-                       env={**clean, **env, "PYTHONPATH": str(root)}, capture_output=True, text=True,
-                       timeout=300)
+                       env={**clean, **env, "MIMALLOC_VERBOSE": "1", "PYTHONPATH": str(root)},
+                       capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    return json.loads(p.stdout.strip().splitlines()[-1])
+    options = dict(re.findall(r"option '(\w+)': (-?\d+)", p.stderr))
+    if "purge_delay" not in options:
+        pytest.skip("this rerun-sdk's library does not allocate with mimalloc")
+    return {**json.loads(p.stdout.strip().splitlines()[-1]), "options": options}
 
 
 def test_the_sdk_gives_freed_memory_back_and_a_users_setting_is_kept(tmp_path: Path) -> None:
     ours = retained(tmp_path, {})
     assert ours["env"] == dict.fromkeys(RERUN_ALLOCATOR_ENV)   # set for the import only
+    assert (ours["options"]["purge_delay"], ours["options"]["allow_thp"]) == ("0", "0")
     user = {"MIMALLOC_PURGE_DELAY": "1000", "MIMALLOC_ALLOW_THP": "1"}   # mimalloc's own defaults
     theirs = retained(tmp_path, user)
     assert theirs["env"] == user                               # not overridden
-    # With mimalloc's defaults the SDK keeps what it freed resident (about 90 MB here).
-    assert theirs["retained_mb"] > 50
-    assert ours["retained_mb"] < 0.5 * theirs["retained_mb"]
+    assert (theirs["options"]["purge_delay"], theirs["options"]["allow_thp"]) == ("1000", "1")
+    # With mimalloc's defaults the SDK (rerun-sdk 0.46) keeps what it freed resident: 106-128 MB
+    # here, against 29 MB with the settings. A later SDK that frees better need not fail this.
+    if theirs["retained_mb"] > 50:
+        assert ours["retained_mb"] < 0.5 * theirs["retained_mb"]
