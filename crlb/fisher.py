@@ -93,10 +93,11 @@ def fisher_information(graph: PoseGraph, model: SensorModel) -> sp.csc_matrix:
 
 
 def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bool) -> list:
-    """(i, j, G, W, pair) of each kind of pairwise factor: the odometry (when `rest`), then
-    the camera links `links` (rows of graph.camera_links) as two kinds, azimuth and relative
-    heading. G (k, m, 6) is the Jacobian w.r.t. [X_i, X_j], W (k, m, m) or (m, m) its weight,
-    and pair each factor's row in [odometry edges; camera links]."""
+    """(i, j, G, W, pair, relative) of each kind of pairwise factor: the odometry (when
+    `rest`), then the camera links `links` (rows of graph.camera_links) as two kinds, azimuth
+    and relative heading. G (k, m, 6) is the Jacobian w.r.t. [X_i, X_j], W (k, m, m) or (m, m)
+    its weight, pair each factor's row in [odometry edges; camera links], and relative whether
+    G = [A, -A] (a function of X_j - X_i alone: all but the body-frame azimuth)."""
     kinds = []
     # Odometry z = x_j - x_i: G = [-I 0 | I 0] on xy.
     e = graph.odometry_edges if rest else np.zeros((0, 2), np.int64)
@@ -104,7 +105,7 @@ def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, r
         G = np.zeros((len(e), 2, 6))
         G[:, 0, 0] = G[:, 1, 1] = -1.0
         G[:, 0, 3] = G[:, 1, 4] = 1.0
-        kinds.append((e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov), np.arange(len(e))))
+        kinds.append((e[:, 0], e[:, 1], G, np.linalg.inv(graph.odometry_cov), np.arange(len(e)), True))
     c = graph.camera_links[links]
     if len(c):
         G = camera_jacobians(graph.states, c, model.camera_frame)
@@ -113,8 +114,8 @@ def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, r
         # factor: the azimuth touches xy (and theta_i in the body frame), the relative
         # heading only the thetas. 20 entries per link instead of 36 in the world frame.
         pair = len(graph.odometry_edges) + np.asarray(links, dtype=np.int64)
-        kinds.append((c[:, 0], c[:, 1], G[:, :1], w, pair))
-        kinds.append((c[:, 0], c[:, 1], G[:, 1:], w, pair))
+        kinds.append((c[:, 0], c[:, 1], G[:, :1], w, pair, model.camera_frame != "body"))
+        kinds.append((c[:, 0], c[:, 1], G[:, 1:], w, pair, True))
     return kinds
 
 
@@ -130,7 +131,7 @@ def _assembled(graph: PoseGraph, model: SensorModel, links: np.ndarray, rest: bo
     """The information of the camera links `links` (rows of graph.camera_links), plus the
     odometry, compass and anchor when `rest`; canonical CSC."""
     n = graph.n_nodes
-    parts = [_scatter_pairwise(i, j, G, W, n) for i, j, G, W, _ in _pairwise_factors(graph, model, links, rest)]
+    parts = [_scatter_pairwise(i, j, G, W, n) for i, j, G, W, _, _ in _pairwise_factors(graph, model, links, rest)]
     if rest:                                         # compass and anchor: diagonal
         parts.append(sp.diags(_diagonal_information(graph, model), format="coo"))
     # One conversion of all triplets (it sums duplicates): adding the parts one by one
@@ -158,8 +159,12 @@ def fisher_blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np
     product over all factors of a kind, for the entries G does not leave zero; per
     chunk of links the diagonal blocks are summed with one bincount and the pairs'
     upper blocks added in place at the slot of their pair (numbered once, by one sort
-    of all pairs). No scalar triplets, no sparse conversion and no reading of J back
-    into blocks (a 1,060-node design cell: 6.0 + 2.2 ms that way, 4.1 ms this way).
+    of all pairs). A relative factor (G = [A, -A]: odometry, relative heading, the
+    world-frame azimuth) has H_ii = H_jj = -H_ij, so only A^T W A is formed for it. No
+    scalar triplets, no sparse conversion and no reading of J back into blocks (a 1,060-node
+    design cell: 6.0 + 2.2 ms that way against 4.1 ms this way, when it was written; taking
+    the relative factors apart later brought plan G's cell from 7.8 to 5.6 ms on that day's
+    machine).
     Equal to `node_blocks` of `fisher_information` up to the order of the sums
     (rounding); the lower blocks are the upper ones transposed, exactly.
     """
@@ -173,7 +178,8 @@ def _blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np.ndarr
     diag[:, [0, 4, 8]] = _diagonal_information(graph, model).reshape(n, 3)
     # Every node pair a factor joins, once: the upper block (min, max) has key min n + max.
     ends = np.concatenate([graph.odometry_edges, graph.camera_links]).astype(np.int64)
-    pair = ends.min(axis=1) * n + ends.max(axis=1)
+    # np.minimum of the two columns: min(axis=1) over pairs takes 25x longer (2.2 ms for 40,000)
+    pair = np.minimum(ends[:, 0], ends[:, 1]) * n + np.maximum(ends[:, 0], ends[:, 1])
     del ends
     o = np.argsort(pair)
     first = np.ones(len(pair), dtype=bool)
@@ -187,11 +193,28 @@ def _blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np.ndarr
     for start in range(0, max(nc, 1), BLOCK_LINKS_PER_CHUNK):
         links = np.arange(start, min(start + BLOCK_LINKS_PER_CHUNK, nc))
         d_at, d_val, o_at, o_val = [], [], [], []
-        for i, j, G, W, factors in _pairwise_factors(graph, model, links, start == 0):
+        for i, j, G, W, factors, relative in _pairwise_factors(graph, model, links, start == 0):
             i = np.asarray(i, dtype=np.int64)
             j = np.asarray(j, dtype=np.int64)
-            up = i < j
             at9 = slot[factors] * 9
+            if relative:
+                # G = [A, -A] (odometry, world-frame azimuth, relative heading), so
+                # H_ii = H_jj = A^T W A and H_ij = H_ji = -A^T W A (symmetric): a third of the
+                # products of the general case, and no transposition.
+                for a, b, h in _information_entries(np.ascontiguousarray(G[:, :, :3]), W):
+                    for node9 in (i * 9, j * 9):
+                        d_at.append(node9 + (3 * a + b))
+                        d_val.append(h)
+                    o_at.append(at9 + (3 * a + b))
+                    o_val.append(-h)
+                    if a != b:
+                        for node9 in (i * 9, j * 9):
+                            d_at.append(node9 + (3 * b + a))
+                            d_val.append(h)
+                        o_at.append(at9 + (3 * b + a))
+                        o_val.append(-h)
+                continue
+            up = i < j
             for a, b, h in _information_entries(G, W):
                 da, db = a % 3, b % 3
                 if b < 3 or a >= 3:                           # a diagonal block, of i or of j
@@ -224,20 +247,21 @@ def _blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np.ndarr
     p = len(key)
     values[at[:n]] = diag
     values[at[n:n + p]] = val
-    values[at[n + p:]] = val[:, [0, 3, 6, 1, 4, 7, 2, 5, 8]]   # the lower blocks, transposed
+    lower = np.ascontiguousarray(val.reshape(-1, 3, 3).transpose(0, 2, 1))   # the lower blocks, transposed
+    values[at[n + p:]] = lower.reshape(-1, 9)
     return NodePattern(indptr, indices, n), values.reshape(-1, 3, 3)
 
 
 def _information_entries(G: np.ndarray, W: np.ndarray) -> list:
-    """(a, b, H_ab) for a <= b of H = G^T W G per factor (G (k, m, 6), W (k, m, m) or
+    """(a, b, H_ab) for a <= b of H = G^T W G per factor (G (k, m, w), W (k, m, m) or
     (m, m)), each H_ab a (k,) vector, for the entries that are not zero for every factor.
     Vector products: numpy's batched products of small matrices were 10x slower here."""
-    k, m, _ = G.shape
+    k, m, width = G.shape
     W = np.broadcast_to(W, (k, m, m))
-    live = np.asarray(G.any(axis=0))                          # (m, 6): G_ra not always zero
+    live = np.asarray(G.any(axis=0))                          # (m, w): G_ra not always zero
     out = []
-    for a in range(6):
-        for b in range(a, 6):
+    for a in range(width):
+        for b in range(a, width):
             h = None
             for r in range(m):
                 for s in range(m):

@@ -300,21 +300,28 @@ def _dense_of_blocks(pattern, values) -> np.ndarray:
 
 @pytest.mark.parametrize("frame", ["world", "body"])
 def test_fisher_blocks_are_the_blocks_of_fisher_information(frame, monkeypatch) -> None:
-    """The node blocks summed per pair equal scipy's assembly of the scalar triplets,
-    also by chunks of links, with a node that has no compass and one with no links."""
+    """The node blocks summed per pair equal scipy's assembly of the scalar triplets, and
+    are exactly symmetric, also by chunks of links, with a node that has no compass and one
+    with no links."""
     import crlb.fisher as F
     from crlb.fisher import fisher_blocks
+    from crlb.node_blocks import mirror_blocks
 
     model = SensorModel(camera_frame=frame)
     g = planned_graph(boustrophedon(0.3, 0.5, 120, line_length=3.0), model)
+    assert len(g.camera_links) > 5 * 7
     g.compass_sigma[7] = np.inf
     reference = fisher_information(g, model).toarray()
     for chunk in (10 ** 9, 7):
-        monkeypatch.setattr(F, "LINKS_PER_CHUNK", chunk)
+        monkeypatch.setattr(F, "BLOCK_LINKS_PER_CHUNK", chunk)
         pattern, values = fisher_blocks(g, model)
         assert pattern.n == 120 and np.all(pattern.diag >= 0)
         key = pattern.row * pattern.n + pattern.indices
         assert np.all(np.diff(key) > 0)                            # sorted, no repeats
+        # exactly symmetric, as crlb.evaluate assumes when it skips the symmetry checks
+        mirror = mirror_blocks(pattern.indptr, pattern.indices, pattern.n)
+        assert mirror is not None
+        np.testing.assert_array_equal(values, np.swapaxes(values[mirror], 1, 2))
         np.testing.assert_allclose(_dense_of_blocks(pattern, values), reference,
                                    rtol=0, atol=1e-13 * np.abs(reference).max())
     lone = PoseGraph(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.array([[0, 1]]),
