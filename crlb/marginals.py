@@ -175,7 +175,7 @@ def node_covariances(J: sp.spmatrix, *, max_block_bytes: int = MAX_BLOCK_BYTES,
 
 def node_block_covariances(pattern: NodePattern, values: np.ndarray, *, max_block_bytes: int = MAX_BLOCK_BYTES,
                            headings: bool = True, ordering: str = "auto", workers: int | None = None,
-                           stats: dict | None = None) -> np.ndarray:
+                           stats: dict | None = None, check_symmetry: bool = True) -> np.ndarray:
     """`node_covariances` of J given as 3 x 3 node blocks (`crlb.fisher.fisher_blocks`):
     `pattern` (CSR over the n nodes, both triangles, sorted) and values (nb, 3, 3),
     block b = J[pattern.row[b], pattern.indices[b]]. Same options, result and errors;
@@ -184,14 +184,20 @@ def node_block_covariances(pattern: NodePattern, values: np.ndarray, *, max_bloc
     It skips J's sparse form: the design sweep's cells spend 2 ms of their 20 there.
     Raises ValueError if the blocks are not finite or J not symmetric (a block
     without its mirror, or one that differs from its mirror's transpose).
+
+    check_symmetry=False skips the symmetry checks (the pattern sorted, every block's
+    mirror present and equal to its transpose) for blocks that are symmetric by
+    construction, as `fisher_blocks` makes them; like scipy's check_finite, blocks that
+    are not give wrong results, not an error. Non-finite values are refused either way.
+    On 1,060-node design cells they take 0.7-4.1 ms of 9-26 ms (plan G: 1.6 of 15.1 ms).
     """
     return _listed_covariances([pattern, np.asarray(values, dtype=float)], False, max_block_bytes, headings,
-                               ordering, workers, stats)
+                               ordering, workers, stats, check_symmetry)
 
 
 def handed_block_covariances(blocks: list, *, max_block_bytes: int = MAX_BLOCK_BYTES, headings: bool = True,
                              ordering: str = "auto", workers: int | None = None,
-                             stats: dict | None = None) -> np.ndarray:
+                             stats: dict | None = None, check_symmetry: bool = True) -> np.ndarray:
     """`node_block_covariances` of blocks handed over as a list [pattern, values], which it
     empties: the values are then the callee's, changed in place and released as soon as they
     are split into the position and heading parts, instead of being held through the
@@ -202,13 +208,14 @@ def handed_block_covariances(blocks: list, *, max_block_bytes: int = MAX_BLOCK_B
         raise ValueError("blocks must be a list [pattern, values]")
     try:
         blocks[1] = np.asarray(blocks[1], dtype=float)
-        return _listed_covariances(blocks, True, max_block_bytes, headings, ordering, workers, stats)
+        return _listed_covariances(blocks, True, max_block_bytes, headings, ordering, workers, stats,
+                                   check_symmetry)
     finally:
         blocks.clear()
 
 
 def _listed_covariances(blocks: list, owned: bool, max_block_bytes: int, headings: bool, ordering: str,
-                        workers: int | None, stats: dict | None) -> np.ndarray:
+                        workers: int | None, stats: dict | None, check_symmetry: bool) -> np.ndarray:
     """The method on blocks [pattern, values], checked (the shape here, the rest beside the
     ordering: `_block_covariances`); `owned`: the values may be changed in place, and the
     list is emptied as they are read."""
@@ -216,7 +223,8 @@ def _listed_covariances(blocks: list, owned: bool, max_block_bytes: int, heading
     _check_shape(*blocks)
     with dense_work_allocation(release=blocks[1].size > RELEASE_FROM_NNZ):   # the check allocates too
         return _block_covariances(blocks, owned, max_block_bytes, headings, ordering,
-                                  usable_cpus() if workers is None else workers, stats, check=True)
+                                  usable_cpus() if workers is None else workers, stats,
+                                  check="all" if check_symmetry else "finite")
 
 
 def _check_options(ordering: str, workers: int | None) -> None:
@@ -233,13 +241,15 @@ def _check_shape(pat: NodePattern, values: np.ndarray) -> None:
         raise ValueError(f"values must be ({nb}, 3, 3) for this pattern, got {values.shape}")
 
 
-def _check_blocks(pat: NodePattern, values: np.ndarray) -> None:
+def _check_blocks(pat: NodePattern, values: np.ndarray, symmetry: bool = True) -> None:
     """Node blocks (of the checked shape) of a finite symmetric J: every block has its
     mirror, and is its mirror's transpose up to rounding (1e-10 of sqrt(J_aa J_bb), the
-    bound on |J_ab|)."""
+    bound on |J_ab|). symmetry=False: only that they are finite."""
     nb = len(pat.indices)
     if not np.all(np.isfinite(values)):
         raise ValueError("J holds non-finite entries")
+    if not symmetry:
+        return
     if np.any((np.diff(pat.indices) <= 0) & (pat.row[1:] == pat.row[:-1])):
         raise ValueError("the block pattern must be sorted by row, then column, without repeats")
     mirror = mirror_blocks(pat.indptr, pat.indices, pat.n)
@@ -272,9 +282,10 @@ def usable_cpus() -> int:
 
 
 def _block_covariances(handed: list, owned: bool, max_block_bytes: int, headings: bool, ordering: str,
-                       workers: int, stats: dict | None, check: bool = False) -> np.ndarray:
+                       workers: int, stats: dict | None, check: str | None = None) -> np.ndarray:
     """The method on J's node blocks, handed as [pattern, values] of the checked shape
-    (`owned`: the values may be changed in place; `check`: check them, `_check_blocks`)."""
+    (`owned`: the values may be changed in place; `check`: "all" or "finite", what
+    `_check_blocks` checks of them; None: nothing)."""
     pat, values = handed
     handed.clear()
     n = pat.n
@@ -285,8 +296,8 @@ def _block_covariances(handed: list, owned: bool, max_block_bytes: int, headings
     # unbounded-node test, beside 1.5 s of METIS). Blocks that fail a check stop it unused.
     choice = _TreeChoice(pat.graph, k_main, ordering) if n else None
     try:
-        if check:
-            _check_blocks(pat, values)
+        if check is not None:
+            _check_blocks(pat, values, symmetry=check == "all")
         if coupled:
             # positions and headings coupled (body frame)
             parts: list[tuple[tuple[int, ...], np.ndarray]] = [((0, 1, 2), values if owned else values.copy())]

@@ -156,7 +156,8 @@ def evaluate(graph: PoseGraph, model: SensorModel,
     headings=False may skip the heading variances (NaN in `cov`) where they
     decouple from the positions; the xy metrics are unchanged.
     """
-    cov = handed_block_covariances(list(fisher_blocks(graph, model)), headings=headings)   # blocks freed early
+    # blocks freed early; symmetric by construction (their lower blocks are the upper ones transposed)
+    cov = handed_block_covariances(list(fisher_blocks(graph, model)), headings=headings, check_symmetry=False)
     std, det_std = xy_std(cov)
     pos = graph.positions if camera_mask is None else graph.positions[np.asarray(camera_mask, bool)]
     return Evaluation(cov, std, det_std, camera_positions=pos, footprint_m=model.c_thresh)

@@ -739,6 +739,30 @@ def test_node_blocks_of_a_bad_matrix_are_rejected():
         node_block_covariances(NodePattern(pattern.indptr, swapped, 5), values)
 
 
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_unchecked_symmetry_gives_the_same_result_and_still_refuses_non_finite(frame):
+    """check_symmetry=False (what crlb.evaluate uses on fisher_blocks): the dense inverse, as
+    with the checks; a non-finite value is still refused, before anything is factorised."""
+    from crlb import fisher_blocks, handed_block_covariances, node_block_covariances
+    from crlb.marginals import dense_node_covariances
+
+    model = SensorModel(camera_frame=frame)
+    g = planned_graph(boustrophedon_states(0.4, 0.5, 150, 5.0), model)
+    reference = dense_node_covariances(fisher_information(g, model))
+    pattern, values = fisher_blocks(g, model)
+    for ordering in ("levels", "dissection"):
+        C = node_block_covariances(pattern, values, ordering=ordering, check_symmetry=False)
+        assert rel_err(C, reference) < 1e-8
+        H = handed_block_covariances([pattern, values.copy()], ordering=ordering, check_symmetry=False)
+        np.testing.assert_array_equal(H, C)
+    bad = values.copy()
+    bad[3, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        node_block_covariances(pattern, bad, check_symmetry=False)
+    with pytest.raises(ValueError, match="non-finite"):
+        handed_block_covariances([pattern, bad], check_symmetry=False)
+
+
 def test_bad_blocks_stop_the_ordering_begun_beside_their_check(monkeypatch):
     """The checks of handed blocks run while METIS orders the graph in a forked child: a
     block that fails them raises as before, and leaves no child behind."""
