@@ -189,7 +189,7 @@ def node_block_covariances(pattern: NodePattern, values: np.ndarray, *, max_bloc
     mirror present and equal to its transpose) for blocks that are symmetric by
     construction, as `fisher_blocks` makes them; like scipy's check_finite, blocks that
     are not give wrong results, not an error. Non-finite values are refused either way.
-    On 1,060-node design cells they take 0.7-4.1 ms of 9-26 ms (plan G: 1.6 of 15.1 ms).
+    On 1,060-node design cells they take 0.7-4.1 ms of 9-26 ms (plan G: 1.7 of 15.1 ms).
     """
     return _listed_covariances([pattern, np.asarray(values, dtype=float)], False, max_block_bytes, headings,
                                ordering, workers, stats, check_symmetry)
