@@ -161,10 +161,9 @@ def fisher_blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np
     upper blocks added in place at the slot of their pair (numbered once, by one sort
     of all pairs). A relative factor (G = [A, -A]: odometry, relative heading, the
     world-frame azimuth) has H_ii = H_jj = -H_ij, so only A^T W A is formed for it. No
-    scalar triplets, no sparse conversion and no reading of J back into blocks (a 1,060-node
-    design cell: 6.0 + 2.2 ms that way against 4.1 ms this way, when it was written; taking
-    the relative factors apart later brought plan G's cell from 7.8 to 5.6 ms on that day's
-    machine).
+    scalar triplets, no sparse conversion and no reading of J back into blocks. Plan G's
+    design cell (1,060 nodes, 17,901 links): 6.0 + 2.2 ms that way against 4.1 ms this way
+    on one machine; 7.8 ms, then 5.6 ms with the relative factors taken apart, on another.
     Equal to `node_blocks` of `fisher_information` up to the order of the sums
     (rounding); the lower blocks are the upper ones transposed, exactly.
     """
