@@ -741,8 +741,8 @@ def test_node_blocks_of_a_bad_matrix_are_rejected():
 
 @pytest.mark.parametrize("frame", ["world", "body"])
 def test_unchecked_symmetry_gives_the_same_result_and_still_refuses_non_finite(frame):
-    """check_symmetry=False (what crlb.evaluate uses on fisher_blocks): the dense inverse, as
-    with the checks; a non-finite value is still refused, before anything is factorised."""
+    """check_symmetry=False (what crlb.evaluate uses on fisher_blocks): the dense inverse, and
+    the checked call's result bit for bit; a non-finite value is still refused."""
     from crlb import fisher_blocks, handed_block_covariances, node_block_covariances
     from crlb.marginals import dense_node_covariances
 
@@ -753,6 +753,7 @@ def test_unchecked_symmetry_gives_the_same_result_and_still_refuses_non_finite(f
     for ordering in ("levels", "dissection"):
         C = node_block_covariances(pattern, values, ordering=ordering, check_symmetry=False)
         assert rel_err(C, reference) < 1e-8
+        np.testing.assert_array_equal(C, node_block_covariances(pattern, values, ordering=ordering))
         H = handed_block_covariances([pattern, values.copy()], ordering=ordering, check_symmetry=False)
         np.testing.assert_array_equal(H, C)
     bad = values.copy()
