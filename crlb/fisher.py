@@ -200,18 +200,14 @@ def _blocks(graph: PoseGraph, model: SensorModel) -> tuple[NodePattern, np.ndarr
                 # G = [A, -A] (odometry, world-frame azimuth, relative heading), so
                 # H_ii = H_jj = A^T W A and H_ij = H_ji = -A^T W A (symmetric): a third of the
                 # products of the general case, and no transposition.
+                i9, j9 = i * 9, j * 9
                 for a, b, h in _information_entries(np.ascontiguousarray(G[:, :, :3]), W):
-                    for node9 in (i * 9, j * 9):
-                        d_at.append(node9 + (3 * a + b))
-                        d_val.append(h)
-                    o_at.append(at9 + (3 * a + b))
-                    o_val.append(-h)
-                    if a != b:
-                        for node9 in (i * 9, j * 9):
-                            d_at.append(node9 + (3 * b + a))
-                            d_val.append(h)
-                        o_at.append(at9 + (3 * b + a))
-                        o_val.append(-h)
+                    minus_h = -h
+                    for e in ((3 * a + b,) if a == b else (3 * a + b, 3 * b + a)):
+                        d_at += [i9 + e, j9 + e]
+                        d_val += [h, h]
+                        o_at.append(at9 + e)
+                        o_val.append(minus_h)
                 continue
             up = i < j
             for a, b, h in _information_entries(G, W):

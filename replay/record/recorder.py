@@ -33,7 +33,7 @@ from ..output.drawing import density_colors, ellipse_strips, std_colors
 from ..vision import ImageFeatures, Region
 from . import layout as L
 from .budget import ImageBudget, ImageSelector
-from .stream import RecordingStream
+from .stream import RecordingStream, import_rerun
 
 IMAGE_MAX_WIDTH = 320        # px: recorded image width (keeps a 1,000-image .rrd small)
 JPEG_QUALITY = 80
@@ -101,8 +101,7 @@ class Recorder(Observer):
         self._replanned: Replanned | None = None
         self._node_t_ns: np.ndarray | None = None
         if self.enabled:
-            import rerun as rr
-
+            rr = import_rerun()       # loaded by the stream already, with its allocator settings
             self.rr = rr
             # A 2-D view draws +y down (image convention); mirror the ENU world so north is up.
             self._static(L.WORLD, rr.Transform3D(mat3x3=[[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
