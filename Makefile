@@ -1,15 +1,19 @@
-# Two commands: `make demo` and `make test`. Each creates .venv if missing and installs the project.
+# Two commands: `make demo` and `make test`. Each creates .venv if missing and installs the
+# locked versions (requirements-lock.txt) with the project; `make lock` refreshes the lock.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+LOCK   := requirements-lock.txt
+# The lock also constrains the build tools pip installs in its isolated build environment.
+PIP    := PIP_CONSTRAINT=$(CURDIR)/$(LOCK) PIP_DISABLE_PIP_VERSION_CHECK=1 $(BIN)/python -m pip
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-fast test-latest lint lock bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(PIP) install -q pip
+	$(PIP) install -q -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -26,9 +30,28 @@ demo: $(STAMP)
 test: $(STAMP) lint
 	$(BIN)/python -m pytest -q
 
+# Everything but the end-to-end tests (marked e2e): the inner loop while developing.
+test-fast: $(STAMP) lint
+	$(BIN)/python -m pytest -q -m 'not e2e'
+
+# The suite against the newest releases in a throwaway venv, and what broke (not part of CI).
+test-latest:
+	$(PYTHON) devtools/test_latest.py
+
 lint: $(STAMP)
-	$(BIN)/ruff check crlb replay tests benchmarks
+	$(BIN)/ruff check crlb replay tests benchmarks devtools
 	$(BIN)/mypy
+
+# Refresh the lock on purpose: the newest releases the ranges of pyproject.toml allow.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install -q --upgrade pip setuptools wheel
+	.venv-lock/bin/python -m pip install -q '.[test]'
+	.venv-lock/bin/python devtools/write_lock.py > $(LOCK).new
+	mv $(LOCK).new $(LOCK)
+	rm -rf .venv-lock build
+	@echo "$(LOCK) refreshed: run 'make test' before committing it."
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done

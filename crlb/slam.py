@@ -88,6 +88,7 @@ from functools import partial
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
@@ -374,7 +375,7 @@ class SlamProblem:
         # 100,000 nodes.
         order = np.lexsort((cols, rows))
         itype = np.int32 if max(self.shape[0], self.shape[1], len(rows)) < 2 ** 31 else np.int64
-        self._slot = np.empty(len(rows), itype)
+        self._slot: npt.NDArray[np.integer] = np.empty(len(rows), itype)
         self._slot[order] = np.arange(len(rows), dtype=itype)
         self._indices = cols[order].astype(itype)
         self._indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=self.m))].astype(itype)

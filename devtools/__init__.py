@@ -1,0 +1,1 @@
+"""Development tooling: the lock, the newest-releases check, fuzzing. Not installed with the package."""
