@@ -1,10 +1,8 @@
-"""Command line of survey-replay (exit codes: docs/exit-codes.md): argument parsing and dispatch only.
+"""The `survey-replay` command line: its help texts, the parsers of the sub-commands
+(each declared by its module in replay/commands) and the dispatch to them.
 
-    survey-replay LOG [options]          # same as: survey-replay analyze LOG
-    survey-replay batch LOG... --out DIR [--scheduler ADDRESS | --workers N]
-    survey-replay info LOG
-    survey-replay design [options]
-    survey-replay simulate OUT [options]
+A problem the user can fix is a SurveyReplayError: it is printed on one line and its exit
+code returned (docs/exit-codes.md); anything else is a bug, printed with its traceback (exit 1).
 """
 from __future__ import annotations
 
@@ -17,12 +15,69 @@ from . import __version__
 from .errors import SurveyReplayError
 from .output.native_stderr import filtered_native_stderr
 
+DESCRIPTION = """\
+Post-mission analysis of AUV visual surveys, built on the Cramer-Rao lower
+bound (CRLB) of the survey's pose graph. Give it a mission log and it rebuilds
+the flown pose graph (DVL, compass, camera links), computes how well every
+image position can be known at best, solves the SLAM estimate, finds
+featureless stretches, re-plans the survey around them, and writes a report,
+CSVs, pictures, a photomosaic and a Rerun recording. Before a mission, its
+design tool picks the survey spacings that cover the most area within an
+uncertainty budget.
+
+  survey-replay LOG [options]         analyse one log (= survey-replay analyze)
+  survey-replay info LOG              what a log holds, the topic of each role
+  survey-replay design [options]      sweep survey spacings and pick a plan
+  survey-replay simulate OUT          write a synthetic log with ground truth
+  survey-replay batch LOG... --out D  analyse many logs on a dask cluster
+
+LOG is an MCAP file, a ROS 1 .bag file or a ROS 2 bag directory."""
+
+EPILOG = """\
+exit codes (docs/exit-codes.md):
+  0    success
+  1    a bug in survey-replay: please report it with the traceback
+       (batch: a mission failed; its own code is in the campaign table)
+  2    a bad option or value
+  3    the input cannot be read: missing, unreadable, corrupt, unsupported
+  4    the input lacks what the analysis needs: no DVL or heading topic, no
+       image topic without --node-period, too few nodes
+  5    an output cannot be written
+  130  interrupted
+
+Run 'survey-replay COMMAND --help' for the options of a command. The reference
+is in the docs/ folder of the source: analyze.md, logs.md, design.md,
+simulate.md, distributed.md."""
+
+#: Sub-command -> (its module, one line for the command list, the description of its --help).
 COMMANDS = {
-    "analyze": ("replay.commands.analyze", "analyse a survey log: flown vs re-planned CRLB, recording, report"),
-    "batch": ("replay.commands.batch", "analyse a campaign of logs on a dask cluster (survey-replay[dask])"),
-    "info": ("replay.commands.info", "show a log's format, duration, topics and detected roles"),
-    "design": ("replay.commands.design", "sweep boustrophedon spacings (d, h) and pick a survey plan"),
-    "simulate": ("replay.commands.simulate", "write a synthetic survey log (MCAP, ROS 1 bag, ROS 2 bag)"),
+    "analyze": ("replay.commands.analyze", "analyse a survey log: CRLB flown and re-planned, SLAM, report, "
+                "recording",
+                "Analyse one survey log: dead-reckon the flown pose graph, match the overlapping images, "
+                "compute the CRLB of every image position with the links measured and with every link "
+                "the model predicts, solve the SLAM estimate (checked against ground truth when the log "
+                "has it), re-plan the survey around featureless regions, and write the report, CSVs, "
+                "summary picture, photomosaic and Rerun recording, named after the log. 'survey-replay "
+                "LOG' is the same command. Reference: docs/analyze.md."),
+    "info": ("replay.commands.info", "show a log's format, duration, topics and the topic of each role",
+             "Show a log's format, size, duration and topics (type, count, rate), and which topic an "
+             "analysis would use for each role (DVL, heading, images, altitude, ground truth), with "
+             "the reason in a 'note:' line. The roles an analysis would lack are listed with what to "
+             "do. Exits 0 for every readable log. Reference: docs/logs.md."),
+    "design": ("replay.commands.design", "sweep survey spacings (d, h) and pick the plan covering most area",
+               ""),   # its module words the description (the endurance budgets)
+    "simulate": ("replay.commands.simulate", "write a synthetic survey log (MCAP, ROS 1 bag, ROS 2 bag)",
+                 "Write a synthetic survey log with ground truth: a boustrophedon survey flown with a little "
+                 "current and heading wander, DVL and compass at their rates, images rendered from a "
+                 "seeded seabed with featureless rectangles, and the true poses. The same --seed gives "
+                 "the same samples in every format. Reference: docs/simulate.md."),
+    "batch": ("replay.commands.batch", "analyse many logs on a dask cluster (needs the dask extra)",
+              "Analyse a campaign of logs, one task per log, on a dask cluster: a local one of --workers N "
+              "processes (default: one per core) or an existing one at --scheduler ADDRESS. Each mission "
+              "writes what 'survey-replay LOG --out DIR/<log name>' writes; the campaign's table goes to "
+              "DIR/campaign.csv, .json, .md and .png. Exits 0 when every mission succeeded and 1 when any "
+              "failed. Needs the dask extra (pip install 'survey-replay[dask]'). Reference: "
+              "docs/distributed.md."),
 }
 ISSUES_URL = "https://github.com/survey-replay/survey-replay/issues"
 
@@ -35,14 +90,22 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="survey-replay", description=__doc__,
+    """The parser of the whole command line."""
+    return build_parsers()[0]
+
+
+def build_parsers() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    """The parser of the whole command line, and each sub-command's by name."""
+    parser = _Parser(prog="survey-replay", description=DESCRIPTION, epilog=EPILOG,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"survey-replay {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name, (module, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands", parser_class=_Parser)
+    commands = {}
+    for name, (module, help_text, description) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=description or help_text)
         importlib.import_module(module).add_arguments(p)
-    return parser
+        commands[name] = p
+    return parser, commands
 
 
 def normalise_argv(argv: list[str]) -> list[str]:
