@@ -77,11 +77,13 @@ def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = Tru
         o.add_argument("--no-rrd", action="store_true", help="do not save the Rerun recordings")
     o.add_argument("--no-png", action="store_true", help="do not write the summary PNG")
     o.add_argument("--rrd-images", type=rrd_images, default=ImageBudget().count, metavar="all|N|none",
-                   help=f"images the recording keeps: all, none, or N: the first N, then every k-th and "
-                        f"every featureless one (default {ImageBudget().count})")
+                   help=f"images the recording keeps: all, none, or N: the first N, then about N more spread "
+                        f"over the mission, and every image that looks featureless (default "
+                        f"{ImageBudget().count})")
     mos = o.add_mutually_exclusive_group()
     mos.add_argument("--no-mosaic", action="store_true",
-                     help="no photomosaic (LOG.mosaic.png / .pgw, the picture's and the recording's seabed)")
+                     help="do not build the photomosaic (LOG.mosaic.png and .pgw, the seabed under the summary "
+                     "picture and the recording's maps)")
     mos.add_argument("--mosaic-resolution", type=positive, default=DEFAULT_MOSAIC_RESOLUTION_M, metavar="M",
                      help=f"photomosaic metres per pixel (default {DEFAULT_MOSAIC_RESOLUTION_M})")
     o.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
@@ -95,7 +97,8 @@ def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = Tru
                    help="topic with the true poses (geometry_msgs Pose/Odometry types) to check the SLAM "
                    "estimate and the bound against (default: detected, e.g. /ground_truth/pose)")
     t.add_argument("--frame", choices=("enu", "ned"), default="enu",
-                   help="world/body convention of the log (default enu: ROS REP 103)")
+                   help="the log's frames: enu (ENU world, FLU body: ROS REP 103, the default) or ned (NED "
+                   "world, FRD body)")
     t.add_argument("--heading-units", choices=("deg", "rad"), default="deg",
                    help="units of a plain Float64 heading topic (default deg)")
     m = parser.add_argument_group("camera and model")
@@ -115,7 +118,8 @@ def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = Tru
                    "the plan covering most area within M metres max std")
     if single_log:
         m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
-                       help="feature-extraction threads (default 2)")
+                       help="threads extracting the image features, and worker processes matching the "
+                       "images and scoring the mosaic on large missions (default 2)")
         from ..distributed.cluster import add_cluster_options
 
         add_cluster_options(m, workers=False)     # --scheduler: one huge mission on a dask cluster

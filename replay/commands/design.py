@@ -121,12 +121,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--anchor-information", type=positive, default=1e6, metavar="W",
                    help="prior information fixing node 0 (default 1e6, paper §II.C)")
     s.add_argument("--camera-frame", choices=("world", "body"), default="world",
-                   help="camera azimuth in the world frame (the paper's) or relative to the heading")
+                   help="the model's camera azimuth: world (the paper's, default) or body (relative to the "
+                        "heading: the bearing a registration measures)")
     o = parser.add_argument_group("output")
     o.add_argument("--png", metavar="PATH", help="write the contour picture (paper Fig. 6/7)")
     o.add_argument("--json", metavar="PATH", help="write the grid, arrays, best plan, Pareto front, marks")
     o.add_argument("--jobs", type=_jobs, default=1, metavar="N",
-                   help="worker processes for the sweep (default 1)")
+                   help="worker processes for the sweep on this machine (default 1)")
     from ..distributed.cluster import add_cluster_options  # --scheduler ADDRESS | --workers N (dask)
 
     add_cluster_options(o)

@@ -52,35 +52,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output format (default: from OUT's suffix: .mcap, .bag, else ros2)")
     parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
     g = parser.add_argument_group("survey geometry")
-    g.add_argument("--nodes", type=int, default=200, help="number of images (nodes) [200]")
-    g.add_argument("--d", type=float, default=0.3, help="along-path image spacing, m [0.3]")
-    g.add_argument("--h", type=float, default=0.8, help="trackline spacing, m [0.8]")
-    g.add_argument("--line-length", type=float, default=10.0, help="trackline length L, m [10]")
-    g.add_argument("--speed", type=float, default=0.2, help="ground speed, m/s [0.2]")
+    g.add_argument("--nodes", type=int, default=200, metavar="N", help="number of images, one per node (default 200)")
+    g.add_argument("--d", type=float, default=0.3, metavar="M", help="image spacing along the path, m (default 0.3)")
+    g.add_argument("--h", type=float, default=0.8, metavar="M", help="trackline spacing, m (default 0.8)")
+    g.add_argument("--line-length", type=float, default=10.0, metavar="M", help="trackline length, m (default 10)")
+    g.add_argument("--speed", type=float, default=0.2, metavar="M/S", help="ground speed, m/s (default 0.2)")
     g.add_argument("--current", default="0.02,0.01", metavar="CE,CN",
-                   help="water current east,north, m/s [0.02,0.01]")
+                   help="water current east,north, m/s (default 0.02,0.01)")
     g.add_argument("--heading-wander", type=float, default=2.0, metavar="DEG",
-                   help="amplitude of slow yaw wander, deg [2]")
+                   help="amplitude of the slow yaw wander, deg (default 2)")
     c = parser.add_argument_group("camera and seabed")
-    c.add_argument("--scene-depth", type=float, default=1.5, help="altitude above the seabed, m [1.5]")
-    c.add_argument("--fov", type=float, default=40.0, help="horizontal field of view across the width, deg [40]")
+    c.add_argument("--scene-depth", type=float, default=1.5, metavar="M",
+                   help="altitude above the seabed, m (default 1.5)")
+    c.add_argument("--fov", type=float, default=40.0, metavar="DEG",
+                   help="field of view across the image width, deg (default 40)")
     c.add_argument("--camera-yaw", type=float, default=0.0, metavar="DEG",
-                   help="camera mount: rotation of image +u from body forward, deg CCW [0]")
+                   help="camera mount: rotation of image +u from body forward, deg counter-clockwise (default 0)")
     c.add_argument("--camera-info", action="store_true",
                    help="also write sensor_msgs/CameraInfo on /camera/camera_info (pinhole K of --fov)")
     c.add_argument("--tf-static", action="store_true",
                    help="also write the camera mount on /tf_static (base_link -> camera_link -> "
                    "camera_optical_frame; images stamped in the optical frame)")
-    c.add_argument("--image-size", default="640x480", metavar="WxH", help="image size, px [640x480]")
-    c.add_argument("--jpeg-quality", type=int, default=80, help="JPEG quality 1..100 [80]")
+    c.add_argument("--image-size", default="640x480", metavar="WxH", help="image size, px (default 640x480)")
+    c.add_argument("--jpeg-quality", type=int, default=80, metavar="Q", help="JPEG quality 1..100 (default 80)")
     c.add_argument("--featureless", action="append", default=[], metavar="X0,Y0,X1,Y1",
                    help="featureless sand rectangle in ENU metres (repeatable)")
-    c.add_argument("--seed", type=int, default=0, help="seed of the path noise, seabed and images [0]")
+    c.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the path, sensor and image noise and of the seabed (default 0)")
     s = parser.add_argument_group("sensors")
-    s.add_argument("--dvl-rate", type=float, default=5.0, help="DVL rate, Hz [5]")
-    s.add_argument("--sigma-v", type=float, default=0.012, help="DVL velocity noise per axis, m/s [0.012]")
-    s.add_argument("--heading-rate", type=float, default=10.0, help="heading (IMU) rate, Hz [10]")
-    s.add_argument("--sigma-h", type=float, default=1.0, metavar="DEG", help="heading noise, deg [1]")
+    s.add_argument("--dvl-rate", type=float, default=5.0, metavar="HZ", help="DVL rate, Hz (default 5)")
+    s.add_argument("--sigma-v", type=float, default=0.012, metavar="M/S",
+                   help="DVL velocity noise per axis, m/s (default 0.012)")
+    s.add_argument("--heading-rate", type=float, default=10.0, metavar="HZ", help="heading (IMU) rate, Hz (default 10)")
+    s.add_argument("--sigma-h", type=float, default=1.0, metavar="DEG", help="heading noise, deg (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
