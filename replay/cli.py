@@ -100,7 +100,7 @@ def build_parsers() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"survey-replay {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands", parser_class=_Parser)
-    commands = {}
+    commands: dict[str, argparse.ArgumentParser] = {}
     for name, (module, help_text, description) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=description or help_text)
         importlib.import_module(module).add_arguments(p)
