@@ -17,8 +17,8 @@ from repo import ROOT
 PAGES = {"analyze": "docs/analyze.md", "info": "docs/logs.md", "design": "docs/design.md",
          "simulate": "docs/simulate.md", "batch": "docs/distributed.md"}
 #: Every page that may quote a command line of the tool.
-QUOTING = ["README.md", "CONTRIBUTING.md", "CHANGELOG.md", "sample_data/README.md", *(f"docs/{p.name}" for p in
-                                                                       sorted((ROOT / "docs").glob("*.md")))]
+QUOTING = ["README.md", "CONTRIBUTING.md", "CHANGELOG.md", "sample_data/README.md",
+           *(f"docs/{p.name}" for p in sorted((ROOT / "docs").glob("*.md")))]
 OPTION = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
 TOP_LEVEL = {"--help", "--version"}
 
