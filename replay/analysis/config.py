@@ -5,9 +5,10 @@ which command-line flag sets which field.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 from urllib.parse import urlparse
 
 from ..errors import ConfigError
@@ -20,6 +21,21 @@ DEFAULT_MOSAIC_RESOLUTION_M = 0.015
 #: A navigation-only analysis makes at most this many nodes (a typo in the period should
 #: not build a graph of millions of nodes).
 MAX_NAVIGATION_NODES = 200_000
+
+
+def _plain(doc: dict[str, Any]) -> dict[str, Any]:
+    """A dataclass's `asdict` as plain JSON values: paths as strings, nested blocks as dicts."""
+    return {k: _plain(v) if isinstance(v, dict) else str(v) if isinstance(v, Path) else v
+            for k, v in doc.items()}
+
+
+def _known(cls: type, doc: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """`doc` as keyword arguments of the dataclass `cls`; ConfigError naming a key it lacks."""
+    names = {f.name for f in fields(cls)}
+    unknown = [k for k in doc if k not in names]
+    if unknown:
+        raise ConfigError(f"{where}{unknown[0]}", "is not a configuration field of this version")
+    return dict(doc)
 
 
 def _positive(name: str, value: float | None, unit: str) -> None:
@@ -125,6 +141,21 @@ class AnalysisConfig:
         """No images: nodes every `node_period_s` seconds."""
         return self.node_period_s is not None
 
+    def to_dict(self) -> dict[str, Any]:
+        """Every field as plain JSON values (the log's path as a string; topics, camera and
+        model as nested dicts), as the report's `provenance.configuration.analysis` holds it."""
+        return _plain(asdict(self))
+
+    @staticmethod
+    def from_dict(doc: Mapping[str, Any]) -> AnalysisConfig:
+        """The configuration of `to_dict`'s dict (e.g. read back from a report): the same
+        configuration, validated again. A missing field takes its default."""
+        d = _known(AnalysisConfig, doc, "")
+        return AnalysisConfig(**{**d, "log": Path(d["log"]),
+                                 "topics": TopicSelection(**_known(TopicSelection, d.get("topics", {}), "topics.")),
+                                 "camera": CameraConfig(**_known(CameraConfig, d.get("camera", {}), "camera.")),
+                                 "model": ModelConfig(**_known(ModelConfig, d.get("model", {}), "model."))})
+
 
 @dataclass(frozen=True)
 class OutputConfig:
@@ -157,3 +188,14 @@ class OutputConfig:
             if u.scheme not in ("http", "https") or not u.hostname:
                 raise ConfigError("connect", f"{self.connect!r}: expected a Rerun URL like "
                                              "rerun+http://127.0.0.1:9876/proxy")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field as plain JSON values (paths as strings, None where unset)."""
+        return _plain(asdict(self))
+
+    @staticmethod
+    def from_dict(doc: Mapping[str, Any]) -> OutputConfig:
+        """The configuration of `to_dict`'s dict, validated again."""
+        d = _known(OutputConfig, doc, "")
+        path = lambda v: None if v is None else Path(v)
+        return OutputConfig(**{**d, "out_dir": path(d.get("out_dir")), "rrd": path(d.get("rrd"))})

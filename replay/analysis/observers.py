@@ -12,31 +12,38 @@ camera links.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeAlias
 
 import numpy as np
 
+from .stage_names import Stage
+
 if TYPE_CHECKING:
     from ..vision import ImageFeatures
+
+ObservedImage: TypeAlias = np.ndarray | bytes | None
+"""An image as `Observer.image_read` receives it: the decoded grey uint8 array (a local read),
+the JPEG bytes of the recording's downscaled copy, made on a worker (a read on a dask cluster,
+`replay.distributed.mission`, for the images the recording keeps), or None (undecodable; on a
+cluster, also every image the recording does not keep)."""
 
 
 class Observer:
     """Receives a run's events; every method does nothing by default."""
 
-    def stage_started(self, stage: str, total: float | None = None) -> None:
+    def stage_started(self, stage: Stage, total: float | None = None) -> None:
         """A stage begins; `total` is its amount of work when known (messages, pairs...)."""
 
-    def stage_progress(self, stage: str, done: float, total: float | None = None) -> None:
+    def stage_progress(self, stage: Stage, done: float, total: float | None = None) -> None:
         """`done` of `total` units of the stage's work are done."""
 
-    def stage_finished(self, stage: str, result: object) -> None:
+    def stage_finished(self, stage: Stage, result: object) -> None:
         """A stage returned `result` (a frozen object of `replay.analysis.results` or of the
         stage's package)."""
 
-    def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
-        """Image `index` of the log (grey uint8, None if undecodable), stamped t_ns (ns). On a
-        cluster (replay.distributed.mission) the recording's JPEG bytes, made on a worker, for
-        the images the recording keeps, and None for the others."""
+    def image_read(self, index: int, t_ns: int, image: ObservedImage) -> None:
+        """Image `index` of the log, stamped t_ns (ns since the epoch): an array, JPEG bytes or
+        None (`ObservedImage` says when each arrives)."""
 
     def image_features(self, index: int, t_ns: int, features: ImageFeatures) -> None:
         """The ORB features of image `index` (soon after its `image_read`, in image order)."""
@@ -51,19 +58,19 @@ class Observers(Observer):
     def __init__(self, observers: Iterable[Observer]) -> None:
         self.observers = tuple(observers)
 
-    def stage_started(self, stage: str, total: float | None = None) -> None:
+    def stage_started(self, stage: Stage, total: float | None = None) -> None:
         for o in self.observers:
             o.stage_started(stage, total)
 
-    def stage_progress(self, stage: str, done: float, total: float | None = None) -> None:
+    def stage_progress(self, stage: Stage, done: float, total: float | None = None) -> None:
         for o in self.observers:
             o.stage_progress(stage, done, total)
 
-    def stage_finished(self, stage: str, result: object) -> None:
+    def stage_finished(self, stage: Stage, result: object) -> None:
         for o in self.observers:
             o.stage_finished(stage, result)
 
-    def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
+    def image_read(self, index: int, t_ns: int, image: ObservedImage) -> None:
         for o in self.observers:
             o.image_read(index, t_ns, image)
 

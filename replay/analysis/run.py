@@ -17,46 +17,44 @@ the observer, during) the run.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 from ..logs.logfile import LogFile
 from . import stages as S
 from .config import AnalysisConfig
+from .implementations import LOCAL, StageImplementations
 from .memory import release_freed_memory
 from .observers import Observer
-from .results import Analysis, LogData
-
-if TYPE_CHECKING:
-    from ..vision import MeasuredLinks
+from .results import Analysis
+from .stage_names import Stage
 
 R = TypeVar("R")
 
 
 def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None = None, *,
-                 read_log: Callable[..., LogData] = S.read_log,
-                 match_images: Callable[..., MeasuredLinks] = S.match_images) -> Analysis:
+                 stages: StageImplementations = LOCAL) -> Analysis:
     """Analyse an open survey log; user problems raise `replay.errors` exceptions.
 
-    read_log, match_images: the implementations of the read and matching stages (same
-    arguments and results as `stages.read_log` / `stages.match_images`), e.g. the ones that run
-    on a cluster's workers (`replay.distributed.mission`)."""
+    stages: the implementations of the read and matching stages, e.g. the ones that run on a
+    cluster's workers (`replay.distributed.mission.ClusterStages.stages()`)."""
     stage = _Stages(observer or Observer())
-    data = stage(S.READ, read_log, log, config, stage.observer)
-    trajectory = stage("dead reckoning", S.dead_reckoning, data, config)
-    cam = stage("camera", S.camera, data, trajectory, config)
-    texture = stage("texture", S.node_texture, data, trajectory, config)
-    links = stage(S.MATCH, match_images, texture, trajectory, cam, config, stage.observer)
-    bounds = stage("crlb flown", S.bound_flown, trajectory, links, cam, data.survey.image_shape,
+    data = stage(Stage.READ, stages.read_log, log, config, stage.observer)
+    trajectory = stage(Stage.DEAD_RECKONING, S.dead_reckoning, data, config)
+    cam = stage(Stage.CAMERA, S.camera, data, trajectory, config)
+    texture = stage(Stage.TEXTURE, S.node_texture, data, trajectory, config)
+    links = stage(Stage.MATCH, stages.match_images, texture, trajectory, cam, config, stage.observer)
+    bounds = stage(Stage.BOUND_FLOWN, S.bound_flown, trajectory, links, cam, data.survey.image_shape,
                    data.navigation_only)
-    slam = stage(S.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
-    truth = (stage(S.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
+    slam = stage(Stage.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
+    truth = (stage(Stage.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
              if data.survey.ground_truth is not None else None)
-    replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)
-    replanned_bounds = stage("crlb re-planned", S.bound_replanned, replanned, cam)
-    mosaic = stage(S.MOSAIC, S.build_mosaic, log, config, data, trajectory, slam, texture, cam, stage.observer)
+    replanned = stage(Stage.REPLAN, S.replan_survey, bounds, texture, cam)
+    replanned_bounds = stage(Stage.BOUND_REPLANNED, S.bound_replanned, replanned, cam)
+    mosaic = stage(Stage.MOSAIC, S.build_mosaic, log, config, data, trajectory, slam, texture, cam,
+                   stage.observer)
     suggestion = None
     if config.suggest_max_std_m is not None:
-        suggestion = stage(S.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
+        suggestion = stage(Stage.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                            trajectory.graph.n_nodes, replanned, stage.observer)
     return Analysis(config, data, trajectory, cam, texture, links, bounds, slam, truth, replanned,
                     replanned_bounds, mosaic, suggestion)
@@ -71,7 +69,7 @@ class _Stages:
     def __init__(self, observer: Observer) -> None:
         self.observer = observer
 
-    def __call__(self, name: str, fn: Callable[..., R], *args: Any) -> R:
+    def __call__(self, name: Stage, fn: Callable[..., R], *args: Any) -> R:
         self.observer.stage_started(name)
         result = fn(*args)
         release_freed_memory()

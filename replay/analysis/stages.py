@@ -52,13 +52,8 @@ from .results import (
     SlamEstimate,
     Suggestion,
 )
+from .stage_names import Stage
 
-READ = "read log + features"
-MATCH = "vision links"
-SWEEP = "design sweep"
-MOSAIC = "mosaic"
-SLAM = "slam"
-GROUND_TRUTH = "ground truth"
 #: A warning when more links than this many times the expected false alarms are outliers.
 OUTLIER_EXCESS = 3.0
 
@@ -72,7 +67,7 @@ def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogDat
     FeatureStore (compact, on disk): memory does not grow with the number of images.
     """
     info = log.info(config.topics)
-    progress = lambda done, total: observer.stage_progress(READ, done, total)
+    progress = lambda done, total: observer.stage_progress(Stage.READ, done, total)
     if config.navigation_only:
         survey = log.read(config.topics, progress=progress, images=False)
         notes: tuple[str, ...] = ()
@@ -202,7 +197,7 @@ def match_images(texture: NodeTexture, trajectory: FlownTrajectory, cam: Camera,
     # spin. Small missions stay in this thread (`replay.vision.process_matching`).
     with threadpool_limits(1):
         return measure_links(texture.features, graph.states, cam.model, workers=1, processes=config.workers,
-                             progress=lambda done, total: observer.stage_progress(MATCH, done, total),
+                             progress=lambda done, total: observer.stage_progress(Stage.MATCH, done, total),
                              drift_var=drift, on_links=observer.links_matched, camera_yaw=cam.mount_yaw_rad)
 
 
@@ -384,7 +379,7 @@ def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory
         node = node_of.get(index)
         if node is not None:
             builder.add(node, image, states[node], float(depth[node]))
-        observer.stage_progress(MOSAIC, index + 1, total)
+        observer.stage_progress(Stage.MOSAIC, index + 1, total)
 
     try:
         log.read_images(config.topics, sink, k)
@@ -409,9 +404,9 @@ def suggest_plan(max_std_m: float, cam: Camera, nodes: int, replanned: Replanned
     d_values = np.round(np.arange(0.1, 1.01, 0.1) * z, 6)
     h_values = np.round(np.arange(0.1, 1.51, 0.1) * z, 6)
     total = len(d_values) * len(h_values)
-    observer.stage_progress(SWEEP, 0, total)
+    observer.stage_progress(Stage.SWEEP, 0, total)
     res = sweep(d_values, h_values, nodes, cam.model, line_length=L,
-                progress=lambda done, t: observer.stage_progress(SWEEP, done, t))
+                progress=lambda done, t: observer.stage_progress(Stage.SWEEP, done, t))
     best = best_plan(res, max_std_m)
     edge: tuple[str, ...] = ()
     if best is not None:

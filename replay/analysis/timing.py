@@ -6,6 +6,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from .observers import Observer
+from .stage_names import Stage
 
 
 class StageTimer(Observer):
@@ -15,10 +16,10 @@ class StageTimer(Observer):
         self.timings: dict[str, float] = {}
         self._start: dict[str, float] = {}
 
-    def stage_started(self, stage: str, total: float | None = None) -> None:
+    def stage_started(self, stage: Stage, total: float | None = None) -> None:
         self._start[stage] = time.perf_counter()
 
-    def stage_finished(self, stage: str, result: object) -> None:
+    def stage_finished(self, stage: Stage, result: object) -> None:
         self._add(stage, time.perf_counter() - self._start.pop(stage))
 
     @contextmanager

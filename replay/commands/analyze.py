@@ -25,8 +25,10 @@ from ..analysis import (
     run_analysis,
 )
 from ..analysis.config import DEFAULT_MOSAIC_RESOLUTION_M
+from ..analysis.implementations import LOCAL, StageImplementations
 from ..analysis.memory import release_freed_memory
 from ..analysis.observers import Observer
+from ..analysis.stage_names import Stage
 from ..errors import ConfigError
 from ..logs.logfile import open_log
 from ..logs.selection import TopicSelection
@@ -172,20 +174,16 @@ class StageProgress(Observer):
     def __init__(self, bars: ProgressBars) -> None:
         self.bars = bars
         self.images = 0
-        self.tasks: dict[str, Any] = {}
+        self.tasks: dict[Stage, Any] = {}
 
-    def stage_started(self, stage: str, total: float | None = None) -> None:
-        from ..analysis import stages as S
-
-        if stage == S.READ:
+    def stage_started(self, stage: Stage, total: float | None = None) -> None:
+        if stage == Stage.READ:
             self.tasks[stage] = self.bars.task("reading log", total, "images", rate_count=lambda: self.images)
 
-    def stage_progress(self, stage: str, done: float, total: float | None = None) -> None:
-        from ..analysis import stages as S
-
+    def stage_progress(self, stage: Stage, done: float, total: float | None = None) -> None:
         # The other bars appear when their work starts (a log without images matches nothing).
-        bars = {S.MATCH: ("matching images", "pairs"), S.SWEEP: ("design sweep", "plans"),
-                S.MOSAIC: ("mosaic", "images")}
+        bars = {Stage.MATCH: ("matching images", "pairs"), Stage.SWEEP: ("design sweep", "plans"),
+                Stage.MOSAIC: ("mosaic", "images")}
         if stage not in self.tasks and stage in bars:
             self.tasks[stage] = self.bars.task(bars[stage][0], total, bars[stage][1])
         if stage in self.tasks:
@@ -217,11 +215,11 @@ def _output_step(timer: StageTimer, name: str) -> Iterator[None]:
 
 
 def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
-                stages: dict[str, Any] | None = None) -> Outcome:
+                stages: StageImplementations | None = None) -> Outcome:
     """Analyse a log and write every output: the recording streams during the run, then the
     CSVs, the summary PNG, the recording's report text, and the report JSON last (it carries
-    every stage's timing, the recording's included). stages: other implementations of the read
-    and matching stages (`run_analysis`'s keywords; a cluster's, replay.distributed.mission)."""
+    every stage's timing, the recording's included). stages: the implementations of the read
+    and matching stages (a cluster's: replay.distributed.mission.ClusterStages.stages())."""
     from ..output.csvs import write_nodes_csv, write_waypoints_csv
     from ..output.report import final_report, report_body, write_report
     from ..output.tables import report_markdown
@@ -248,7 +246,7 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
             with ProgressBars(outputs.quiet) as bars:
                 try:
                     analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]),
-                                            **(stages or {}))
+                                            stages=stages or LOCAL)
                 except ConfigError as exc:
                     raise for_command_line(exc) from None
             if paths.mosaic_png is not None:

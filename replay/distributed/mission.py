@@ -32,8 +32,10 @@ import numpy as np
 
 from ..analysis import stages as S
 from ..analysis.config import AnalysisConfig
+from ..analysis.implementations import StageImplementations
 from ..analysis.observers import Observer
 from ..analysis.results import Camera, LogData, NodeTexture
+from ..analysis.stage_names import Stage
 from ..logs.image_pipe import ImageTally
 from ..logs.logfile import LogFile
 from ..logs.samples import log_time_ns
@@ -211,8 +213,8 @@ def _mono16_shift(log: LogFile, topic: str, msgtype: str) -> int | None:
 
 
 class ClusterStages:
-    """The read and matching stages on a distributed.Client, for `run_analysis(read_log=...,
-    match_images=...)`. images: the recording's image budget; record: whether a recording is
+    """The read and matching stages on a distributed.Client, for `run_analysis(stages=...)`
+    (`stages()`). images: the recording's image budget; record: whether a recording is
     made (thumbnails are made on the workers only then)."""
 
     def __init__(self, client: Any, images: ImageBudget = ImageBudget(), record: bool = True) -> None:
@@ -221,8 +223,9 @@ class ClusterStages:
         self.record = record and images.count != 0
         self.local_read = False
 
-    def stages(self) -> dict[str, Any]:
-        return {"read_log": self.read_log, "match_images": self.match_images}
+    def stages(self) -> StageImplementations:
+        """The read and matching stages of this cluster, for `run_analysis` / `replay.analyse`."""
+        return StageImplementations(read_log=self.read_log, match_images=self.match_images)
 
     # ------------------------------------------------------------------ read
     def read_log(self, log: LogFile, config: AnalysisConfig, observer: Observer) -> LogData:
@@ -272,7 +275,7 @@ class ClusterStages:
 
         pipe = _SummaryImages()
         source = _MergedSource(log.source, topic, in_order(), pipe)
-        progress = lambda done, total: observer.stage_progress(S.READ, done, total)
+        progress = lambda done, total: observer.stage_progress(Stage.READ, done, total)
         try:
             survey = log.read(config.topics, progress=progress, source=source, image_pipe=pipe)
             if source.damaged or len(log.source.warnings) != warnings_before \
@@ -330,7 +333,7 @@ class ClusterStages:
                 w, h, ow, oh = (int(v) for v in sizes[i])
                 f = ImageFeatures(kps, np.zeros((len(kps), 32), np.uint8) if len(kps) else empty[1], (w, h), (ow, oh),
                                   float(density[i]), bool(ok[i]))
-                observer.image_read(int(i), t_ns, thumb)          # type: ignore[arg-type]
+                observer.image_read(int(i), t_ns, thumb)
                 observer.image_features(int(i), t_ns, f)
 
     # ------------------------------------------------------------------ match
@@ -369,7 +372,7 @@ class ClusterStages:
                 found = found_links.add(a, in_chunk)
                 if len(found):
                     observer.links_matched(cand[found])
-                observer.stage_progress(S.MATCH, a + len(inl), len(cand))
+                observer.stage_progress(Stage.MATCH, a + len(inl), len(cand))
         finally:
             for fut in futures:
                 fut.cancel()

@@ -16,7 +16,7 @@ import numpy as np
 from crlb import Evaluation
 from crlb.consistency import CHI2_2DOF_95
 
-from ..analysis.observers import Observer
+from ..analysis.observers import ObservedImage, Observer
 from ..analysis.results import (
     FlownBounds,
     GroundTruth,
@@ -91,7 +91,7 @@ class Recorder(Observer):
         self.images = images
         self.total_images = int(total_images)
         self._selector = ImageSelector(images, self.total_images)
-        self._pending: dict[int, np.ndarray | None] = {}   # images waiting for their features
+        self._pending: dict[int, ObservedImage] = {}   # images waiting for their features
         self.images_logged = 0
         self.warnings: list[str] = []
         self._t0_ns = 0
@@ -126,8 +126,10 @@ class Recorder(Observer):
         return path
 
     # ------------------------------------------------------------------ observer events
-    def image_read(self, index: int, t_ns: int, image: np.ndarray | None) -> None:
-        """Hold the image until its features say whether the budget keeps it (a few images)."""
+    def image_read(self, index: int, t_ns: int, image: ObservedImage) -> None:
+        """Hold the image until its features say whether the budget keeps it (a few images):
+        an array is downscaled and encoded then, a worker's JPEG bytes are recorded as they are
+        (`encode_image`)."""
         if self.enabled and self.images.count != 0:
             self._pending[index] = image
 

@@ -10,6 +10,7 @@ import pytest
 from replay.analysis import AnalysisConfig, OutputConfig, run_analysis
 from replay.analysis.memory import release_freed_memory
 from replay.analysis.observers import Observer
+from replay.analysis.stage_names import Stage
 from replay.cli import main
 from replay.logs.logfile import open_log
 
@@ -58,12 +59,12 @@ class LitteringObserver(Observer):
         self.freed_mb = self.next_stage_mb = float("nan")
         self.armed = False
 
-    def stage_finished(self, stage: str, result: object) -> None:
-        if stage == "camera":
+    def stage_finished(self, stage: Stage, result: object) -> None:
+        if stage == Stage.CAMERA:
             self.freed_mb = litter(self.kept)
             self.armed = True
 
-    def stage_started(self, stage: str, total: float | None = None) -> None:
+    def stage_started(self, stage: Stage, total: float | None = None) -> None:
         if self.armed:
             self.next_stage_mb = rss_mb()
             self.armed = False
