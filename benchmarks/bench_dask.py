@@ -84,7 +84,7 @@ def cluster(n: int):
 
 def warm(client) -> None:
     """Import the analysis on every worker before timing (a cold worker spends ~2 s on imports)."""
-    client.run(lambda: __import__("replay.distributed.slices") and __import__("replay.commands.analyze"))
+    client.run(lambda: __import__("replay.distributed.slices") and __import__("replay.api"))
 
 
 def _cpu_s() -> float:
@@ -103,8 +103,8 @@ def cpu_seconds(client=None) -> float:
 
 
 def analyse(log: Path, out: Path, threads: int, client=None) -> tuple[float, dict, float]:
-    from replay.analysis import AnalysisConfig, OutputConfig
-    from replay.commands.analyze import analyse_log
+    import replay
+    from replay import AnalysisConfig, OutputConfig
     from replay.distributed.mission import ClusterStages
 
     config = AnalysisConfig(log=log, workers=threads)
@@ -113,7 +113,7 @@ def analyse(log: Path, out: Path, threads: int, client=None) -> tuple[float, dic
     cpu0 = cpu_seconds(client)
     with PeakRss() as mem:
         t = time.perf_counter()
-        outcome = analyse_log(config, outputs, stages=stages)
+        outcome = replay.analyse(config, outputs, stages=stages)
         wall = time.perf_counter() - t
     timings = dict(outcome.report["timings_s"], cpu_s=cpu_seconds(client) - cpu0)
     return wall, timings, mem.mb
@@ -168,8 +168,8 @@ def main() -> int:
 
     # ---------------------------------------------------------------- a batch
     print(f"\n== a batch of {args.missions} missions of {args.mission_images} images", flush=True)
-    from replay.analysis import AnalysisConfig, OutputConfig
-    from replay.commands.analyze import analyse_log
+    import replay
+    from replay import AnalysisConfig, OutputConfig
     from replay.distributed.batch import MissionTask, mission_name, run_batch
 
     def tasks(where: Path) -> list:
@@ -195,7 +195,7 @@ def main() -> int:
             c.close()
     t, cpu0 = time.perf_counter(), cpu_seconds()
     for task in tasks(out / "serial"):
-        analyse_log(AnalysisConfig(log=task.log, workers=1), task.outputs)
+        replay.analyse(AnalysisConfig(log=task.log, workers=1), task.outputs)
     batch["serial1"] = time.perf_counter() - t
     print(f"  single process, one mission after the other, 1 thread: {batch['serial1']:.1f} s "
           f"(CPU {cpu_seconds() - cpu0:.1f} s); {load()}", flush=True)

@@ -2,38 +2,20 @@
 re-plan, Rerun recording, report, CSVs and PNG (docs/architecture.md).
 
 This module maps the command line to the configuration (`AnalysisConfig`, `OutputConfig`),
-runs the analysis with its observers (recorder, progress bars, stage timer) and hands the
-result to the sinks.
+calls `replay.analyse` (`replay.api`) and prints the run's summary; configuration errors are
+worded with the flag that sets the field (`FLAGS`).
 """
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
-from ..analysis import (
-    Analysis,
-    AnalysisConfig,
-    CameraConfig,
-    ModelConfig,
-    Observers,
-    OutputConfig,
-    StageTimer,
-    run_analysis,
-)
+from ..analysis import AnalysisConfig, CameraConfig, ModelConfig, OutputConfig
 from ..analysis.config import DEFAULT_MOSAIC_RESOLUTION_M
-from ..analysis.implementations import LOCAL, StageImplementations
-from ..analysis.memory import release_freed_memory
-from ..analysis.observers import Observer
-from ..analysis.stage_names import Stage
+from ..analysis.implementations import StageImplementations
+from ..api import Outcome, analyse
 from ..errors import ConfigError
-from ..logs.logfile import open_log
 from ..logs.selection import TopicSelection
-from ..output.paths import OutputPaths
-from ..output.progress import ProgressBars
 from ..record.budget import ImageBudget
 from .argtypes import (
     MODEL_FLAGS,
@@ -168,116 +150,13 @@ def for_command_line(exc: ConfigError) -> Exception:
     return exc.for_option(FLAGS[exc.field]) if exc.field in FLAGS else exc
 
 
-class StageProgress(Observer):
-    """Progress bars of the long stages: reading (images/s), matching (pairs), sweeping (plans)."""
-
-    def __init__(self, bars: ProgressBars) -> None:
-        self.bars = bars
-        self.images = 0
-        self.tasks: dict[Stage, Any] = {}
-
-    def stage_started(self, stage: Stage, total: float | None = None) -> None:
-        if stage == Stage.READ:
-            self.tasks[stage] = self.bars.task("reading log", total, "images", rate_count=lambda: self.images)
-
-    def stage_progress(self, stage: Stage, done: float, total: float | None = None) -> None:
-        # The other bars appear when their work starts (a log without images matches nothing).
-        bars = {Stage.MATCH: ("matching images", "pairs"), Stage.SWEEP: ("design sweep", "plans"),
-                Stage.MOSAIC: ("mosaic", "images")}
-        if stage not in self.tasks and stage in bars:
-            self.tasks[stage] = self.bars.task(bars[stage][0], total, bars[stage][1])
-        if stage in self.tasks:
-            self.tasks[stage](done, total)
-
-    def image_read(self, index: int, t_ns: int, image: object) -> None:
-        self.images += 1
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """What `analyse_log` did: the analysis, the report as written, the paths and the timings."""
-
-    analysis: Analysis
-    report: dict
-    paths: OutputPaths
-    timings: dict[str, float]
-
-
-@contextmanager
-def _output_step(timer: StageTimer, name: str) -> Iterator[None]:
-    """Time one output's writing, then give the pages it freed back to the system, as between
-    the stages: the next output's peak would come on top of what the last one left in the heap
-    (the mosaic picture's 70 MB at 10,000 images; the summary figure takes about 300 MB at
-    100,000)."""
-    with timer.timed(name):
-        yield
-    release_freed_memory()
-
-
-def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
-                stages: StageImplementations | None = None) -> Outcome:
-    """Analyse a log and write every output: the recording streams during the run, then the
-    CSVs, the summary PNG, the recording's report text, and the report JSON last (it carries
-    every stage's timing, the recording's included). stages: the implementations of the read
-    and matching stages (a cluster's: replay.distributed.mission.ClusterStages.stages())."""
-    from ..output.csvs import write_nodes_csv, write_waypoints_csv
-    from ..output.report import final_report, report_body, write_report
-    from ..output.tables import report_markdown
-    from ..record import Recorder
-
-    outputs = outputs or OutputConfig()
-    timer = StageTimer()
-    with timer.timed("inspect"):
-        log = open_log(config.log)                     # InputError (exit 3) if unreadable
-    with log:
-        # OutputError (exit 5) before any work
-        paths = OutputPaths.plan(config.log, outputs, mosaic=config.mosaic_resolution_m is not None)
-        try:
-            images = log.info(config.topics).roles.images if not config.navigation_only else None
-        except ConfigError as exc:          # a topic named for a role that the log lacks
-            raise for_command_line(exc) from None
-        total_images = next((t.count for t in log.topics() if t.name == images), 0) if images else 0
-        recorder = Recorder.open(paths.rrd, spawn=outputs.spawn, connect=outputs.connect,
-                                 recording_name=config.log.name, images=ImageBudget(outputs.rrd_images),
-                                 total_images=total_images)
-        ok = False
-        analysis: Analysis | None = None
-        try:
-            with ProgressBars(outputs.quiet) as bars:
-                try:
-                    analysis = run_analysis(log, config, Observers([timer, StageProgress(bars), recorder]),
-                                            stages=stages or LOCAL)
-                except ConfigError as exc:
-                    raise for_command_line(exc) from None
-            if paths.mosaic_png is not None:
-                from ..output.mosaic import write_mosaic
-
-                with _output_step(timer, "write mosaic"):
-                    if analysis.mosaic is None or write_mosaic(paths.mosaic_png, analysis.mosaic) is None:
-                        paths = replace(paths, mosaic_png=None, mosaic_pgw=None)    # nothing was seen
-            with _output_step(timer, "report"):
-                body = report_body(analysis, paths)
-            recorder.report(report_markdown(body))
-            with _output_step(timer, "write csv"):
-                write_nodes_csv(paths.nodes_csv, analysis)
-                write_waypoints_csv(paths.waypoints_csv, analysis)
-            if paths.png is not None:
-                from ..output.summary import render_summary
-
-                with _output_step(timer, "summary png"):
-                    render_summary(paths.png, analysis)
-            ok = True
-        finally:
-            with timer.timed("write rrd"):
-                recorder.close(ok=ok)
-            if analysis is not None:
-                analysis.close()
-    recording = {"images_logged": recorder.images_logged, "images": total_images,
-                 "image_policy": recorder.image_policy()} if recorder.enabled else None
-    report = final_report(body, timer.timings, recorder.warnings,
-                          {"recording": recording} if recording else None)
-    write_report(paths.report, report)
-    return Outcome(analysis, report, paths, dict(timer.timings))
+def analyse_on_command_line(config: AnalysisConfig, outputs: OutputConfig,
+                            stages: StageImplementations | None = None) -> Outcome:
+    """`replay.analyse`, with a configuration error worded with its flag."""
+    try:
+        return analyse(config, outputs, stages=stages)
+    except ConfigError as exc:          # e.g. a topic named for a role that the log lacks
+        raise for_command_line(exc) from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -293,9 +172,9 @@ def run(args: argparse.Namespace) -> int:
         with connect(cluster) as client:
             on_cluster = ClusterStages(client, ImageBudget(outputs.rrd_images),
                                        record=outputs.record or outputs.spawn or outputs.connect is not None)
-            outcome = analyse_log(config, outputs, stages=on_cluster.stages())
+            outcome = analyse_on_command_line(config, outputs, on_cluster.stages())
     else:
-        outcome = analyse_log(config, outputs)
+        outcome = analyse_on_command_line(config, outputs)
     if not outputs.quiet:
         from rich.console import Console
 

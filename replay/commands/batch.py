@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from ..errors import UsageError
-from .analyze import add_analysis_options, configs_from_args
+from .analyze import add_analysis_options, configs_from_args, for_command_line
 
 #: Feature-extraction threads of each mission: one mission per worker thread.
 MISSION_THREADS = 1
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
                 done[0] += 1
                 update(done[0], len(tasks))
 
-            for o in run_batch(client, todo, on_done=one_done):
+            for o in run_batch(client, todo, on_done=one_done, explain=for_command_line):
                 outcomes[o.name] = o
     ordered = [outcomes[t.name] for t in tasks]
     doc = campaign_document(ordered)

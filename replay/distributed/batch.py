@@ -1,6 +1,6 @@
 """`survey-replay batch`: every log of a campaign analysed as one task on a dask cluster,
-through the function `survey-replay LOG --out DIR` runs (`replay.commands.analyze.analyse_log`),
-so each mission's files are those a single run writes.
+through the function `survey-replay LOG --out DIR` runs (`replay.analyse`), so each mission's
+files are those a single run writes.
 
 A task never raises for a mission's problem: a log that cannot be read, lacks a DVL or cannot
 be written comes back as a failed `MissionOutcome` with its exit code and one-line message, and
@@ -22,7 +22,10 @@ from typing import Any
 
 from .. import __version__
 from ..analysis import AnalysisConfig, OutputConfig
-from ..errors import SurveyReplayError
+from ..errors import ConfigError, SurveyReplayError
+
+#: How a configuration error reaches the campaign: the command line words it with its flag.
+Explain = Callable[[ConfigError], Exception]
 
 
 @dataclass(frozen=True)
@@ -92,9 +95,10 @@ def clean_lost_attempt(out_dir: Path, name: str) -> None:
             p.unlink(missing_ok=True)
 
 
-def analyse_mission(task: MissionTask) -> MissionOutcome:
-    """Analyse one log as `survey-replay LOG --out DIR/<name>` does (runs on a worker)."""
-    from ..commands.analyze import analyse_log
+def analyse_mission(task: MissionTask, explain: Explain | None = None) -> MissionOutcome:
+    """Analyse one log as `survey-replay LOG --out DIR/<name>` does (runs on a worker).
+    explain: the error a configuration error is reported as (default: itself)."""
+    from ..api import analyse
     from ..output.native_stderr import filtered_native_stderr
 
     clean_lost_attempt(task.out_dir, task.name)
@@ -103,8 +107,11 @@ def analyse_mission(task: MissionTask) -> MissionOutcome:
         return MissionOutcome(task.name, str(task.log), "failed", code, message, None, task.fingerprint)
 
     try:
-        with filtered_native_stderr():
-            outcome = analyse_log(task.config, task.outputs)
+        try:
+            with filtered_native_stderr():
+                outcome = analyse(task.config, task.outputs)
+        except ConfigError as exc:
+            raise (explain(exc) if explain is not None else exc) from None
     except SurveyReplayError as exc:
         return failed(exc.exit_code, " ".join(str(exc).split()))
     except Exception as exc:  # a bug: the campaign says which mission and what
@@ -137,13 +144,15 @@ def worker_lost(task: MissionTask, exc: BaseException) -> MissionOutcome:
 
 
 def run_batch(client: Any, tasks: Sequence[MissionTask],
-              on_done: Callable[[MissionOutcome], None] | None = None) -> list[MissionOutcome]:
+              on_done: Callable[[MissionOutcome], None] | None = None,
+              explain: Explain | None = None) -> list[MissionOutcome]:
     """Analyse every task on the cluster (one task per mission, longest logs first so that the
-    last one to start is short); outcomes in the order of `tasks`."""
+    last one to start is short); outcomes in the order of `tasks`. explain: see
+    `analyse_mission` (a module-level function: it travels to the workers by name)."""
     from distributed import as_completed
 
     order = sorted(range(len(tasks)), key=lambda k: -_size(tasks[k].log))
-    futures = {client.submit(analyse_mission, tasks[k], pure=False, key=f"mission-{k}-{tasks[k].name}"): k
+    futures = {client.submit(analyse_mission, tasks[k], explain, pure=False, key=f"mission-{k}-{tasks[k].name}"): k
                for k in order}
     outcomes: list[MissionOutcome | None] = [None] * len(tasks)
     try:

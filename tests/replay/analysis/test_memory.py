@@ -83,7 +83,7 @@ def test_pages_an_output_freed_are_returned_before_the_next_output(small_log, tm
     starts with the pages given back."""
     import replay.output.mosaic as mosaic_output
     import replay.output.summary as summary_output
-    from replay.commands.analyze import analyse_log
+    from replay import analyse
 
     seen: dict[str, float] = {}
     kept: list = []
@@ -100,7 +100,7 @@ def test_pages_an_output_freed_are_returned_before_the_next_output(small_log, tm
 
     monkeypatch.setattr(mosaic_output, "write_mosaic", littering_write_mosaic)
     monkeypatch.setattr(summary_output, "render_summary", measuring_render_summary)
-    outcome = analyse_log(AnalysisConfig(log=small_log),
-                          OutputConfig(out_dir=tmp_path / "out", record=False, quiet=True))
+    outcome = analyse(AnalysisConfig(log=small_log),
+                      OutputConfig(out_dir=tmp_path / "out", record=False, quiet=True))
     outcome.analysis.close()
     assert seen["freed"] - seen["next"] > 150, seen

@@ -27,9 +27,8 @@ SIM = dict(nodes=80, d=0.3, h=0.5, line_length=5.0)
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict:
-    from replay.analysis import AnalysisConfig, OutputConfig
+    from replay import AnalysisConfig, OutputConfig, analyse
     from replay.cli import main
-    from replay.commands.analyze import analyse_log
 
     d = tmp_path_factory.mktemp("slam")
     log = d / "sim.mcap"
@@ -38,8 +37,8 @@ def runs(tmp_path_factory) -> dict:
                  "--quiet"]) == 0
     out = {}
     for frame in ("world", "body"):
-        o = analyse_log(AnalysisConfig(log=log, camera_frame=frame),
-                        OutputConfig(out_dir=d / frame, quiet=True, png=frame == "world", record=frame == "world"))
+        o = analyse(AnalysisConfig(log=log, camera_frame=frame),
+                    OutputConfig(out_dir=d / frame, quiet=True, png=frame == "world", record=frame == "world"))
         out[frame] = o
     return out
 

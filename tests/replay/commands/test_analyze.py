@@ -232,14 +232,13 @@ def test_simulated_bags(bag_run) -> None:
 
 
 def test_mission_without_featureless_region_is_not_replanned(tmp_path: Path) -> None:
-    from replay.analysis import AnalysisConfig, OutputConfig
-    from replay.commands.analyze import analyse_log
+    from replay import AnalysisConfig, OutputConfig, analyse
 
     log = tmp_path / "plain.mcap"
     cli("simulate", log, "--nodes", 60, "--line-length", 4, "--image-size", "320x240", "--seed", 5,
         "--quiet")
-    res = analyse_log(AnalysisConfig(log=log, suggest_max_std_m=0.05, mosaic_resolution_m=None),
-                      OutputConfig(out_dir=tmp_path / "out", quiet=True, png=False, record=False))
+    res = analyse(AnalysisConfig(log=log, suggest_max_std_m=0.05, mosaic_resolution_m=None),
+                  OutputConfig(out_dir=tmp_path / "out", quiet=True, png=False, record=False))
     rep = res.report
     # --suggest-max-std: a sweep at this mission's node count and scene depth (grid in units of z)
     sug = rep["suggestion"]

@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay.analysis import AnalysisConfig, OutputConfig
-from replay.commands.analyze import analyse_log
+from replay import AnalysisConfig, OutputConfig, analyse
 
 from log_fixtures import basic_log, navigation_log, write_log
 from repo import ROOT
@@ -108,8 +107,8 @@ def test_without_node_period_exit_4_naming_it(tmp_path):
 def test_images_in_the_log_are_not_read(tmp_path):
     """--node-period on a log with images analyses the navigation alone, and says so."""
     log = write_log(tmp_path / "img.mcap", "mcap", basic_log(n_img=4))
-    res = analyse_log(AnalysisConfig(log=log, node_period_s=0.5),
-                      OutputConfig(out_dir=tmp_path / "out", record=False, png=False, quiet=True))
+    res = analyse(AnalysisConfig(log=log, node_period_s=0.5),
+                  OutputConfig(out_dir=tmp_path / "out", record=False, png=False, quiet=True))
     rep = res.report
     assert rep["analysis"]["mode"] == "navigation-only" and rep["input"]["images"] == 0
     assert any("the log has images, but --node-period analyses the navigation alone" in w for w in rep["warnings"])

@@ -116,3 +116,13 @@ def test_two_logs_with_one_name_are_a_usage_error(logs, tmp_path, capfd):
     assert cli.main(["batch", str(logs["good"]), str(other / "good.mcap"), "--out", str(tmp_path / "c"),
                      "--workers", "1", "--quiet"]) == 2
     assert "give each log of a batch its own name" in capfd.readouterr().err
+
+
+def test_a_topic_the_log_lacks_is_worded_with_its_flag(client, logs, tmp_path, capfd):
+    """A configuration error of one mission reads as a single run prints it: with the flag."""
+    out = tmp_path / "campaign"
+    assert cli.main(["batch", str(logs["good"]), "--out", str(out), "--scheduler", client.scheduler.address,
+                     "--quiet", "--dvl", "/nope"]) == 1
+    row = json.loads((out / "campaign.json").read_text())["missions"][0]
+    assert row["exit_code"] == 2 and row["message"].startswith("--dvl /nope: no such topic")
+    assert "mission good failed (exit 2): --dvl /nope: no such topic" in capfd.readouterr().err

@@ -10,9 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay import cli
-from replay.analysis import AnalysisConfig, OutputConfig
-from replay.commands.analyze import analyse_log
+from replay import AnalysisConfig, OutputConfig, analyse, cli
 from replay.distributed.mission import ClusterStages, DistributedFeatures
 from replay.record.budget import ImageBudget
 
@@ -33,10 +31,10 @@ def runs(request, tmp_path_factory, client):
     d = tmp_path_factory.mktemp(request.param)
     log = small_mission(d / ("m.mcap" if request.param == "mcap" else "m.bag"))
     config = AnalysisConfig(log=log)
-    local = analyse_log(config, OutputConfig(out_dir=d / "local", quiet=True, rrd_images=BUDGET))
+    local = analyse(config, OutputConfig(out_dir=d / "local", quiet=True, rrd_images=BUDGET))
     stages = ClusterStages(client, ImageBudget(BUDGET))
-    dist = analyse_log(config, OutputConfig(out_dir=d / "dask", quiet=True, rrd_images=BUDGET),
-                       stages=stages.stages())
+    dist = analyse(config, OutputConfig(out_dir=d / "dask", quiet=True, rrd_images=BUDGET),
+                   stages=stages.stages())
     return local, dist, stages, d
 
 
@@ -108,10 +106,10 @@ def test_a_log_without_index_is_read_on_the_driver(client, tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.9)])           # the summary and the last chunks lost
     config = AnalysisConfig(log=cut, mosaic_resolution_m=None)
-    local = analyse_log(config, OutputConfig(out_dir=tmp_path / "local", quiet=True, record=False))
+    local = analyse(config, OutputConfig(out_dir=tmp_path / "local", quiet=True, record=False))
     stages = ClusterStages(client, record=False)
-    dist = analyse_log(config, OutputConfig(out_dir=tmp_path / "dask", quiet=True, record=False),
-                       stages=stages.stages())
+    dist = analyse(config, OutputConfig(out_dir=tmp_path / "dask", quiet=True, record=False),
+                   stages=stages.stages())
     assert stages.local_read
     assert _report(local) == _report(dist)
     assert any("no summary" in w or "truncated" in w for w in dist.report["warnings"])
