@@ -100,7 +100,7 @@ def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = Tru
     if single_log:
         m.add_argument("--workers", type=integer_at_least(1, "worker count"), default=2, metavar="N",
                        help="feature-extraction threads (default 2)")
-        from ..distributed.cluster import add_cluster_options
+        from .cluster_options import add_cluster_options
 
         add_cluster_options(m, workers=False)     # --scheduler: one huge mission on a dask cluster
     m.add_argument("--camera-frame", choices=("world", "body"), default="world",
@@ -161,10 +161,10 @@ def analyse_on_command_line(config: AnalysisConfig, outputs: OutputConfig,
 
 def run(args: argparse.Namespace) -> int:
     config, outputs = configs_from_args(args)
-    from ..distributed.cluster import ClusterSpec
+    from .cluster_options import cluster_spec
 
     # --scheduler: read and match on a dask cluster (--workers here is the feature threads)
-    cluster = ClusterSpec.from_args(args, workers_option=False)
+    cluster = cluster_spec(args, workers_option=False)
     if cluster is not None:
         from ..distributed.cluster import connect
         from ..distributed.mission import ClusterStages

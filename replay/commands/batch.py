@@ -20,7 +20,7 @@ MISSION_THREADS = 1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ..distributed.cluster import add_cluster_options
+    from .cluster_options import add_cluster_options
 
     parser.add_argument("logs", metavar="LOG", nargs="+", type=Path,
                         help="survey logs: .mcap, ROS 1 .bag, or ROS 2 bag directories")
@@ -69,8 +69,9 @@ def run(args: argparse.Namespace) -> int:
     from ..distributed.cluster import ClusterSpec, connect, dashboard_link
     from ..output.files import probe_writable, refuse_inputs
     from ..output.progress import ProgressBars
+    from .cluster_options import cluster_spec
 
-    spec = ClusterSpec.from_args(args)
+    spec = cluster_spec(args)
     if spec is None:                     # default: a LocalCluster of one worker per core
         import os
 

@@ -127,7 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--json", metavar="PATH", help="write the grid, arrays, best plan, Pareto front, marks")
     o.add_argument("--jobs", type=_jobs, default=1, metavar="N",
                    help="worker processes for the sweep (default 1)")
-    from ..distributed.cluster import add_cluster_options  # --scheduler ADDRESS | --workers N (dask)
+    from .cluster_options import add_cluster_options  # --scheduler ADDRESS | --workers N (dask)
 
     add_cluster_options(o)
     o.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -194,9 +194,9 @@ def run(args: argparse.Namespace) -> int:
                          "--max-images or a shorter budget")
 
     def run_sweep(progress: Callable[[int, int], None]) -> SweepResult:
-        from ..distributed.cluster import ClusterSpec
+        from .cluster_options import cluster_spec
 
-        cluster = ClusterSpec.from_args(args)
+        cluster = cluster_spec(args)
         if cluster is not None:      # chunks of cells on a dask cluster: the same arrays
             from ..distributed.cluster import connect
             from ..distributed.sweep import DaskMap

@@ -1,39 +1,28 @@
-"""The cluster a command runs on: a scheduler's address (`--scheduler tcp://HOST:8786`, started
-with `dask scheduler` and `dask worker ADDRESS`) or a LocalCluster of `--workers N` processes on
-this machine, one thread each (the analysis is CPU-bound numpy/OpenCV: a process per core).
+"""The cluster a command runs on: a scheduler's address (`tcp://HOST:8786`, started with
+`dask scheduler` and `dask worker ADDRESS`) or a LocalCluster of N processes on this machine,
+one thread each (the analysis is CPU-bound numpy/OpenCV: a process per core). The command-line
+options that choose it are `replay.commands.cluster_options`.
 
 dask is an optional extra: `require_dask` turns its absence into a one-line usage error (exit 2)
 naming the option and the install command, and nothing imports dask before it is needed.
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from ..commands.argtypes import integer_at_least
 from ..errors import UsageError
 
 INSTALL_HINT = "pip install 'survey-replay[dask]'"
 CONNECT_TIMEOUT_S = 10.0
 
 
-def add_cluster_options(group: argparse._ArgumentGroup, *, workers: bool = True) -> None:
-    """--scheduler ADDRESS and (with `workers`) --workers N, mutually exclusive."""
-    g = group.add_mutually_exclusive_group() if workers else group
-    g.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on the dask.distributed cluster of this scheduler (e.g. tcp://10.0.0.5:8786; "
-                        f"needs {INSTALL_HINT})")
-    if workers:
-        g.add_argument("--workers", type=integer_at_least(1, "worker count"), metavar="N",
-                       help=f"run on a local dask cluster of N worker processes (needs {INSTALL_HINT})")
-
-
 def require_dask(option: str) -> None:
-    """UsageError (exit 2) when dask.distributed cannot be imported."""
+    """UsageError (exit 2) when dask.distributed cannot be imported; `option` names what needs
+    it (the option or the command)."""
     try:
         import dask  # noqa: F401
         import distributed  # noqa: F401
@@ -49,17 +38,6 @@ class ClusterSpec:
     scheduler: str | None = None
     workers: int | None = None
     processes: bool = True
-
-    @staticmethod
-    def from_args(args: argparse.Namespace, workers_option: bool = True) -> ClusterSpec | None:
-        """The cluster of --scheduler / --workers, or None when neither is given (dask checked).
-        workers_option False: the command's --workers is something else (analyze's threads)."""
-        scheduler = getattr(args, "scheduler", None)
-        workers = getattr(args, "workers", None) if workers_option else None
-        if scheduler is None and workers is None:
-            return None
-        require_dask("--scheduler" if scheduler is not None else "--workers")
-        return ClusterSpec(scheduler=scheduler, workers=workers)
 
 
 def dashboard_link(client: Any) -> str | None:
