@@ -133,7 +133,8 @@ def analyse(config: AnalysisConfig | str | os.PathLike[str], outputs: OutputConf
                 recorder.close(ok=ok)
             if analysis is not None:
                 analysis.close()
-    report = _final_report(body, paths, timer, recorder, total_images)
+    report = _final_report(body, paths, timer, recorder, total_images,
+                           {"analysis": config.to_dict(), "outputs": outputs.to_dict()})
     return Outcome(analysis, report, paths, dict(timer.timings))
 
 
@@ -174,13 +175,15 @@ def _write_outputs(analysis: Analysis, paths: OutputPaths, timer: StageTimer,
 
 
 def _final_report(body: dict, paths: OutputPaths, timer: StageTimer, recorder: Recorder,
-                  total_images: int) -> dict:
-    """The report as written: the body, the recording's block, the timings; written last."""
+                  total_images: int, configuration: dict[str, Any]) -> dict:
+    """The report as written: the body, the recording's block, the timings and the provenance
+    (versions, and the configuration it ran with); written last."""
+    from .output.provenance import provenance
     from .output.report import final_report, write_report
 
     recording = {"images_logged": recorder.images_logged, "images": total_images,
                  "image_policy": recorder.image_policy()} if recorder.enabled else None
     report = final_report(body, timer.timings, recorder.warnings,
-                          {"recording": recording} if recording else None)
+                          {"recording": recording} if recording else None, provenance(configuration))
     write_report(paths.report, report)
     return report

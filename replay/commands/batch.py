@@ -104,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
             for o in run_batch(client, todo, on_done=one_done, explain=for_command_line):
                 outcomes[o.name] = o
     ordered = [outcomes[t.name] for t in tasks]
-    doc = campaign_document(ordered)
+    doc = campaign_document(ordered, {t.name: {"analysis": t.config.to_dict(), "outputs": t.outputs.to_dict()}
+                                      for t in tasks})
     from ..output.campaign import campaign_markdown, write_campaign
 
     write_campaign(args.out, doc, COLUMNS, png=not args.no_png)

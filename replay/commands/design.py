@@ -228,7 +228,8 @@ def run(args: argparse.Namespace) -> int:
         write_design_json(args.json, design_document(
             result, model, fov_deg=args.fov, line_length_m=line_length_m, width_m=width_m,
             normalised=args.normalised, budget_m=budget_m, margin=args.margin, best=best,
-            front=pareto_front(result), marks=marks))
+            front=pareto_front(result), marks=marks,
+            configuration={k: v for k, v in vars(args).items() if k != "command"}))
     if args.png:
         render_design(args.png, result, model, marks, best, budget_m, args.normalised, line_length_m, width_m)
     print("\n".join(summary_lines(result, model, fov_deg=args.fov, budget_m=budget_m, margin=args.margin,

@@ -7,9 +7,10 @@ the warnings, and the status with the exit code and message of a failed mission.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
+from ..output.provenance import provenance
 from .batch import MissionOutcome
 
 SCHEMA = "survey-replay/campaign/1"
@@ -36,9 +37,11 @@ def mission_row(o: MissionOutcome) -> dict[str, Any]:
     return row
 
 
-def campaign_document(outcomes: Sequence[MissionOutcome]) -> dict[str, Any]:
+def campaign_document(outcomes: Sequence[MissionOutcome],
+                      configuration: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """campaign.json: the rows, each with its fingerprint, output report and whether it was
-    resumed, and the counts."""
+    resumed, the counts, and last the `provenance` of the driver (`replay.output.provenance`)
+    with `configuration`: each mission's, by name (each mission's report has its own too)."""
     missions = []
     for o in outcomes:
         row = mission_row(o)
@@ -55,4 +58,5 @@ def campaign_document(outcomes: Sequence[MissionOutcome]) -> dict[str, Any]:
                         "area_replanned_m2": "union of the re-planned camera nodes' footprints (m^2)",
                         "featureless_fraction": "featureless nodes over all nodes",
                         "links_predicted": "camera links the model predicts on the flown track",
-                        "exit_code": "0 ok; else the exit code a single run gives (docs/exit-codes.md)"}}
+                        "exit_code": "0 ok; else the exit code a single run gives (docs/exit-codes.md)"},
+            "provenance": provenance(configuration)}

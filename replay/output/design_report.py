@@ -15,6 +15,7 @@ from crlb.design import footprint_area_m2
 from crlb.metrics import FOOTPRINT_AREA_DEFINITION
 
 from .files import write_atomic
+from .provenance import DESIGN_LIBRARIES, provenance
 from .report import json_float, model_dict
 
 SCHEMA = "survey-replay/design/1"
@@ -39,11 +40,14 @@ def mark_dict(p: PlanResult, model: SensorModel) -> dict[str, Any]:
 def design_document(result: SweepResult, model: SensorModel, *, fov_deg: float,
                     line_length_m: float | None, width_m: float | None, normalised: bool,
                     budget_m: float | None, margin: int, best: PlanResult | None,
-                    front: list[PlanResult], marks: Mapping[str, PlanResult]) -> dict[str, Any]:
+                    front: list[PlanResult], marks: Mapping[str, PlanResult],
+                    configuration: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The JSON document of a sweep: camera, model, survey, grid, arrays (rows h, columns d;
     null where a plan cannot be flown), best plan, Pareto front and marks. Under an endurance
     budget `survey.nodes` is the grid of node counts (rows h, columns d) and `survey.budget`
-    says what set them; with a fixed count it is that count and `budget` is null."""
+    says what set them; with a fixed count it is that count and `budget` is null. Last the
+    `provenance` (`replay.output.provenance`), with `configuration`: the options the sweep ran
+    with."""
     b = result.budget
     nodes: Any = result.node_counts.tolist() if b is not None else result.nodes
     return {
@@ -66,6 +70,7 @@ def design_document(result: SweepResult, model: SensorModel, *, fov_deg: float,
         "best": best.to_dict() if best else None,
         "pareto_front": [p.to_dict() for p in front],
         "marks": {name: mark_dict(p, model) for name, p in marks.items()},
+        "provenance": provenance(configuration, DESIGN_LIBRARIES),
     }
 
 

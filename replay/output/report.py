@@ -2,7 +2,7 @@
 docs/report.md), built from an `Analysis`.
 
 `report_body` is everything the analysis decided; `final_report` adds what the run's sinks
-learnt afterwards (stage timings, the recorder's warnings). Positions are local ENU metres
+learnt afterwards (stage timings, the recorder's warnings) and the run's provenance. Positions are local ENU metres
 (x east, y north, origin at the dead-reckoning start), headings yaw in radians
 counter-clockwise from east, times seconds from the log start.
 """
@@ -313,11 +313,16 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
 
 
 def final_report(body: Mapping[str, Any], timings: Mapping[str, float],
-                 sink_warnings: Sequence[str] = (), sinks: Mapping[str, Any] | None = None) -> dict:
+                 sink_warnings: Sequence[str] = (), sinks: Mapping[str, Any] | None = None,
+                 provenance: Mapping[str, Any] | None = None) -> dict:
     """The report as written: the body, what the sinks report (e.g. `recording`), their warnings
-    after the analysis's, and the stage timings (s)."""
-    return {**body, **(sinks or {}), "warnings": [*body["warnings"], *sink_warnings],
-            "timings_s": {k: round(v, 3) for k, v in timings.items()}}
+    after the analysis's, the stage timings (s), and last the run's `provenance`
+    (`replay.output.provenance`: versions and configuration), when given."""
+    report = {**body, **(sinks or {}), "warnings": [*body["warnings"], *sink_warnings],
+              "timings_s": {k: round(v, 3) for k, v in timings.items()}}
+    if provenance is not None:
+        report["provenance"] = dict(provenance)
+    return report
 
 
 def _jsonable(obj: Any) -> Any:

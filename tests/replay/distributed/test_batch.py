@@ -82,7 +82,13 @@ def test_batch_campaign_and_single_run_outputs(client, logs, tmp_path, capfd):
         if name.endswith((".report.json", ".rrd")):
             continue
         assert batch_files[name] == single_files[name], name
-    assert batch_report == _without_timings(out / "good" / "good.report.json")
+    single_report = _without_timings(out / "good" / "good.report.json")
+    # The one difference: a batch's mission extracts features in one thread (the same features).
+    batch_config, single_config = (r["provenance"]["configuration"]["analysis"] for r in (batch_report, single_report))
+    assert (batch_config.pop("workers"), single_config.pop("workers")) == (1, 2)
+    assert batch_report == single_report
+    configs = {m: c["analysis"] for m, c in doc["provenance"]["configuration"].items()}
+    assert set(configs) == {"good", "bad", "nodvl"} and configs["bad"]["log"] == str(logs["bad"])
 
 
 def test_resume_skips_current_missions(client, logs, tmp_path):

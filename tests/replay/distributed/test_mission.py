@@ -20,9 +20,12 @@ BUDGET = 12        # of 36 images: the first 12, then every 2nd and the featurel
 
 
 def _report(outcome) -> dict:
+    """The report without what differs by design: timings, the output paths (the two runs
+    write to two directories), and so the output directory in the provenance."""
     r = json.loads(json.dumps(outcome.report, default=str))
     r = without_timings(r)
     r.pop("outputs")
+    assert r["provenance"]["configuration"]["outputs"].pop("out_dir") == str(outcome.paths.report.parent)
     return r
 
 
