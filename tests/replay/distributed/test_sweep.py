@@ -52,6 +52,10 @@ def test_design_cli_on_a_scheduler_matches_local(client, tmp_path):
     assert cli.main([*args, "--json", str(tmp_path / "local.json")]) == 0
     assert cli.main([*args, "--scheduler", client.scheduler.address, "--json", str(tmp_path / "dask.json")]) == 0
     local, dist = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("local", "dask"))
+    # The options they ran with differ in the scheduler and the JSON's path alone.
+    options = [doc["provenance"]["configuration"] for doc in (local, dist)]
+    assert [(o.pop("scheduler"), o.pop("json")) for o in options] == [
+        (None, str(tmp_path / "local.json")), (client.scheduler.address, str(tmp_path / "dask.json"))]
     assert local == dist
 
 
