@@ -128,7 +128,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--json", metavar="PATH", help="write the grid, arrays, best plan, Pareto front, marks")
     o.add_argument("--jobs", type=_jobs, default=1, metavar="N",
                    help="worker processes for the sweep on this machine (default 1)")
-    from ..distributed.cluster import add_cluster_options  # --scheduler ADDRESS | --workers N (dask)
+    from .cluster_options import add_cluster_options  # --scheduler ADDRESS | --workers N (dask)
 
     add_cluster_options(o)
     o.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -195,9 +195,9 @@ def run(args: argparse.Namespace) -> int:
                          "--max-images or a shorter budget")
 
     def run_sweep(progress: Callable[[int, int], None]) -> SweepResult:
-        from ..distributed.cluster import ClusterSpec
+        from .cluster_options import cluster_spec
 
-        cluster = ClusterSpec.from_args(args)
+        cluster = cluster_spec(args)
         if cluster is not None:      # chunks of cells on a dask cluster: the same arrays
             from ..distributed.cluster import connect
             from ..distributed.sweep import DaskMap
@@ -229,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
         write_design_json(args.json, design_document(
             result, model, fov_deg=args.fov, line_length_m=line_length_m, width_m=width_m,
             normalised=args.normalised, budget_m=budget_m, margin=args.margin, best=best,
-            front=pareto_front(result), marks=marks))
+            front=pareto_front(result), marks=marks,
+            configuration={k: v for k, v in vars(args).items() if k != "command"}))
     if args.png:
         render_design(args.png, result, model, marks, best, budget_m, args.normalised, line_length_m, width_m)
     print("\n".join(summary_lines(result, model, fov_deg=args.fov, budget_m=budget_m, margin=args.margin,
