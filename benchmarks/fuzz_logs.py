@@ -1,4 +1,4 @@
-"""Mutational fuzz campaign against `survey-replay info` and the analysis (issue 9).
+"""Mutational fuzz campaign against `survey-replay info` and the analysis.
 
     .venv/bin/python benchmarks/fuzz_logs.py [--count 20] [--formats mcap,ros1,ros2]
         [--kinds all|byte|value|KIND,...] [--seed 0] [--jobs 2] [--timeout 60] [--mem-gb 8]
@@ -8,14 +8,14 @@
 
 Source logs are written by `survey-replay simulate` (a small mission by default, about a second
 of analysis each; override with --source-args, or give a log with --source mcap=PATH). For every
-format and kind, --count mutants with seeds --seed, --seed+1, ... are made by replay.sim.mutants
+format and kind, --count mutants with seeds --seed, --seed+1, ... are made by devtools.fuzz.mutants
 (the same seed makes the same choices in every format), and each one goes through
 
     python -m replay.cli info MUTANT
     python -m replay.cli MUTANT --out DIR --quiet --no-png --no-rrd   (the recording on for
                                                                        --rrd-fraction of them)
 
-in subprocesses capped at --mem-gb of address space and --timeout seconds (replay.sim.harness;
+in subprocesses capped at --mem-gb of address space and --timeout seconds (devtools.fuzz.harness;
 a run whose peak RSS passes --rss-gb counts as out of memory).
 Each run is classified: ok, clean error by exit code (2/3/4/5, one line), traceback, timeout,
 oom, crash, unclean error, bad exit code, bad report (an exit-0 report whose flown / replanned
@@ -49,8 +49,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from replay.sim import harness as H
-from replay.sim import mutants as M
+from devtools.fuzz import harness as H
+from devtools.fuzz import mutants as M
 
 DEFAULT_SOURCE_ARGS = ("--nodes 40 --line-length 3 --h 0.5 --image-size 320x240 "
                        "--featureless 1.0,0.2,2.0,0.8 --seed 1")
@@ -186,7 +186,7 @@ def reproduce(rec: dict, run: dict, sources: dict[str, tuple[Path, str]]) -> lis
     src, sim = sources.get(fmt, (Path(rec["source"]), ""))
     mut = f"/tmp/fuzz-{fmt}-{rec['kind']}-{rec['seed']}{EXT[fmt]}"
     lines = [sim] if sim else []
-    lines.append(f"{PY} -m replay.sim.mutants {shlex.quote(str(src))} {mut} "
+    lines.append(f"PYTHONPATH={shlex.quote(str(ROOT))} {PY} -m devtools.fuzz.mutants {shlex.quote(str(src))} {mut} "
                  f"--kind {rec['kind']} --seed {rec['seed']}")
     args = [mut if a == rec["case"]["path"] else a for a in run["args"]]
     if "--out" in args:
@@ -323,9 +323,9 @@ def main(argv=None) -> int:
         for results in args.summarise:
             for r in read_results(results):
                 latest[(r["format"], r["kind"], r["seed"])] = r
-        records = list(latest.values())
+        records: list[dict] = list(latest.values())
         records.sort(key=lambda r: (r["seed"], r["format"], r["kind"]))
-        srcs = {}
+        srcs: dict[str, tuple[Path, str]] = {}
         for r in records:
             path = Path(r["source"])
             srcs.setdefault(r["format"], (path, "" if r["format"] in given else " ".join(
@@ -359,7 +359,7 @@ def main(argv=None) -> int:
           ", ".join(f"{f}={p}" for f, (p, _) in sources.items()), flush=True)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    records: list[dict] = []
+    records = []
     t0 = time.monotonic()
     results_file = open(work / "results.jsonl", "a") if args.keep else None  # noqa: SIM115 (closed below)
     try:

@@ -1,5 +1,5 @@
 """Run `survey-replay` on one (hostile) log in a resource-limited subprocess and classify what
-happened, in the classes of issue 9. Used by benchmarks/fuzz_logs.py and tests/test_fuzz_logs.py.
+happened. Used by benchmarks/fuzz_logs.py and tests/devtools/fuzz/test_fuzz_logs.py.
 
 Limits: the child's address space is capped (RLIMIT_AS, set by a two-line launcher inside the
 child before `replay.cli` is imported, so no preexec_fn is needed and callers may use threads)
@@ -49,7 +49,8 @@ CLEAN_ERRORS = ("error_2", "error_3", "error_4", "error_5")
 FAILURES = ("traceback", "oom", "crash", "timeout", "bad_exit", "unclean_error", "bad_report",
             "no_report", "changed_input")
 CLASSES = ("ok",) + CLEAN_ERRORS + FAILURES
-#: The report numbers that must be finite in every exit-0 report (issue 9's goal).
+#: The report numbers that must be finite in every exit-0 report: a run that exits 0 with a NaN
+#: headline has hidden its failure from the user.
 HEADLINE = (("flown", "max_std_m"), ("flown", "mean_std_m"), ("flown", "area_m2"),
             ("replanned", "max_std_m"), ("replanned", "mean_std_m"), ("replanned", "area_m2"))
 DEFAULT_MEM_BYTES = 8 * 1024**3
@@ -321,10 +322,11 @@ def fuzz_log(log: str | Path, out_dir: str | Path, *, rrd: bool = False,
     log, out_dir = Path(log).absolute(), Path(out_dir).absolute()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     before = tree_digest(log)
-    limits = dict(timeout_s=timeout_s, mem_bytes=mem_bytes, rss_limit_mb=rss_limit_mb)
-    info = run_cli(["info", log], cwd=out_dir.parent, **limits)
-    args = [log, "--out", out_dir, "--quiet", "--no-png"] + ([] if rrd else ["--no-rrd"])
-    analyze = run_cli(args, cwd=out_dir.parent, **limits)
+    info = run_cli(["info", str(log)], cwd=out_dir.parent, timeout_s=timeout_s, mem_bytes=mem_bytes,
+                   rss_limit_mb=rss_limit_mb)
+    args = [str(log), "--out", str(out_dir), "--quiet", "--no-png"] + ([] if rrd else ["--no-rrd"])
+    analyze = run_cli(args, cwd=out_dir.parent, timeout_s=timeout_s, mem_bytes=mem_bytes,
+                      rss_limit_mb=rss_limit_mb)
     headline = report_headline(out_dir) if analyze.outcome == "ok" else None
     if analyze.outcome == "ok":
         problems = report_problems(out_dir)

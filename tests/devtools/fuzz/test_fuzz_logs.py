@@ -1,9 +1,9 @@
-"""Seeded mutational fuzz test (issue 9), and tests of the mutant library itself.
+"""Seeded mutational fuzz test, and tests of the mutant library itself.
 
 The fuzz part writes small missions with `survey-replay simulate` in all three formats, makes a
-few dozen byte-level and value-level mutants (replay.sim.mutants, fixed seeds), runs
+few dozen byte-level and value-level mutants (devtools.fuzz.mutants, fixed seeds), runs
 `survey-replay info` and `survey-replay MUTANT --quiet --no-rrd --no-png` on each in a subprocess
-capped in memory and time (replay.sim.harness: an out-of-memory run must not take the test
+capped in memory and time (devtools.fuzz.harness: an out-of-memory run must not take the test
 runner down with it), two at a time, and requires: no traceback / exit 1, no hang, no OOM, no
 crash, exit codes only from the README's table, one-line errors, finite headline numbers in
 every exit-0 report, and the mutant unchanged. Kinds that today's code fails are marked xfail
@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from devtools.fuzz import harness as H
+from devtools.fuzz import mutants as M
 from replay.cli import main as cli_main
-from replay.sim import harness as H
-from replay.sim import mutants as M
 
 SIM_ARGS = ["--nodes", "24", "--line-length", "2", "--h", "0.5", "--image-size", "200x150",
             "--featureless", "0.8,0.2,1.6,0.8", "--seed", "3", "--quiet"]
