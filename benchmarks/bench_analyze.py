@@ -1,4 +1,4 @@
-"""Benchmark of `survey-replay LOG` end to end against the per-image floor (issue 10).
+"""Benchmark of `survey-replay LOG` end to end against the per-image floor.
 
     .venv/bin/python benchmarks/bench_analyze.py [--nodes 10000] [--log PATH] [--keep DIR]
         [--rrd-images N|all|none] [--workers 2]
@@ -35,7 +35,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-#: nodes -> (wall s, peak RSS MB, recording MB) targets of issue 10; MB are 10^6 bytes, so
+#: nodes -> (wall s, peak RSS MB, recording MB) targets; MB are 10^6 bytes, so
 #: "1.5 GB" is 1,500 MB (1,431 MiB), the stricter reading.
 TARGETS = {10_000: (150.0, 600.0, None), 100_000: (1800.0, 1500.0, 500.0)}
 SIMULATE = ["--d", "0.3", "--h", "0.5", "--line-length", "30", "--featureless", "10,3,20,8", "--seed", "5"]

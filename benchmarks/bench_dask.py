@@ -1,11 +1,11 @@
-"""Benchmark of survey-replay on dask.distributed (issue 12): one big mission and a batch of
+"""Benchmark of survey-replay on dask.distributed: one big mission and a batch of
 missions, on LocalClusters of 1 and 2 worker processes (one thread each), against the
 single-process run in the same process.
 
     .venv/bin/python benchmarks/bench_dask.py [--images 4000] [--small 1000] [--missions 8]
         [--mission-images 300] [--keep DIR]
 
-Goals (issue 12): with 2 workers at least 1.5x the 1-worker speed for the mission and 1.7x for
+Goals: with 2 workers at least 1.5x the 1-worker speed for the mission and 1.7x for
 the batch; the driver's peak memory flat with the number of images (no features on the driver).
 
 Figures: wall seconds of each run, with the 1-minute load average when it ended (the machine

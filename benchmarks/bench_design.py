@@ -1,4 +1,4 @@
-"""Benchmark: a 40 x 40 (d, h) design sweep at 1060 nodes (issue 8 target: < 15 s with --jobs 2).
+"""Benchmark: a 40 x 40 (d, h) design sweep at 1060 nodes (target: < 15 s with --jobs 2).
 
     .venv/bin/python benchmarks/bench_design.py [--grid 40] [--jobs 2] [--sample 24] [--full]
 

@@ -1,4 +1,4 @@
-"""Benchmark: all-node CRLB marginals (crlb.node_covariances), issue 8 targets.
+"""Benchmark: all-node CRLB marginals (crlb.node_covariances) against their targets.
 
 1. Saratoga plan G (d = 0.2 m, h = 0.5 m, 1060 nodes, 30 m tracklines, 1.5 m scene
    depth, FOV 40 deg, SensorModel defaults): node_covariances(J) against

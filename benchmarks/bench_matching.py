@@ -1,6 +1,6 @@
 """Matching stage benchmark: the candidate pairs of a log matched in this process (one
 thread, the baseline) and in worker processes (`replay.vision.process_matching`), in the same
-run, on the same features (issue 10).
+run, on the same features.
 
     .venv/bin/python benchmarks/bench_matching.py LOG [--processes 2] [--repeat 1]
 

@@ -1,6 +1,6 @@
 """Benchmark of the mosaic stage on simulated 640 x 480 missions of 1,000 and 10,000 images.
 
-Budget (issue 14): the mosaic may add at most 20 % to the 10,000-image run (~150 s), about
+Budget: the mosaic may add at most 20 % to the 10,000-image run (~150 s), about
 3 ms per image including decoding the JPEG a second time at reduced size, with flat memory.
 
     .venv/bin/python benchmarks/bench_mosaic.py [--sizes 1000,10000] [--resolution 0.015]

@@ -11,8 +11,8 @@ temporary directory, then times, each in a fresh subprocess (so peak RSS is per 
   reduce2   read_survey(path, image_sink=drop, image_reduce=2) (JPEG DCT-scaled to 320x240)
   reduce4   read_survey(path, image_sink=drop, image_reduce=4)
 
-Prints wall time (best of --repeat), MB/s of file, the speed ratio against `bare` (the issue asks
-for >= 0.5 "with images decoded lazily or downscaled once"), peak RSS and the tracemalloc peak of
+Prints wall time (best of --repeat), MB/s of file, the speed ratio against `bare` (the target
+is >= 0.5, with images decoded lazily or downscaled once), peak RSS and the tracemalloc peak of
 Python/numpy allocations (a separate run, tracemalloc slows Python down).
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""SLAM solve benchmark: crlb.slam on the flown-graph shape of the day-long-mission issue's
+"""SLAM solve benchmark: crlb.slam on the flown-graph shape of the day-long mission's
 simulated survey (d = 0.3 m, h = 0.5 m, 30 m tracklines, 1.5 m altitude, 40 deg FOV), at
 1,000 and 10,000 nodes.
 

@@ -129,8 +129,8 @@ class SparseCholesky:
             # is one matrix-vector product per supernode (the Python step per supernode, not the
             # flops, is the solves' cost below about 50,000 nodes). Made as each supernode is
             # factorised: repacked at the end instead, the new blocks could not reuse the freed
-            # ones and the heap grew by up to a second factor (a refactorisation's peak on
-            # bench_slam's 100,000-node graph was 1,093 MB, now 913-1,027 MB).
+            # ones and the heap would grow by up to a second factor (6-20 % more peak
+            # memory per refactorisation on bench_slam's 100,000-node graph).
             a, b = int(st[s]), int(st[s + 1])
             if L21 is None:
                 return a, b, W, None

@@ -423,9 +423,9 @@ class _Preconditioner:
     (the world-frame camera model) the xy and theta blocks are factorised apart: less fill,
     and M is block diagonal.
 
-    On the 100,000-image mission this replaced SuperLU in the same order, whose factorisation
-    took 16.3 s and whose L, U and exported U were the analysis's peak memory: the supernodal
-    factor takes 2.3 s and keeps 387 MB (measured on bench_slam's 100,000-node graph).
+    Why not a general sparse LU (SuperLU) in the same order: on bench_slam's 100,000-node
+    graph its factorisation takes 16.3 s and its L, U and exported U would be the analysis's
+    peak memory; the supernodal factor takes 2.3 s and keeps 387 MB.
     """
 
     def __init__(self, jacobian: Callable[[], sp.spmatrix], analyses: dict[str, CholeskyAnalysis] | None = None):

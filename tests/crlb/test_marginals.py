@@ -430,11 +430,11 @@ def test_orderings_agree_on_plan_g():
 
 
 def test_cross_hatched_near_coincident_nodes_are_bounded():
-    """Issue 8: two boustrophedons at right angles over the same 8 m x 3.5 m (600 nodes,
+    """Two boustrophedons at right angles over the same 8 m x 3.5 m (600 nodes,
     planned_graph of the stacked states) put nodes ~1e-16 m apart. The graph leaves those
     pairs unlinked (their azimuth is floating-point noise, graph.COINCIDENT_M) and, with the
-    lateral floor of the camera noise, is an ordinary bounded graph (it used to raise
-    UnboundedNodesError for all 600 nodes)."""
+    lateral floor of the camera noise, is an ordinary bounded graph, not one whose 600 nodes
+    all raise UnboundedNodesError."""
     from scipy.spatial import cKDTree
 
     from crlb.graph import COINCIDENT_M

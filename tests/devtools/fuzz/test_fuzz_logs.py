@@ -6,7 +6,7 @@ few dozen byte-level and value-level mutants (devtools.fuzz.mutants, fixed seeds
 capped in memory and time (devtools.fuzz.harness: an out-of-memory run must not take the test
 runner down with it), two at a time, and requires: no traceback / exit 1, no hang, no OOM, no
 crash, exit codes only from the README's table, one-line errors, finite headline numbers in
-every exit-0 report, and the mutant unchanged. Kinds that today's code fails are marked xfail
+every exit-0 report, and the mutant unchanged. A kind known to fail is marked xfail
 (strict=False) with the failure seen; the long campaign is benchmarks/fuzz_logs.py.
 
 The library tests check each mutant against an independent reading of the bytes / messages:
