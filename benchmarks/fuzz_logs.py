@@ -196,11 +196,22 @@ def reproduce(rec: dict, run: dict, sources: dict[str, tuple[Path, str]]) -> lis
 
 
 def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> None:
+    """Print a campaign's tables: outcomes per format / level / command, failing runs per kind,
+    the distinct failures with their reproductions, and the runs' resources."""
     from rich.console import Console
-    from rich.table import Table
 
     con = Console(width=200)
     made = [r for r in records if r["made"]]
+    _outcome_table(con, records, made, elapsed)
+    _kind_table(con, made)
+    _distinct_failures(con, made, sources, show)
+    _resources(con, made)
+
+
+def _outcome_table(con, records: list[dict], made: list[dict], elapsed: float) -> None:
+    """Outcomes per format, level and command; the mutants not made; the tooling's own bugs."""
+    from rich.table import Table
+
     for r in made:   # signatures from the stored stderr (results files of older harnesses too)
         for cmd in ("info", "analyze"):
             run = H.RunResult(**r["case"][cmd])
@@ -243,7 +254,11 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
         con.print(f"[red]mutator / harness bug[/] {r['format']} {r['kind']} {r['seed']}:\n"
                   f"{r.get('mutator_bug') or r.get('harness_bug')}", markup=False)
 
-    # per kind: failures
+
+def _kind_table(con, made: list[dict]) -> None:
+    """Failing runs per kind, all formats together."""
+    from rich.table import Table
+
     per_kind: dict[tuple, Counter] = defaultdict(Counter)
     for r in made:
         for cmd, run in _runs(r):
@@ -261,7 +276,9 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
                          ", ".join(f"{k} {v}" for k, v in sorted(fails.items())) or "-")
     con.print(kind_tab)
 
-    # distinct failures
+
+def _distinct_failures(con, made: list[dict], sources, show: int) -> None:
+    """Each distinct failure (outcome, signature) with `show` example reproductions."""
     distinct: dict[tuple, list] = defaultdict(list)
     for r in made:
         for cmd, run in _runs(r):
@@ -287,7 +304,9 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
             if r.get("kept"):
                 con.print(f"    (mutant kept at {r['kept']})", markup=False, highlight=False)
 
-    # resources
+
+def _resources(con, made: list[dict]) -> None:
+    """CPU time and peak RSS of the runs (timeouts left out), the largest, and the exit codes seen."""
     runs = [(r, cmd, run) for r in made for cmd, run in _runs(r) if run["outcome"] not in ("timeout",)]
     if runs:
         import numpy as np
