@@ -11,6 +11,7 @@ import pytest
 from repo import ROOT
 
 SCRIPTS = sorted((ROOT / "benchmarks").glob("*.py"))
+PROJECT = ("crlb", "devtools", "replay")   # the packages and the development tooling
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=[s.name for s in SCRIPTS])
@@ -23,7 +24,7 @@ def test_project_imports_resolve(script) -> None:
             defined = {n.name for n in helper.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
             for alias in node.names:           # a shared helper of the benchmarks (benchmarks/_*.py)
                 assert alias.name in defined, f"{script.name}: from {node.module} import {alias.name}"
-        elif isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("crlb", "replay"):
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in PROJECT:
             module = importlib.import_module(node.module)
             for alias in node.names:
                 assert hasattr(module, alias.name) or importlib.util.find_spec(f"{node.module}.{alias.name}"), \
@@ -31,7 +32,7 @@ def test_project_imports_resolve(script) -> None:
                 checked += 1
         elif isinstance(node, ast.Import):
             for alias in node.names:
-                if alias.name.split(".")[0] in ("crlb", "replay"):
+                if alias.name.split(".")[0] in PROJECT:
                     importlib.import_module(alias.name)
                     checked += 1
     assert checked or script.name.startswith("_")
