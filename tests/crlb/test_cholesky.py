@@ -57,6 +57,7 @@ def dense(pattern: NodePattern, values: np.ndarray) -> np.ndarray:
     return A
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("comps, tree_k", [((0, 1, 2), 3), ((0, 1), 2), ((2,), 1), ((2,), 2), ((0, 1), 3)])
 def test_factor_is_a_square_root_and_solves_match_dense(comps: tuple[int, ...], tree_k: int) -> None:
     """R^-1 applied to the identity gives M with M^T A M = I; r_inverse_t is its transpose;
@@ -120,6 +121,7 @@ def test_a_subset_pattern_reuses_the_analysis_with_the_same_factor() -> None:
     assert CholeskyAnalysis(p2, 2).slots(pattern) is None
 
 
+@pytest.mark.e2e
 def test_not_positive_definite_names_the_nodes() -> None:
     """A dof with no information (node 5's x) is refused before factorising; an indefinite
     matrix (a rank-one change on the x dofs of nodes 3 and 4) breaks the factorisation down

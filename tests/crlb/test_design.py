@@ -137,6 +137,7 @@ def test_infeasible_width_cells_are_reported():
     assert res.status[0, 1] == "ok"
 
 
+@pytest.mark.e2e
 def test_process_map_matches_serial_and_restores_env():
     import os
 

@@ -205,6 +205,7 @@ def test_fisher_of_planned_graph_equals_finite_differences(frame):
 
 
 # ---------------------------------------------------------------- 3. Monte Carlo
+@pytest.mark.e2e
 @pytest.mark.parametrize("frame", ["world", "body"])
 def test_monte_carlo_ml_covariance_matches_crlb(frame):
     """ML estimates of a 20-node survey: empirical covariance vs J^-1 within 15%."""

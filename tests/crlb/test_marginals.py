@@ -141,6 +141,7 @@ def test_tiny_graphs():
         assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-12
 
 
+@pytest.mark.e2e
 def test_ill_conditioned_plan_g_against_extended_precision_reference():
     """Plan G (Saratoga, 1060 nodes): compare the xy blocks with a refined reference.
 
@@ -216,6 +217,7 @@ def ulp_perturbed(J: sp.spmatrix, seed: int = 0) -> sp.csc_matrix:
     return (U + sp.triu(U, 1).T).tocsc()
 
 
+@pytest.mark.e2e
 def test_extremely_ill_conditioned_within_rounding_sensitivity():
     """A floor 100x lower than the default and d = 0.05 m: cond(J) ~ 2e13.
 
@@ -429,6 +431,7 @@ def test_orderings_agree_on_plan_g():
     assert rel_err(a, b) < 2e-8          # both within the conditioning's envelope (see plan G test)
 
 
+@pytest.mark.e2e
 def test_cross_hatched_near_coincident_nodes_are_bounded():
     """Two boustrophedons at right angles over the same 8 m x 3.5 m (600 nodes,
     planned_graph of the stacked states) put nodes ~1e-16 m apart. The graph leaves those
@@ -764,6 +767,7 @@ def test_unchecked_symmetry_gives_the_same_result_and_still_refuses_non_finite(f
         handed_block_covariances([pattern, bad], check_symmetry=False)
 
 
+@pytest.mark.e2e
 def test_bad_blocks_stop_the_ordering_begun_beside_their_check(monkeypatch):
     """The checks of handed blocks run while METIS orders the graph in a forked child: a
     block that fails them raises as before, and leaves no child behind."""

@@ -75,6 +75,7 @@ def test_area_dense_line_tends_to_stadium():
     assert area < stadium
 
 
+@pytest.mark.e2e
 def test_area_matches_raster_estimate():
     # Independent check: count grid cells whose centre is within r of a node.
     rng = np.random.default_rng(3)

@@ -140,6 +140,7 @@ _BASE = planned_graph(lawnmower(0.35, 0.5, 3.5, 3), SensorModel(sigma_floor=0.05
 _BASE_COV = _dense_cov(_BASE, SensorModel(sigma_floor=0.05 * np.pi / 180))
 
 
+@pytest.mark.e2e
 @settings(max_examples=25, deadline=None, derandomize=True)
 @given(st.data())
 def test_removing_camera_information_never_lowers_a_bound(data: st.DataObject) -> None:

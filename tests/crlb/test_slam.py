@@ -61,6 +61,7 @@ def dense_crlb(graph: PoseGraph, model: SensorModel) -> np.ndarray:
     return S[np.ix_(xy, xy)]
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("frame", ["world", "body"])
 def test_batch_mean_nees_within_chi_square_interval(frame: str) -> None:
     model = MODEL.with_(camera_frame=frame)
@@ -91,6 +92,7 @@ def test_batch_mean_nees_within_chi_square_interval(frame: str) -> None:
     assert math.sqrt(sq_slam) < 0.5 * math.sqrt(sq_dr)
 
 
+@pytest.mark.e2e
 def test_gate_on_model_noise_flags_about_the_expected_false_alarms() -> None:
     truth = mission_plan()
     graph = planned_graph(truth, MODEL)

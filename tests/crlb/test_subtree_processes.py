@@ -45,6 +45,7 @@ def dense_blocks(J: sp.spmatrix) -> np.ndarray:
     return S[idx[:, :, None], idx[:, None, :]]
 
 
+@pytest.mark.e2e
 def test_workers_give_the_same_numbers_bit_for_bit(square_J, always_parallel):
     stats: dict = {}
     C2 = node_covariances(square_J, workers=2, ordering="dissection", stats=stats)
@@ -55,6 +56,7 @@ def test_workers_give_the_same_numbers_bit_for_bit(square_J, always_parallel):
     assert np.max(np.abs(C2 - R).max(axis=(1, 2)) / np.abs(R).max(axis=(1, 2))) < 1e-8
 
 
+@pytest.mark.e2e
 def test_three_workers_and_body_frame(always_parallel):
     model = SensorModel(camera_frame="body")
     J = fisher_information(planned_graph(boustrophedon(0.3, 0.5, 700, line_length=8.0), model), model)
@@ -113,6 +115,7 @@ def _reports_an_error(engine, roots, conn):
     conn.close()
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("child", [_dies_at_once, _dies_after_updates, _dies_within_the_updates,
                                    _reports_an_error])
 def test_a_failed_worker_is_replaced_by_the_main_process(square_J, always_parallel, monkeypatch, child):
@@ -128,6 +131,7 @@ def _first_node_of(tree, root) -> int:
     return int(tree.order[tree.starts[first[root]]])
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("broken", [{"worker": 0}, {"worker": 2}, {"worker": 2, "main": 0},
                                     {"worker": 0, "main": 2}])
 def test_breakdown_in_a_worker_names_the_same_nodes(square_J, always_parallel, broken):
@@ -159,6 +163,7 @@ def test_workers_must_be_positive(square_J):
             node_covariances(square_J, workers=bad)
 
 
+@pytest.mark.e2e
 def test_a_worker_that_cannot_start_is_replaced(square_J, always_parallel, monkeypatch):
     """fork failing (EAGAIN, out of memory): the main process does that group's work."""
     reference = node_covariances(square_J, workers=1, ordering="dissection")

@@ -8,6 +8,8 @@ import pytest
 
 from replay.cli import main, normalise_argv
 
+pytestmark = pytest.mark.e2e
+
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "replay.cli", *args],

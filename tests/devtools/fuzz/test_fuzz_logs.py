@@ -87,6 +87,7 @@ def fuzz_results(sources, tmp_path_factory) -> dict[tuple[str, str, int], tuple[
     return results
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt,kind,seed", [_param(*c) for c in CASES])
 def test_fuzz_mutant(fuzz_results, fmt: str, kind: str, seed: int) -> None:
     mutant, case = fuzz_results[(fmt, kind, seed)]
@@ -135,6 +136,7 @@ HOSTILE_MODULES = {
 }
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("name,outcome", [("hog", "oom"), ("sleeper", "timeout"), ("segv", "crash"),
                                           ("bug", "traceback"), ("strange", "bad_exit")])
 def test_harness_detects_real_failures(tmp_path: Path, name: str, outcome: str) -> None:
@@ -152,6 +154,7 @@ def test_harness_detects_real_failures(tmp_path: Path, name: str, outcome: str) 
         assert res.first_line.startswith("IndexError") and res.frames[-1].endswith(" f")
 
 
+@pytest.mark.e2e
 def test_a_run_past_the_rss_limit_is_out_of_memory(tmp_path: Path) -> None:
     """Within the address-space cap but past the RSS limit: 300 MB touched, limit 200 MB."""
     (tmp_path / "grower.py").write_text("import numpy as np\na = np.ones(300 * 2**20 // 8)\n")
@@ -162,6 +165,7 @@ def test_a_run_past_the_rss_limit_is_out_of_memory(tmp_path: Path) -> None:
     assert H.run_cli([], rss_limit_mb=1000, **kw).outcome == "ok"
 
 
+@pytest.mark.e2e
 def test_harness_on_clean_errors(tmp_path: Path) -> None:
     missing = H.run_cli(["analyze", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "o")],
                         timeout_s=60, mem_bytes=MEM_BYTES)
@@ -218,6 +222,7 @@ def _same(a, b) -> bool:
     return a == b
 
 
+@pytest.mark.e2e
 def test_same_seed_same_bytes_other_seed_other_bytes(sources, tmp_path: Path) -> None:
     for d in "abc":
         (tmp_path / d).mkdir()
@@ -231,6 +236,7 @@ def test_same_seed_same_bytes_other_seed_other_bytes(sources, tmp_path: Path) ->
             assert a.edits == b.edits and a.note == b.note
 
 
+@pytest.mark.e2e
 def test_mutate_never_writes_over_anything(sources, tmp_path: Path) -> None:
     src = sources["mcap"]
     before = M.tree_digest(src)
@@ -246,6 +252,7 @@ def test_mutate_never_writes_over_anything(sources, tmp_path: Path) -> None:
     assert M.tree_digest(src) == before
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", M.FORMATS)
 def test_byte_mutants_differ_exactly_where_they_say(sources, tmp_path: Path, fmt: str) -> None:
     src = sources[fmt]
@@ -283,6 +290,7 @@ def _check_byte_edits(before: bytes, after: bytes, m: M.Mutant) -> None:
     assert bytes(buf) == after, m.note
 
 
+@pytest.mark.e2e
 def test_metadata_mutants_hit_only_metadata(sources, tmp_path: Path) -> None:
     src = sources["ros2"]
     db3 = next(p.name for p in src.iterdir() if p.suffix == ".db3")
@@ -299,6 +307,7 @@ def test_metadata_mutants_hit_only_metadata(sources, tmp_path: Path) -> None:
             assert YAML(typ="safe").load(new) is not None   # still YAML: hostile values only
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", M.FORMATS)
 def test_value_mutants_are_sound_containers_with_the_said_values(sources, tmp_path: Path, fmt: str) -> None:
     src = sources[fmt]

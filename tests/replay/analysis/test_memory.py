@@ -69,6 +69,7 @@ class LitteringObserver(Observer):
             self.armed = False
 
 
+@pytest.mark.e2e
 def test_pages_an_observer_freed_are_returned_before_the_next_stage(small_log) -> None:
     observer = LitteringObserver()
     with open_log(small_log) as log:
@@ -77,6 +78,7 @@ def test_pages_an_observer_freed_are_returned_before_the_next_stage(small_log) -
     assert observer.freed_mb - observer.next_stage_mb > 150, (observer.freed_mb, observer.next_stage_mb)
 
 
+@pytest.mark.e2e
 def test_pages_an_output_freed_are_returned_before_the_next_output(small_log, tmp_path, monkeypatch) -> None:
     """The mosaic's writer litters; the summary picture's writer, which comes after it,
     starts with the pages given back."""

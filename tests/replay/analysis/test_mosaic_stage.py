@@ -15,6 +15,8 @@ from replay.sim.mission import MissionConfig, make_seabed, plan_mission
 
 from mosaic_helpers import direct_render
 
+pytestmark = pytest.mark.e2e
+
 ARGS = ["--nodes", "60", "--line-length", "4", "--h", "0.5", "--image-size", "320x240", "--seed", "6"]
 
 

@@ -21,6 +21,8 @@ import pytest
 
 from crlb import boustrophedon
 
+pytestmark = pytest.mark.e2e
+
 RERUN = Path(sys.executable).parent / "rerun"
 SIM = dict(nodes=80, d=0.3, h=0.5, line_length=5.0)
 

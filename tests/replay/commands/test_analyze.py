@@ -17,6 +17,8 @@ from replay.output.report import GRAPH_KEYS, TOP_KEYS
 
 from repo import ROOT, SAMPLE
 
+pytestmark = pytest.mark.e2e
+
 RERUN = Path(sys.executable).parent / "rerun"
 
 

@@ -13,6 +13,8 @@ import pytest
 from log_fixtures import basic_log, write_log
 from repo import ROOT, SAMPLE
 
+pytestmark = pytest.mark.e2e
+
 
 def run(*args: object) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "replay.cli", *map(str, args)], cwd=ROOT,

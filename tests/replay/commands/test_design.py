@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.e2e
+
 EXE = Path(sys.executable).parent / "survey-replay"
 SMALL = ["--nodes", "40", "--line-length", "3", "--d", "0.3:0.9:0.3", "--h", "0.3:1.2:0.3", "--quiet"]
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.e2e
+
 EXE = Path(sys.executable).parent / "survey-replay"
 GRID = ["--line-length", "3", "--d", "0.3:0.9:0.3", "--h", "0.3:1.2:0.3", "--scene-depth", "1.0", "--quiet"]
 

@@ -13,6 +13,8 @@ from replay.logs import types as T
 
 from log_fixtures import T0, basic_log, header, write_log
 
+pytestmark = pytest.mark.e2e
+
 
 def _info(*args) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "replay.cli", "info", *map(str, args)],

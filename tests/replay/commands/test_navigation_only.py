@@ -20,6 +20,8 @@ from replay.commands.analyze import analyse_log
 from log_fixtures import basic_log, navigation_log, write_log
 from repo import ROOT
 
+pytestmark = pytest.mark.e2e
+
 RERUN = Path(sys.executable).parent / "rerun"
 SIGMA_V, PING_S, TAU_S = 0.02, 0.2, 1.0        # --sigma-v; the fixture's ping period; the model's tau
 

@@ -16,6 +16,8 @@ from replay import cli
 from log_fixtures import basic_log, write_log
 from mission_logs import small_mission, without_timings
 
+pytestmark = pytest.mark.e2e
+
 
 def _without_timings(path: Path) -> dict:
     doc = json.loads(path.read_text())

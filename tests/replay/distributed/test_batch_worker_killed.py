@@ -10,9 +10,13 @@ import signal
 import threading
 import time
 
+import pytest
+
 from replay import cli
 
 from mission_logs import small_mission
+
+pytestmark = pytest.mark.e2e
 
 
 def test_killed_worker_mission_is_retried(tmp_path):

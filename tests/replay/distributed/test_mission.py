@@ -18,6 +18,8 @@ from replay.record.budget import ImageBudget
 
 from mission_logs import small_mission, without_timings
 
+pytestmark = pytest.mark.e2e
+
 BUDGET = 12        # of 36 images: the first 12, then every 2nd and the featureless-looking ones
 
 

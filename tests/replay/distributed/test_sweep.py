@@ -14,6 +14,8 @@ from crlb.design import sweep
 from replay import cli
 from replay.distributed.sweep import DaskMap
 
+pytestmark = pytest.mark.e2e
+
 GRID = {"d_values": [0.3, 0.5, 0.8, 1.2], "h_values": [0.3, 0.6, 1.0], "nodes": 40}
 
 

@@ -139,6 +139,7 @@ def test_intact_bag_scanned_as_rosbags_reads_it(bag):
     _same_as(got, want)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("unindexed", [False, True], ids=["index-cut", "never-indexed"])
 def test_bag_without_index_reads_every_message(bag, tmp_path, unindexed):
     comp, path = bag
@@ -215,6 +216,7 @@ def test_truncated_in_a_chunk_reads_the_chunks_before(bag, tmp_path):
     assert stop == pos if comp != "none" else pos < stop <= cut
 
 
+@pytest.mark.e2e
 def test_unfinished_last_chunk_of_a_killed_recorder(bag, tmp_path):
     """`rosbag record` killed mid-chunk: the chunk's sizes are still 0 and its records follow
     bare (uncompressed), or its compressed stream is unreadable: kept what is complete."""
@@ -251,6 +253,7 @@ print(src.warnings[0])
 """
 
 
+@pytest.mark.e2e
 def test_hostile_length_field_reads_up_to_it(tmp_path):
     """A chunk's header length of 0xFFFFFFF0 in the middle of the bag: rosbags' own reader asks
     for 4 GiB; under a 1.5 GiB address-space limit the scan reads the chunks before it."""
@@ -271,6 +274,7 @@ def test_hostile_length_field_reads_up_to_it(tmp_path):
     assert f"up to byte {pos} of {len(data)}" in note and "4294967280" in note
 
 
+@pytest.mark.e2e
 def test_hostile_lengths_everywhere_end_cleanly(tmp_path):
     """0xFFFFFFF0 written over every byte offset of a small uncompressed bag's first records
     (every header, field and data length among them), one at a time: the scan always ends,
@@ -311,6 +315,7 @@ def test_not_a_bag_is_still_refused(tmp_path):
         open_log(head)
 
 
+@pytest.mark.e2e
 def test_simulated_mission_without_index_reads_as_the_intact_one(tmp_path):
     """End to end through `replay.logs`: a simulated ROS 1 mission, its index cut off, read for
     the analysis: the same images and DVL samples as the intact bag."""

@@ -133,6 +133,7 @@ def _ros1(log: list) -> list:
     return out
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", ["mcap", "ros1", "ros2"])
 def test_camera_info_and_tf_static_read_from_logs(tmp_path, fmt):
     log = camera_log()

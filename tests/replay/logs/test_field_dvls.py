@@ -31,6 +31,7 @@ from log_fixtures import (
 FORMATS = {"mcap": "log.mcap", "ros2": "bag_sqlite", "ros2-mcap": "bag_mcap"}
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", list(FORMATS))
 def test_water_linked_dvl_is_read_natively(tmp_path, fmt):
     p = write_log(tmp_path / FORMATS[fmt], fmt, water_linked_log())
@@ -60,6 +61,7 @@ def test_water_linked_dvl_is_read_natively(tmp_path, fmt):
     np.testing.assert_allclose(s.heading.sigma, math.radians(2.0))
 
 
+@pytest.mark.e2e
 def test_water_linked_definitions_come_with_the_reader(tmp_path):
     """A ROS 2 bag that stores no definitions (before Iron): dvl_msgs/DVL is known built in."""
     import sqlite3
@@ -99,6 +101,7 @@ def team_dvl_log(with_dvl: bool = True) -> list:
     return ([("/dvl", TEAM_DVL, dvl)] if with_dvl else []) + log
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", ["mcap", "ros1", "ros2"])
 def test_nested_velocity_dvl_wins_over_the_ekf(tmp_path, fmt):
     p = write_log(tmp_path / {"mcap": "m.mcap", "ros1": "m.bag", "ros2": "bag"}[fmt], fmt, team_dvl_log())

@@ -15,6 +15,8 @@ from replay.navigation import dead_reckon
 from replay.sim import mission as simulate
 from replay.sim.writers import write_mission
 
+pytestmark = pytest.mark.e2e
+
 CFG = simulate.MissionConfig(nodes=120, image_size=(64, 48), seed=5)
 FORMATS = {"mcap": "mission.mcap", "ros1": "mission.bag", "ros2": "mission_ros2"}
 

@@ -28,6 +28,7 @@ def _write(tmp_path, fmt, log, **kw):
     return write_log(tmp_path / FORMATS[fmt], fmt, log, **kw)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", list(FORMATS))
 def test_all_formats_same_samples(tmp_path, fmt):
     p = _write(tmp_path, fmt, basic_log(n_img=3))
@@ -61,6 +62,7 @@ def test_all_formats_same_samples(tmp_path, fmt):
     assert s.warnings == []
 
 
+@pytest.mark.e2e
 def test_formats_agree_exactly(tmp_path):
     logs = {f: read_survey(_write(tmp_path, f, basic_log(n_img=2))) for f in FORMATS}
     ref = logs["mcap"]
@@ -77,6 +79,7 @@ def test_no_sink_no_decoding(tmp_path):
     assert not s.images_decoded and s.image_ok.all() and s.image_shape is None
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", ["mcap", "ros1", "ros2"])
 def test_a50_validity_and_altitude(tmp_path, fmt):
     log = basic_log(n_img=2, dvl_type=T.A50)
@@ -108,6 +111,7 @@ def test_marine_dvl_beams_and_covariance(tmp_path):
     assert s.stats["dvl_water_track"] == 1
 
 
+@pytest.mark.e2e
 def test_custom_dvl_type_by_structure(tmp_path):
     """my_dvl_pkg/msg/Velocity exists only in the log: a header and a Vector3 `velocity`, so it
     is detected by structure (and read the same when --dvl names it)."""
@@ -247,6 +251,7 @@ def test_missing_roles_lists_topics(tmp_path):
     assert e.value.exit_code == 4
 
 
+@pytest.mark.e2e
 def test_header_stamps_vs_log_time(tmp_path):
     """Stamps in another clock (sim time near 0) fall back to log times with a warning."""
     log = basic_log(n_img=2)
@@ -276,6 +281,7 @@ def test_range_altitude_and_progress(tmp_path):
     assert calls[-1] == (10 + 20 + 2 + 4, 10 + 20 + 2 + 4)
 
 
+@pytest.mark.e2e
 def test_truncated_mcap_keeps_what_was_read(tmp_path):
     p = _write(tmp_path, "mcap", basic_log(n_img=6), chunk_size=1024)
     data = p.read_bytes()
@@ -293,6 +299,7 @@ def test_truncated_mcap_keeps_what_was_read(tmp_path):
     assert got == list(range(len(s.image_t)))
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("which", ["all", "dvl only"])
 def test_bag_without_stored_definitions(tmp_path, which):
     """Older ROS 2 bags store no definitions: types come from rosbags' typestore + marine types."""

@@ -44,6 +44,7 @@ def _damaged_ros2(path: Path) -> Path:
     return path
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt, damage, why", [("ros1", _damaged_ros1, "Error"),
                                               ("ros2", _damaged_ros2, "digest")])
 def test_damaged_definition_loses_its_topic_not_the_bag(tmp_path, fmt, damage, why):

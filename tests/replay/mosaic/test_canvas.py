@@ -45,6 +45,7 @@ def mosaic_of(images, poses, cfg, grid=MosaicGrid(RES), **kw) -> tuple[MosaicCan
     return canvas, assemble(canvas.store, canvas.grid, canvas.bbox)
 
 
+@pytest.mark.e2e
 def test_mosaic_is_the_seabed(mission) -> None:
     cfg, plan, seabed, images, jpeg_err = mission
     _, pic = mosaic_of(images, plan.img_pose, cfg)
@@ -85,6 +86,7 @@ def lawnmower_frames(seed: int = 0):
     return frames
 
 
+@pytest.mark.e2e
 def test_tiled_equals_untiled() -> None:
     frames = lawnmower_frames()
     big = MosaicCanvas(MosaicGrid(RES, 4096))

@@ -19,6 +19,7 @@ from mosaic_helpers import CANVAS, RES, placed, small_mission
 def mission():
     return small_mission()
 
+@pytest.mark.e2e
 def test_true_poses_agree(mission) -> None:
     """Right poses: the two images differ by noise, JPEG and resampling (about 1.5 grey levels
     rms at the mosaic resolution) against ~15 grey levels of local texture, so r ~ 0.99."""
@@ -47,6 +48,7 @@ def relative_misplacement(poses: np.ndarray, true: np.ndarray, links: np.ndarray
     return np.linalg.norm(at(i) - at(j), axis=1)
 
 
+@pytest.mark.e2e
 def test_perturbed_poses_disagree(mission) -> None:
     """Every pose 10 cm off in a random direction and 3 deg off in heading: the median sinks
     to chance. Links whose two images misplace the seabed relative to each other by more than
@@ -82,6 +84,7 @@ def test_one_wrong_pose_is_found(mission) -> None:
     assert q.disagree[mine].sum() >= 0.7 * np.isfinite(q.ncc[mine]).sum()
 
 
+@pytest.mark.e2e
 def test_null_sigma_matches_monte_carlo() -> None:
     """Images of unrelated places placed as if they overlapped: the scores scatter around 0
     with the predicted spread (the Cauchy-Schwarz bound is at or slightly above it)."""
@@ -121,6 +124,7 @@ def strobe_and_turbidity(img: np.ndarray, centre: tuple[float, float], contrast:
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
+@pytest.mark.e2e
 def test_strobe_and_turbidity_still_agree(mission) -> None:
     """Each image with its own lighting (hot spot placed at random) and half the contrast:
     the local normalisation takes the illumination out and right poses still agree."""

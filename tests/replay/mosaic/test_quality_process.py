@@ -11,6 +11,8 @@ from replay.mosaic.quality import LinkQuality, score_links
 
 from mosaic_helpers import RES, placed, small_mission
 
+pytestmark = pytest.mark.e2e
+
 
 @pytest.fixture(scope="module")
 def mission():

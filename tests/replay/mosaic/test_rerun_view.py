@@ -113,6 +113,7 @@ def test_mesh_tiles_place_the_seabed() -> None:
     assert (x, y) == pytest.approx(tuple(blob), abs=0.0015)
 
 
+@pytest.mark.e2e
 def test_recording_verifies(tmp_path: Path) -> None:
     m, _ = blob_mosaic()
     path = tmp_path / "m.rrd"

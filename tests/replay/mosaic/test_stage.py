@@ -36,6 +36,7 @@ def render(seabed: Seabed, pose, mount_yaw: float = 0.0, size: int = 200) -> np.
                        rng=np.random.default_rng(int(1000 * pose[0] + 7 * pose[1])))
 
 
+@pytest.mark.e2e
 def test_stage_counts_and_quality(survey, tmp_path) -> None:
     seabed, poses = survey
     frames = [Frame(i, render(seabed, p), p, Z) for i, p in enumerate(poses)]

@@ -403,6 +403,7 @@ def mission_path():
     return yaw
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("msg_cov", [False, True])
 def test_monte_carlo_endpoint_error_matches_odometry_covariance(msg_cov):
     """400 seeded runs of white DVL noise (1.2 cm/s per axis per ping, 5 Hz, or an

@@ -42,6 +42,7 @@ def small_log(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.e2e
 def test_recording_verifies_and_has_the_layout(tmp_path: Path, small_log: Path) -> None:
     from replay.analysis import AnalysisConfig, run_analysis
     from replay.logs.logfile import open_log

@@ -70,6 +70,7 @@ def retained(tmp_path: Path, env: dict[str, str]) -> dict:
     return {**json.loads(p.stdout.strip().splitlines()[-1]), "options": options}
 
 
+@pytest.mark.e2e
 def test_the_sdk_gives_freed_memory_back_and_a_users_setting_is_kept(tmp_path: Path) -> None:
     ours = retained(tmp_path, {})
     assert ours["env"] == dict.fromkeys(RERUN_ALLOCATOR_ENV)   # set for the import only

@@ -18,6 +18,8 @@ from replay.sim.seabed import metres_per_pixel
 
 from repo import ROOT, SAMPLE
 
+pytestmark = pytest.mark.e2e
+
 RERUN = Path(sys.executable).parent / "rerun"
 
 # A small, fast mission: L = 3 m, h = 0.5 m, d = 0.25 m, 40 images of 192x144 px.

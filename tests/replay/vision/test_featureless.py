@@ -105,6 +105,7 @@ def mission():
     return states, feats, frac
 
 
+@pytest.mark.e2e
 def test_featureless_precision_recall_and_no_links_inside(mission) -> None:
     states, feats, frac = mission
     truth = frac >= 0.5

@@ -74,6 +74,7 @@ def _render_pair(render, case, k: int):
     return render(x, y, th, rng), render(xj, yj, th + dth, rng)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("renderer", ["noise", "seabed"])
 def test_registered_overlap_and_heading_match_truth(renderer: str, noise_world, seabed_render,
                                                     ext: FeatureExtractor) -> None:
@@ -94,6 +95,7 @@ def test_registered_overlap_and_heading_match_truth(renderer: str, noise_world, 
         assert abs(m.scale - 1.0) < 0.01
 
 
+@pytest.mark.e2e
 def test_wide_sweep_links_are_right_and_no_overlap_never_links(noise_world, seabed_render,
                                                                ext: FeatureExtractor) -> None:
     """gamma from 0 to 1.15: whatever links is accurate; pairs at gamma >= 0.97 (overlap
@@ -177,6 +179,7 @@ def _mission(world: NoiseWorld, ext: FeatureExtractor):
     return states, feats
 
 
+@pytest.mark.e2e
 def test_measure_links_on_a_mission(noise_world, ext: FeatureExtractor) -> None:
     states, feats = _mission(noise_world, ext)
     n = len(states)
@@ -224,6 +227,7 @@ def test_measure_links_on_a_mission(noise_world, ext: FeatureExtractor) -> None:
     assert np.array_equal(flown.camera_links, res.links) and np.array_equal(flown.camera_sigma, res.sigma)
 
 
+@pytest.mark.e2e
 def test_measure_links_without_headings_and_bad_input(noise_world, ext: FeatureExtractor) -> None:
     states, feats = _mission(noise_world, ext)
     guided = measure_links(feats, states, MODEL)
@@ -303,6 +307,7 @@ def test_cumulative_drift_variance_is_the_sum_of_leg_variances() -> None:
     np.testing.assert_allclose(cumulative_drift_variance(cov), [0.0, 2e-4, 4e-4, 7e-4])
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("workers", [1, 2])
 def test_on_links_streams_exactly_the_final_links_in_order(noise_world, ext: FeatureExtractor, workers: int) -> None:
     states, feats = _mission(noise_world, ext)

@@ -23,6 +23,8 @@ from replay.vision import (
     measure_links,
 )
 
+pytestmark = pytest.mark.e2e
+
 RECT = (2.5, -0.5, 6.5, 2.1)
 
 

@@ -19,6 +19,8 @@ from replay.sim.mission import MissionConfig, plan_mission
 from replay.sim.writers import write_mission
 from replay.vision import FeatureExtractor, StreamingExtractor, fit_pair, measure_links
 
+pytestmark = pytest.mark.e2e
+
 MOUNT_DEG = 90.0
 
 

@@ -19,6 +19,7 @@ def _brute(pos: np.ndarray, r: float) -> set[tuple[int, int]]:
     return out
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("seed", range(5))
 def test_candidate_pairs_equal_brute_force(seed: int) -> None:
     rng = np.random.default_rng(seed)

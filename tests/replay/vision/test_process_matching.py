@@ -16,6 +16,8 @@ from replay.sim.writers import write_mission
 from replay.vision import FeatureExtractor, StreamingExtractor, measure_links
 from replay.vision.store import FeatureStore, FeatureView, StoreSnapshot
 
+pytestmark = pytest.mark.e2e
+
 
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory):
