@@ -195,7 +195,7 @@ def reproduce(rec: dict, run: dict, sources: dict[str, tuple[Path, str]]) -> lis
     return lines
 
 
-def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> None:
+def summarise(records: list[dict], sources: dict[str, tuple[Path, str]], show: int, elapsed: float, args) -> None:
     """Print a campaign's tables: outcomes per format / level / command, failing runs per kind,
     the distinct failures with their reproductions, and the runs' resources."""
     from rich.console import Console
@@ -344,7 +344,7 @@ def main(argv=None) -> int:
                 latest[(r["format"], r["kind"], r["seed"])] = r
         records: list[dict] = list(latest.values())
         records.sort(key=lambda r: (r["seed"], r["format"], r["kind"]))
-        srcs: dict[str, tuple[Path, str]] = {}
+        srcs: dict[str, tuple[Path, str]] = {}     # as make_sources gives them
         for r in records:
             path = Path(r["source"])
             srcs.setdefault(r["format"], (path, "" if r["format"] in given else " ".join(
