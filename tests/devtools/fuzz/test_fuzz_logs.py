@@ -1,12 +1,12 @@
-"""Seeded mutational fuzz test (issue 9), and tests of the mutant library itself.
+"""Seeded mutational fuzz test, and tests of the mutant library itself.
 
 The fuzz part writes small missions with `survey-replay simulate` in all three formats, makes a
-few dozen byte-level and value-level mutants (replay.sim.mutants, fixed seeds), runs
+few dozen byte-level and value-level mutants (devtools.fuzz.mutants, fixed seeds), runs
 `survey-replay info` and `survey-replay MUTANT --quiet --no-rrd --no-png` on each in a subprocess
-capped in memory and time (replay.sim.harness: an out-of-memory run must not take the test
+capped in memory and time (devtools.fuzz.harness: an out-of-memory run must not take the test
 runner down with it), two at a time, and requires: no traceback / exit 1, no hang, no OOM, no
 crash, exit codes only from the README's table, one-line errors, finite headline numbers in
-every exit-0 report, and the mutant unchanged. Kinds that today's code fails are marked xfail
+every exit-0 report, and the mutant unchanged. A kind known to fail is marked xfail
 (strict=False) with the failure seen; the long campaign is benchmarks/fuzz_logs.py.
 
 The library tests check each mutant against an independent reading of the bytes / messages:
@@ -19,13 +19,14 @@ import math
 import re
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+from devtools.fuzz import harness as H
+from devtools.fuzz import mutants as M
 from replay.cli import main as cli_main
-from replay.sim import harness as H
-from replay.sim import mutants as M
 
 SIM_ARGS = ["--nodes", "24", "--line-length", "2", "--h", "0.5", "--image-size", "200x150",
             "--featureless", "0.8,0.2,1.6,0.8", "--seed", "3", "--quiet"]
@@ -87,6 +88,7 @@ def fuzz_results(sources, tmp_path_factory) -> dict[tuple[str, str, int], tuple[
     return results
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt,kind,seed", [_param(*c) for c in CASES])
 def test_fuzz_mutant(fuzz_results, fmt: str, kind: str, seed: int) -> None:
     mutant, case = fuzz_results[(fmt, kind, seed)]
@@ -135,6 +137,7 @@ HOSTILE_MODULES = {
 }
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("name,outcome", [("hog", "oom"), ("sleeper", "timeout"), ("segv", "crash"),
                                           ("bug", "traceback"), ("strange", "bad_exit")])
 def test_harness_detects_real_failures(tmp_path: Path, name: str, outcome: str) -> None:
@@ -152,16 +155,19 @@ def test_harness_detects_real_failures(tmp_path: Path, name: str, outcome: str) 
         assert res.first_line.startswith("IndexError") and res.frames[-1].endswith(" f")
 
 
+@pytest.mark.e2e
 def test_a_run_past_the_rss_limit_is_out_of_memory(tmp_path: Path) -> None:
     """Within the address-space cap but past the RSS limit: 300 MB touched, limit 200 MB."""
     (tmp_path / "grower.py").write_text("import numpy as np\na = np.ones(300 * 2**20 // 8)\n")
-    kw = dict(module="grower", extra_env={"PYTHONPATH": str(tmp_path)}, timeout_s=30, mem_bytes=MEM_BYTES)
+    kw: dict[str, Any] = dict(module="grower", extra_env={"PYTHONPATH": str(tmp_path)}, timeout_s=30,
+                              mem_bytes=MEM_BYTES)
     over = H.run_cli([], rss_limit_mb=200, **kw)
     assert (over.outcome, over.returncode) == ("oom", 0) and over.maxrss_mb > 300
     assert "peak RSS" in over.first_line and over.failed
     assert H.run_cli([], rss_limit_mb=1000, **kw).outcome == "ok"
 
 
+@pytest.mark.e2e
 def test_harness_on_clean_errors(tmp_path: Path) -> None:
     missing = H.run_cli(["analyze", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "o")],
                         timeout_s=60, mem_bytes=MEM_BYTES)
@@ -182,7 +188,7 @@ def test_parse_traceback() -> None:
 
 
 def test_report_problems(tmp_path: Path) -> None:
-    good = {"flown": {"max_std_m": 0.1, "mean_std_m": 0.05, "area_m2": 3.0},
+    good: dict[str, dict[str, float | None]] = {"flown": {"max_std_m": 0.1, "mean_std_m": 0.05, "area_m2": 3.0},
             "replanned": {"max_std_m": 0.1, "mean_std_m": 0.05, "area_m2": 3.0}}
     import json
 
@@ -218,6 +224,7 @@ def _same(a, b) -> bool:
     return a == b
 
 
+@pytest.mark.e2e
 def test_same_seed_same_bytes_other_seed_other_bytes(sources, tmp_path: Path) -> None:
     for d in "abc":
         (tmp_path / d).mkdir()
@@ -231,6 +238,7 @@ def test_same_seed_same_bytes_other_seed_other_bytes(sources, tmp_path: Path) ->
             assert a.edits == b.edits and a.note == b.note
 
 
+@pytest.mark.e2e
 def test_mutate_never_writes_over_anything(sources, tmp_path: Path) -> None:
     src = sources["mcap"]
     before = M.tree_digest(src)
@@ -246,6 +254,7 @@ def test_mutate_never_writes_over_anything(sources, tmp_path: Path) -> None:
     assert M.tree_digest(src) == before
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", M.FORMATS)
 def test_byte_mutants_differ_exactly_where_they_say(sources, tmp_path: Path, fmt: str) -> None:
     src = sources[fmt]
@@ -278,11 +287,14 @@ def _check_byte_edits(before: bytes, after: bytes, m: M.Mutant) -> None:
             piece = before[e.offset:e.offset + e.length]
             buf[e.offset + e.length:e.offset + e.length] = piece
         elif e.op == "splice":
-            a, b = map(int, re.match(r"bytes (\d+)\.\.(\d+)", e.detail).groups())
+            span = re.match(r"bytes (\d+)\.\.(\d+)", e.detail)
+            assert span is not None, e.detail
+            a, b = map(int, span.groups())
             buf[e.offset:e.offset + e.length] = before[a:b]
     assert bytes(buf) == after, m.note
 
 
+@pytest.mark.e2e
 def test_metadata_mutants_hit_only_metadata(sources, tmp_path: Path) -> None:
     src = sources["ros2"]
     db3 = next(p.name for p in src.iterdir() if p.suffix == ".db3")
@@ -299,6 +311,7 @@ def test_metadata_mutants_hit_only_metadata(sources, tmp_path: Path) -> None:
             assert YAML(typ="safe").load(new) is not None   # still YAML: hostile values only
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("fmt", M.FORMATS)
 def test_value_mutants_are_sound_containers_with_the_said_values(sources, tmp_path: Path, fmt: str) -> None:
     src = sources[fmt]
@@ -355,6 +368,7 @@ def _check_value_edits(orig: dict, mut: dict, m: M.Mutant) -> None:
                 import cv2
 
                 img = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+                assert img is not None
                 assert (new_msg.height, new_msg.width, new_msg.step, new_msg.encoding) == \
                     (img.shape[0], img.shape[1], img.shape[1], "mono8")
                 assert np.array_equal(np.asarray(new_msg.data).reshape(img.shape), img)

@@ -1,5 +1,5 @@
 """Run `survey-replay` on one (hostile) log in a resource-limited subprocess and classify what
-happened, in the classes of issue 9. Used by benchmarks/fuzz_logs.py and tests/test_fuzz_logs.py.
+happened. Used by benchmarks/fuzz_logs.py and tests/devtools/fuzz/test_fuzz_logs.py.
 
 Limits: the child's address space is capped (RLIMIT_AS, set by a two-line launcher inside the
 child before `replay.cli` is imported, so no preexec_fn is needed and callers may use threads)
@@ -41,6 +41,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from .mutants import tree_digest
 
@@ -49,7 +50,8 @@ CLEAN_ERRORS = ("error_2", "error_3", "error_4", "error_5")
 FAILURES = ("traceback", "oom", "crash", "timeout", "bad_exit", "unclean_error", "bad_report",
             "no_report", "changed_input")
 CLASSES = ("ok",) + CLEAN_ERRORS + FAILURES
-#: The report numbers that must be finite in every exit-0 report (issue 9's goal).
+#: The report numbers that must be finite in every exit-0 report: a run that exits 0 with a NaN
+#: headline has hidden its failure from the user.
 HEADLINE = (("flown", "max_std_m"), ("flown", "mean_std_m"), ("flown", "area_m2"),
             ("replanned", "max_std_m"), ("replanned", "mean_std_m"), ("replanned", "area_m2"))
 DEFAULT_MEM_BYTES = 8 * 1024**3
@@ -155,7 +157,7 @@ def classify(rc: int | None, stderr: str, timed_out: bool, stdout: str = "") -> 
     return "bad_exit"
 
 
-def run_cli(args: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
+def run_cli(args: Sequence[str | os.PathLike[str]], *, timeout_s: float = DEFAULT_TIMEOUT_S,
             mem_bytes: int = DEFAULT_MEM_BYTES, cwd: str | Path | None = None,
             module: str = "replay.cli", extra_env: dict[str, str] | None = None,
             rss_limit_mb: float = DEFAULT_RSS_LIMIT_MB) -> RunResult:
@@ -321,9 +323,9 @@ def fuzz_log(log: str | Path, out_dir: str | Path, *, rrd: bool = False,
     log, out_dir = Path(log).absolute(), Path(out_dir).absolute()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     before = tree_digest(log)
-    limits = dict(timeout_s=timeout_s, mem_bytes=mem_bytes, rss_limit_mb=rss_limit_mb)
+    limits: dict[str, Any] = dict(timeout_s=timeout_s, mem_bytes=mem_bytes, rss_limit_mb=rss_limit_mb)
     info = run_cli(["info", log], cwd=out_dir.parent, **limits)
-    args = [log, "--out", out_dir, "--quiet", "--no-png"] + ([] if rrd else ["--no-rrd"])
+    args: list[str | Path] = [log, "--out", out_dir, "--quiet", "--no-png", *([] if rrd else ["--no-rrd"])]
     analyze = run_cli(args, cwd=out_dir.parent, **limits)
     headline = report_headline(out_dir) if analyze.outcome == "ok" else None
     if analyze.outcome == "ok":
