@@ -27,6 +27,7 @@ def test_public_names_resolve():
         replay.no_such_name  # noqa: B018
 
 
+@pytest.mark.e2e
 def test_the_worked_example(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(tempfile, "mkdtemp", lambda *a, **k: str(tmp_path))
     code = blocks("python")
