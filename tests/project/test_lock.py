@@ -50,3 +50,11 @@ def test_the_install_uses_the_lock() -> None:
     makefile = (ROOT / "Makefile").read_text()
     assert "PIP_CONSTRAINT=$(CURDIR)/$(LOCK)" in makefile and "LOCK   := requirements-lock.txt" in makefile
     assert (ROOT / ".ci" / "run").read_text().count("make test") == 1
+
+
+def test_the_package_states_the_version_of_pyproject() -> None:
+    import replay
+
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert replay.__version__ == version
+    assert f"## [{version}]" in (ROOT / "CHANGELOG.md").read_text(), "CHANGELOG.md has no entry for this version"
