@@ -268,7 +268,7 @@ def _decode_pixels(payload: tuple, reduce: int, scaler: Callable | None) -> np.n
         if img is None:
             raise ImageError(f"OpenCV cannot decode the '{fmt}' CompressedImage")
         if img.dtype != np.uint8:
-            img = (img >> 8).astype(np.uint8)
+            img = np.right_shift(img, 8).astype(np.uint8)
         if reduce not in _REDUCED:
             img = _reduce(img, reduce)
         return img

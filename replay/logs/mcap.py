@@ -20,8 +20,9 @@ from collections.abc import Iterator
 from typing import Any
 
 from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -83,17 +84,17 @@ class McapSource(LogSource):
             self._file.close()
             raise InputError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc}); "
                              "check that it is an MCAP log") from None
-        self.summary = None
+        self.summary: Summary | None = None
         try:
             summary = self._reader.get_summary()
             if summary is not None and summary.statistics is not None and summary.chunk_indexes:
                 self.summary = summary
         except Exception:
             summary = None
-        if self.summary is None:
+        if self.summary is None or self.summary.statistics is None:
             self._scan()
         else:
-            self._from_summary()
+            self._from_summary(self.summary, self.summary.statistics)
 
     # ------------------------------------------------------------ topics
     def _topic(self, channel: Channel, schema: Schema | None, count: int) -> SourceTopic:
@@ -119,9 +120,7 @@ class McapSource(LogSource):
                 by_name[t.name] = t
         self.topics = sorted(by_name.values(), key=lambda t: t.name)
 
-    def _from_summary(self) -> None:
-        s = self.summary
-        st = s.statistics
+    def _from_summary(self, s: Summary, st: Statistics) -> None:
         self.start_ns, self.end_ns = st.message_start_time, st.message_end_time
         self._merge(s.channels, s.schemas, dict(st.channel_message_counts))
 
@@ -207,7 +206,7 @@ class McapSource(LogSource):
                 decoders[channel.id] = dec
             return decoders[channel.id]
 
-        def decode(record: tuple[Schema, Channel, Message]) -> tuple[str, int, Any]:
+        def decode(record: tuple[Schema | None, Channel, Message]) -> tuple[str, int, Any]:
             schema, channel, message = record
             dec = decoder(schema, channel)
             if dec is None:

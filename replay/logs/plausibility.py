@@ -70,7 +70,7 @@ def gate_survey(log: SurveyLog) -> SurveyLog:
 
     def drop_times(t: np.ndarray, what: str, key: str) -> np.ndarray:
         bad = outside(t)
-        if bad.any():
+        if window is not None and bad.any():
             stats[key] = int(bad.sum())
             warnings.append(f"{what}: {int(bad.sum())} sample(s) stamped far outside the log's time span "
                             f"[{window[0]:.1f}, {window[1]:.1f}] s (a clock jump or a corrupted stamp), "

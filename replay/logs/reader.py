@@ -72,10 +72,14 @@ class _Collector:
 
     def __init__(self, by_name: dict[str, TopicInfo], roles: Roles, selection: TopicSelection,
                  pipe: Any, payload_of: Callable[[Any], tuple]) -> None:
+        if roles.dvl is None or roles.heading is None:   # `require_roles` has checked them
+            raise ValueError("a survey read needs the DVL and heading roles")
         self.roles, self.frame, self.heading_units = roles, selection.frame, selection.heading_units
+        self.dvl_topic, self.heading_topic = roles.dvl, roles.heading
         self.dvl_type = by_name[roles.dvl].msgtype
         self.head_type = by_name[roles.heading].msgtype
-        self.gt_type = by_name[roles.ground_truth].msgtype if roles.ground_truth else None
+        # Read by `on_gt` only, which handles messages only when the role has a topic.
+        self.gt_type = by_name[roles.ground_truth].msgtype if roles.ground_truth else ""
         self.head_cov = self.head_type in C.HEADING_COVARIANCE_TYPES
         self.pipe, self.payload_of = pipe, payload_of
         self.stats = {"dvl_nonfinite": 0, "dvl_invalid": 0, "dvl_water_track": 0, "heading_missing": 0,
@@ -93,8 +97,8 @@ class _Collector:
         """topic -> its handlers; one topic may serve several roles (Odometry: DVL and heading)."""
         roles = self.roles
         out: dict[str, list] = {}
-        out.setdefault(roles.dvl, []).append(self.on_dvl)
-        out.setdefault(roles.heading, []).append(self.on_heading)
+        out.setdefault(self.dvl_topic, []).append(self.on_dvl)
+        out.setdefault(self.heading_topic, []).append(self.on_heading)
         if roles.images:
             out.setdefault(roles.images, []).append(self.on_image)
         # The first message of every CameraInfo topic (the camera stage matches one to the images
@@ -150,7 +154,7 @@ class _Collector:
         self._keep_finite(t, C.range_value(msg), self.al_t, self.al_v, "altitude_invalid")
 
     def on_gt(self, msg: Any, t: float) -> None:
-        pose = np.asarray(C.pose_values(msg, self.gt_type, self.frame), dtype=float).reshape(3)
+        pose = np.asarray(C.pose_values(msg, self.gt_type, self.frame), dtype=np.float64).reshape(3)
         self.gt_t.append(t)
         self.gt_p.frombytes(pose.tobytes())
 
@@ -335,6 +339,8 @@ def stream_images(src: LogSource, topics: list[TopicInfo], roles: Roles,
     """Read only the image topic of `src` again, decoding each image shrunk `image_reduce` times
     and handing it to `image_sink(index, t_s, image_or_None)` in stream order (the same
     indices as SurveyLog.image_t; t_s from the log time). Returns the number of images."""
+    if roles.images is None:      # `require_roles` has checked it
+        raise ValueError("an image read needs the images role")
     img_type = {t.name: t for t in topics}[roles.images].msgtype
     pipe = ImagePipe(image_sink, image_reduce)
     n = 0

@@ -324,7 +324,7 @@ class LinkQualityMeter:
         mine: PreparedImage | None = None
         for idx, other in completed:
             held = self._held.get(other)
-            if image is not None and held is not None:
+            if image is not None and affine is not None and held is not None:
                 if mine is None:
                     mine = prepare(image, affine, self.resolution_m, self.params)
                 a, b = (held, mine) if other == self.links[idx, 0] else (mine, held)
@@ -333,7 +333,7 @@ class LinkQualityMeter:
                 scored.append((idx, s))
         for other in released:
             self._held.pop(other, None)
-        if image is not None and self.schedule.waiting(node):
+        if image is not None and affine is not None and self.schedule.waiting(node):
             self._held[node] = mine or prepare(image, affine, self.resolution_m, self.params)
             self.peak_held = max(self.peak_held, len(self._held))
         return scored

@@ -540,7 +540,8 @@ def _nearest(t: np.ndarray, x: np.ndarray) -> np.ndarray:
 def _node_altitude(log: SurveyLog, d_idx: np.ndarray, tn: np.ndarray, max_gap_s: float) -> np.ndarray:
     """Altitude (m) at node times: the altitude topic if it has data, else the DVL's.
     Linear interpolation; NaN where the nearest sample is more than max_gap_s away."""
-    t = alt = None
+    t: np.ndarray | None = None
+    alt: np.ndarray | None = None
     if log.altitude is not None and len(log.altitude.t):
         at, aa = np.asarray(log.altitude.t, dtype=float), np.asarray(log.altitude.altitude, dtype=float)
         ok = np.isfinite(at) & np.isfinite(aa) & (aa > 0)
@@ -553,7 +554,7 @@ def _node_altitude(log: SurveyLog, d_idx: np.ndarray, tn: np.ndarray, max_gap_s:
             ok = np.isfinite(aa) & (aa > 0)
             if ok.any():
                 t, alt = at[ok], aa[ok]
-    if t is None:
+    if t is None or alt is None:
         return np.full(len(tn), np.nan)
     order = np.argsort(t, kind="stable")
     t, alt = t[order], alt[order]

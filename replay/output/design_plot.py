@@ -28,8 +28,12 @@ def design_title(result: SweepResult, model: SensorModel, normalised: bool, line
     """The picture's title: the node count or the endurance budget (its kind, the path it allows
     and the node rule), the survey size and camera, and how to read the colours and marks."""
     s = model.scene_depth if normalised else 1.0
-    size = (f"L = {line_length_m / s:g}" + ("" if normalised else " m")) if line_length_m else \
-        (f"width {width_m / s:g}" + ("" if normalised else " m"))
+    if line_length_m:
+        size = f"L = {line_length_m / s:g}" + ("" if normalised else " m")
+    elif width_m is not None:
+        size = f"width {width_m / s:g}" + ("" if normalised else " m")
+    else:
+        raise ValueError("design_title needs line_length_m or width_m")
     b = result.budget
     what = f"{result.nodes} nodes" if b is None else \
         b.describe().replace(" budget", " budget,", 1) + ", n = floor(path / d) + 1"

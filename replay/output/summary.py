@@ -99,7 +99,7 @@ def _draw_panel(ax: Any, panel: _Panel, a: Analysis, norm: Any, background: tupl
                              edgecolor=(0.85, 0.1, 0.1), lw=1.2, ls="--",
                              label="featureless region" if k == 0 else None))
     ax.plot(panel.xy[:, 0], panel.xy[:, 1], "-", color="0.6", lw=0.7, zorder=1, label="path")
-    ax.add_collection(LineCollection(ellipse_strips(panel.xy, panel.cov, scale), colors="k", lw=0.35,
+    ax.add_collection(LineCollection(list(ellipse_strips(panel.xy, panel.cov, scale)), colors="k", lw=0.35,
                                      alpha=0.55, zorder=2, label=f"1-sigma ellipse x{scale:g}"))
     sc = ax.scatter(panel.xy[:, 0], panel.xy[:, 1], c=np.clip(panel.std, norm.vmin, None), cmap="plasma",
                     norm=norm, s=9, zorder=3, edgecolors="none")
@@ -126,7 +126,7 @@ def _draw_flown_layers(ax: Any, a: Analysis, flown: _Panel, strip: bool) -> None
     links = a.bounds.graph.camera_links
     if len(links):
         segs = np.stack([flown.xy[links[:, 0]], flown.xy[links[:, 1]]], axis=1)
-        ax.add_collection(LineCollection(segs, colors=[(0.1, 0.4, 0.9, 0.35)], lw=0.5, zorder=1,
+        ax.add_collection(LineCollection(list(segs), colors=[(0.1, 0.4, 0.9, 0.35)], lw=0.5, zorder=1,
                                          label="measured links"))
     f = a.texture.featureless
     if f.any():
@@ -191,7 +191,7 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     ax_r = fig.add_subplot(grid[0, 1], sharex=ax_f, sharey=ax_f)
     ax_err = fig.add_subplot(grid[1, :]) if strip else None
     background = _mosaic_background(a)
-    sc = None
+    sc: Any = None
     for ax, panel in ((ax_f, flown), (ax_r, replanned)):
         sc = _draw_panel(ax, panel, a, norm, background)
     ax_r.tick_params(labelleft=False)

@@ -11,7 +11,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from ..errors import ConfigError, OutputError
 from ..logs.source import disk_size
@@ -22,6 +22,14 @@ from .mission import MissionConfig, encode_jpeg, make_seabed, plan_mission, rend
 
 Format = Literal["mcap", "ros1", "ros2"]
 FORMATS: tuple[str, ...] = ("mcap", "ros1", "ros2")
+
+
+class _Sink(Protocol):
+    """Where the messages of one output format go, in log-time order."""
+
+    def write(self, kind: str, t_ns: int, msg: Any) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class _McapSink:
@@ -90,7 +98,8 @@ class _Ros1Sink:
         self.w.close()
 
 
-_SINKS = {"mcap": _McapSink, "ros1": _Ros1Sink, "ros2": _Ros2Sink}
+_SINKS: dict[str, Callable[[Path, Any, dict[str, tuple[str, str]]], _Sink]] = {
+    "mcap": _McapSink, "ros1": _Ros1Sink, "ros2": _Ros2Sink}
 
 
 def infer_format(out: Path, fmt: str | None) -> str:

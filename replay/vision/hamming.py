@@ -27,13 +27,16 @@ dozen rows, where that per-call overhead was a fifth of the matching time.
 from __future__ import annotations
 
 import threading
+from types import ModuleType
 from typing import Any
 
 import cv2
 import numpy as np
 
+_faiss: ModuleType | None
 try:
-    import faiss as _faiss
+    import faiss
+    _faiss = faiss
 except ImportError:        # an optional accelerator: OpenCV gives the same neighbours
     _faiss = None
 
