@@ -48,7 +48,9 @@ def jpeg_payloads(log: Path) -> list[bytes]:
 
     with open(log, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        topics = [c.topic for c in reader.get_summary().channels.values()
+        summary = reader.get_summary()
+        assert summary is not None    # the simulator writes one
+        topics = [c.topic for c in summary.channels.values()
                   if c.topic.endswith("/compressed")]
         return [bytes(m.data) for _, _, _, m in reader.iter_decoded_messages(topics=topics)]
 
@@ -67,7 +69,7 @@ def floor_run(payloads: list[bytes], workers: int) -> tuple[float, float]:
 
     def one(buf: bytes) -> int:
         if not hasattr(local, "orb"):
-            local.orb = cv2.ORB_create(nfeatures=fx.n_features, edgeThreshold=fx.edge_threshold,
+            local.orb = cv2.ORB.create(nfeatures=fx.n_features, edgeThreshold=fx.edge_threshold,
                                        patchSize=fx.edge_threshold, fastThreshold=fx.fast_threshold)
             local.clahe = cv2.createCLAHE(clipLimit=fx.clahe_clip, tileGridSize=fx.clahe_tiles)
         g = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_GRAYSCALE)

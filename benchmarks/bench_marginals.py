@@ -35,7 +35,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -58,15 +60,20 @@ def load() -> str:
     return "load avg {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())
 
 
-def best_of(fn, repeats: int) -> tuple[float, float, object]:
-    """(best wall s, CPU s of that run, result)."""
-    best = (np.inf, np.inf, None)
+T = TypeVar("T")
+
+
+def best_of(fn: Callable[[], T], repeats: int) -> tuple[float, float, T]:
+    """(best wall s, CPU s of that run, result) of `repeats` (at least 1) calls."""
+    best: tuple[float, float, T] | None = None
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
         out = fn()
         dt, dc = time.perf_counter() - t, time.process_time() - c
-        if dt < best[0]:
+        if best is None or dt < best[0]:
             best = (dt, dc, out)
+    if best is None:
+        raise ValueError("best_of needs at least one repeat")
     return best
 
 

@@ -24,6 +24,7 @@ import resource
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +38,7 @@ from replay.analysis.config import AnalysisConfig
 from replay.analysis.observers import Observer
 from replay.logs.logfile import open_log
 from replay.vision import matching
+from replay.vision.store import FeatureStore
 
 
 def cpu_s() -> float:
@@ -63,9 +65,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{time.perf_counter() - t0:.1f} s (not timed)")
     matching.MIN_PAIRS = 0
 
-    results = {}
+    results: dict[str, tuple[float, float, float, Any]] = {}     # wall s, CPU s, peak MB, links
     for name, workers in (("one thread", 1), (f"{args.processes} processes", args.processes)):
-        best = None
+        best: tuple[float, float, float, Any] | None = None
         for _ in range(args.repeat):
             c0, w0 = cpu_s(), time.perf_counter()
             with TreePssPeak() as rss:
@@ -74,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             wall, cpu = time.perf_counter() - w0, cpu_s() - c0
             if best is None or wall < best[0]:
                 best = (wall, cpu, rss.peak_mb, links)
+        assert best is not None, "--repeat must be at least 1"
         results[name] = best
     (w1, c1, _, one), (wp, cp, _, many) = results.values()
     n = one.n_candidates
@@ -85,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     same = all(np.array_equal(getattr(one, f), getattr(many, f)) for f in
                ("links", "inliers", "matches", "overlap", "sigma", "candidate_inliers"))
     print(f"same links and numbers: {same}; warnings: {list(many.warnings) or 'none'}")
-    data.features.close()
+    if isinstance(data.features, FeatureStore):
+        data.features.close()
     return 0 if same else 1
 
 

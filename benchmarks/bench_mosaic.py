@@ -58,8 +58,8 @@ def render_pool(path: Path) -> None:
     pad = 2 * Z * math.tan(fov / 2)
     lo, hi = block[:, :2].min(axis=0) - pad, block[:, :2].max(axis=0) + pad
     seabed = Seabed(seed=3, bounds=(*lo, *hi))
-    jpegs = [cv2.imencode(".jpg", render_view(seabed, *p, Z, fov, W, H, rng=np.random.default_rng(i)),
-                          [cv2.IMWRITE_JPEG_QUALITY, 80])[1] for i, p in enumerate(block)]
+    jpegs = [cv2.imencode(".jpg", render_view(seabed, x, y, yaw, Z, fov, W, H, rng=np.random.default_rng(i)),
+                          [cv2.IMWRITE_JPEG_QUALITY, 80])[1] for i, (x, y, yaw) in enumerate(block)]
     np.savez(path, data=np.concatenate(jpegs), ends=np.cumsum([len(j) for j in jpegs]))
 
 
@@ -193,6 +193,7 @@ def main() -> int:
         load0 = os.getloadavg()
         proc = subprocess.Popen([sys.executable, __file__, "--child", str(n), "--resolution", str(args.resolution),
                                  "--pool", str(pool)], stdout=subprocess.PIPE, cwd=ROOT, text=True)
+        assert proc.stdout is not None     # stdout=PIPE
         out_text = proc.stdout.read()
         _, status, usage = os.wait4(proc.pid, 0)
         if os.waitstatus_to_exitcode(status) != 0:

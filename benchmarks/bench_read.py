@@ -26,6 +26,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,7 +45,7 @@ def write_mission(path: Path, n_images: int, seed: int = 0) -> None:
 
     st = T.typestore(2)
     rng = np.random.default_rng(seed)
-    tex = rng.normal(128, 40, (480 + 64, 4000)).astype(np.float32)
+    tex: np.ndarray = rng.normal(128, 40, (480 + 64, 4000)).astype(np.float32)
     tex = cv2.GaussianBlur(tex, (0, 0), 2.0)
     tex = np.clip(tex + rng.normal(0, 6, tex.shape), 0, 255).astype(np.uint8)
     t0 = 1_700_000_000_000_000_000
@@ -107,13 +108,13 @@ def run_variant(variant: str, path: str, trace: bool) -> dict:
                 n += 1
     else:
         from replay.logs.logfile import read_survey
-        shapes = []
+        shapes: list[tuple[int, ...]] = []
 
         def drop(i, ts, img):  # keeps nothing
             if not shapes and img is not None:
                 shapes.append(img.shape)
 
-        kw = {} if variant == "nosink" else {"image_sink": drop}
+        kw: dict[str, Any] = {} if variant == "nosink" else {"image_sink": drop}
         if variant.startswith("reduce"):
             kw["image_reduce"] = int(variant[-1])
         s = read_survey(path, **kw)

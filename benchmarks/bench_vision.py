@@ -25,6 +25,7 @@ import resource
 import sys
 import time
 import tracemalloc
+from typing import Any
 
 import cv2
 import numpy as np
@@ -80,12 +81,13 @@ def bare_loop(jpegs: list[bytes], pairs: np.ndarray, ext: FeatureExtractor) -> t
     """The textbook OpenCV loop: same detections (CLAHE + ORB, same parameters), every
     candidate pair matched with BFMatcher.knnMatch on all descriptors."""
     t0 = time.perf_counter()
-    orb = cv2.ORB_create(nfeatures=ext.n_features, edgeThreshold=ext.edge_threshold,
+    orb = cv2.ORB.create(nfeatures=ext.n_features, edgeThreshold=ext.edge_threshold,
                          patchSize=ext.edge_threshold, fastThreshold=ext.fast_threshold)
     clahe = cv2.createCLAHE(clipLimit=ext.clahe_clip, tileGridSize=ext.clahe_tiles)
     kps, descs = [], []
     for buf in jpegs:
         g = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_GRAYSCALE)
+        assert g is not None          # the benchmark's own renders
         k, d = orb.detectAndCompute(clahe.apply(g), None)
         kps.append(np.array([p.pt for p in k], np.float32).reshape(-1, 2))
         descs.append(d)
@@ -139,7 +141,7 @@ def main() -> int:
     dr = dead_reckoned(states, model, d)
     cv2_threads = cv2.getNumThreads()
 
-    best = {}
+    best: dict[str, tuple[Any, ...]] = {}      # stage(...)'s results, and the bare loop's (s, links)
     for _ in range(args.repeat):
         for key, kw in (("stage 2 threads", dict(workers=2)),
                         ("stage 1 thread", dict(workers=1)),

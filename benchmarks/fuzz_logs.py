@@ -195,7 +195,7 @@ def reproduce(rec: dict, run: dict, sources: dict[str, tuple[Path, str]]) -> lis
     return lines
 
 
-def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> None:
+def summarise(records: list[dict], sources: dict[str, tuple[Path, str]], show: int, elapsed: float, args) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -323,9 +323,9 @@ def main(argv=None) -> int:
         for results in args.summarise:
             for r in read_results(results):
                 latest[(r["format"], r["kind"], r["seed"])] = r
-        records = list(latest.values())
+        records: list[dict] = list(latest.values())
         records.sort(key=lambda r: (r["seed"], r["format"], r["kind"]))
-        srcs = {}
+        srcs: dict[str, tuple[Path, str]] = {}     # as make_sources gives them
         for r in records:
             path = Path(r["source"])
             srcs.setdefault(r["format"], (path, "" if r["format"] in given else " ".join(
@@ -359,7 +359,7 @@ def main(argv=None) -> int:
           ", ".join(f"{f}={p}" for f, (p, _) in sources.items()), flush=True)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    records: list[dict] = []
+    records = []
     t0 = time.monotonic()
     results_file = open(work / "results.jsonl", "a") if args.keep else None  # noqa: SIM115 (closed below)
     try:
