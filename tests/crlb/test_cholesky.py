@@ -69,7 +69,7 @@ def test_factor_is_a_square_root_and_solves_match_dense(comps: tuple[int, ...], 
     assert analysis.tree.n_supernodes > 10
     f = SparseCholesky(analysis, vals)
     A = dense(pattern, vals)
-    m = A.shape[0]
+    m = int(A.shape[0])
     eye = np.eye(m)
     M = np.column_stack([f.r_inverse(eye[:, i]) for i in range(m)])
     Mt = np.column_stack([f.r_inverse_t(eye[:, i]) for i in range(m)])
@@ -155,7 +155,8 @@ def test_bad_values_and_foreign_patterns_are_refused() -> None:
         SparseCholesky(a, values[:, :2, :])
     other, _ = node_blocks(grid_information(6, 6, rng))
     assert a.slots(other) is None                         # another node count
-    assert np.array_equal(a.slots(pattern), np.arange(len(pattern.indices)))
+    slots = a.slots(pattern)
+    assert slots is not None and np.array_equal(slots, np.arange(len(pattern.indices)))
 
 
 def test_cholesky_factor_hands_over_each_supernode_in_order_with_the_same_blocks() -> None:
@@ -171,8 +172,12 @@ def test_cholesky_factor_hands_over_each_supernode_in_order_with_the_same_blocks
     V += 4.0 * np.eye(2) * (pattern.row == pattern.indices)[a.entry_block][:, None, None]   # diagonally dominant
     plain = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps, keep=lambda s, W, L: (W, L))
     seen = []
-    kept = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps,
-                           keep=lambda s, W, L: seen.append(s) or (W.copy(), None if L is None else -L))
+
+    def keep(s: int, W: np.ndarray, L: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+        seen.append(s)
+        return W.copy(), None if L is None else -L
+
+    kept = cholesky_factor(V.reshape(-1).copy(), 2, a.tree, a.maps, keep=keep)
     assert seen == list(range(a.tree.n_supernodes))
     for (W0, L0), (W1, L1) in zip(plain, kept):
         np.testing.assert_array_equal(W0, W1)

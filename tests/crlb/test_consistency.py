@@ -22,7 +22,7 @@ def test_errors_share_node_0_by_translation_only() -> None:
     truth = np.array([[10.0, 5.0], [11.0, 5.0], [11.0, 6.0]])          # another origin
     est = np.array([[0.0, 0.0], [1.1, 0.0], [1.0, 0.9]])
     e = errors_at_node0(est, truth)
-    np.testing.assert_allclose(e, [[0, 0], [0.1, 0], [0, -0.1]], atol=1e-12)
+    np.testing.assert_allclose(e, [[0.0, 0.0], [0.1, 0.0], [0.0, -0.1]], atol=1e-12)
     with pytest.raises(ValueError, match="node 0"):
         errors_at_node0(est, np.array([[np.nan, 0.0], [1, 0], [1, 1]]))
 

@@ -120,7 +120,7 @@ def test_best_plan_and_pareto_against_brute_force():
     budget = 0.05
     ok = np.isfinite(std) & (std <= budget)
     b = best_plan(res, budget)
-    assert b.area_m2 == area[ok].max() and b.max_std_m <= budget
+    assert b is not None and b.area_m2 == area[ok].max() and b.max_std_m <= budget
     assert best_plan(res, 0.001) is None
     front = {(p.area_m2, p.max_std_m) for p in pareto_front(res)}
     pts = [(a, s) for a, s in zip(area.ravel(), std.ravel()) if np.isfinite(s)]
@@ -157,7 +157,9 @@ def test_best_plan_margin_skips_isolated_cells():
     std[4, 4] = 0.01              # an isolated cell with the largest area
     area = np.add.outer(np.arange(5.0), np.arange(5.0))
     res = _synthetic(std, area)
-    assert best_plan(res, 0.05).area_m2 == 8.0
+    best = best_plan(res, 0.05)
+    assert best is not None and best.area_m2 == 8.0
     robust = best_plan(res, 0.05, margin=1)
+    assert robust is not None
     # The block's centre: the largest area whose eight neighbours are in the budget too.
     assert (robust.d, robust.h) == (0.2, 0.2)

@@ -121,8 +121,8 @@ def random_graph(rng: np.random.Generator, n: int) -> PoseGraph:
 def three_node_graph() -> PoseGraph:
     states = np.array([[0.0, 0.0, 0.1], [0.3, 0.1, 0.2], [0.5, 0.5, -0.3]])
     odo_cov = np.array([[[1e-4, 2e-5], [2e-5, 3e-4]], [[2e-4, 0.0], [0.0, 1e-4]]])
-    return PoseGraph(states, [[0, 1], [1, 2]], odo_cov, np.full(3, 1.0 * DEG),
-                     [[1, 2]], [0.5 * DEG])
+    return PoseGraph(states, np.array([[0, 1], [1, 2]]), odo_cov, np.full(3, 1.0 * DEG),
+                     np.array([[1, 2]]), np.array([0.5 * DEG]))
 
 
 def test_three_node_camera_information_structure():

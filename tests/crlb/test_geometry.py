@@ -25,7 +25,7 @@ def test_path_length() -> None:
 
 
 def test_wrap_angle() -> None:
-    np.testing.assert_allclose(wrap_angle([0.0, 3 * math.pi / 2, -3 * math.pi / 2, 7.0]),
+    np.testing.assert_allclose(wrap_angle(np.array([0.0, 3 * math.pi / 2, -3 * math.pi / 2, 7.0])),
                                [0.0, -math.pi / 2, math.pi / 2, 7.0 - 2 * math.pi])
     assert float(wrap_angle(math.pi)) == pytest.approx(math.pi)
 

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import pickle
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -55,7 +56,8 @@ def rel_err(C: np.ndarray, R: np.ndarray) -> float:
     return float(np.max(np.abs(C - R).max(axis=(1, 2)) / np.abs(R).max(axis=(1, 2))))
 
 
-def random_geometric_graph(seed: int, n: int = 150, frame: str = "world") -> tuple[PoseGraph, SensorModel]:
+def random_geometric_graph(seed: int, n: int = 150, frame: Literal["world", "body"] = "world"
+                           ) -> tuple[PoseGraph, SensorModel]:
     """A random walk that wanders and crosses itself: not a boustrophedon."""
     rng = np.random.default_rng(seed)
     model = SensorModel(camera_frame=frame, scene_depth=1.0)
@@ -261,7 +263,7 @@ def test_disconnected_chain_is_named(frame):
     states = np.vstack([s1, s2])
     edges = np.vstack([e1, e2 + 10])
     g = PoseGraph(states, edges, np.vstack([c1, c2]), np.full(16, DEG),
-                  [[0, 2], [3, 5], [11, 13]], np.full(3, DEG))
+                  np.array([[0, 2], [3, 5], [11, 13]]), np.full(3, DEG))
     with pytest.raises(UnboundedNodesError) as exc:
         node_covariances(fisher_information(g, model))
     np.testing.assert_array_equal(exc.value.nodes, np.arange(10, 16))
@@ -274,7 +276,7 @@ def test_isolated_node_and_headingless_nodes_are_named():
     sigma_h = np.full(8, DEG)
     sigma_h[[5, 6]] = np.inf            # no compass on 5 and 6, no camera link there
     # node 7: odometry edge removed, nothing else -> its position is free
-    g = PoseGraph(s, e[:-1], c[:-1], sigma_h, [[0, 2], [1, 3]], np.full(2, DEG))
+    g = PoseGraph(s, e[:-1], c[:-1], sigma_h, np.array([[0, 2], [1, 3]]), np.full(2, DEG))
     with pytest.raises(UnboundedNodesError) as exc:
         node_covariances(fisher_information(g, model))
     np.testing.assert_array_equal(exc.value.nodes, [5, 6, 7])
@@ -286,7 +288,7 @@ def test_heading_tied_through_camera_is_bounded():
     s, e, c = chain(8)
     sigma_h = np.full(8, DEG)
     sigma_h[5] = np.inf
-    g = PoseGraph(s, e, c, sigma_h, [[4, 5], [0, 2]], np.full(2, DEG))
+    g = PoseGraph(s, e, c, sigma_h, np.array([[4, 5], [0, 2]]), np.full(2, DEG))
     J = fisher_information(g, model)
     assert rel_err(node_covariances(J), dense_blocks(J)) < 1e-8
 
@@ -297,7 +299,7 @@ def test_unobserved_direction_raises_singular():
     model = SensorModel()
     s, e, c = chain(8)
     states = np.vstack([s, [[0.9, 0.4, 0.0]]])
-    g = PoseGraph(states, e, c, np.full(9, DEG), [[0, 2], [3, 8]], np.full(2, DEG))
+    g = PoseGraph(states, e, c, np.full(9, DEG), np.array([[0, 2], [3, 8]]), np.full(2, DEG))
     with pytest.raises(SingularInformationError) as exc:
         node_covariances(fisher_information(g, model))
     assert 8 in exc.value.nodes
@@ -509,7 +511,7 @@ def tree_invariants(tree, graph):
     sn_of_pos = np.repeat(np.arange(ns), np.diff(st))
     pos = np.empty(n, dtype=np.int64)
     pos[order] = np.arange(n)
-    ancestors = [set() for _ in range(ns)]
+    ancestors: list[set[int]] = [set() for _ in range(ns)]
     for s in range(ns - 1, -1, -1):
         if par[s] >= 0:
             ancestors[s] = {par[s]} | ancestors[par[s]]
@@ -640,13 +642,13 @@ def test_engine_on_random_spd_block_chain_with_any_partition(k):
             if 0 <= j < n:
                 A[i * k:i * k + k, j * k:j * k + k] += rng.standard_normal((k, k))
     A = A + A.T + 12 * np.eye(n * k)
-    ip, ix, vals = [0], [], []
+    row_start, cols, blocks = [0], [], []
     for i in range(n):
         for j in range(max(0, i - 1), min(n, i + 2)):
-            ix.append(j)
-            vals.append(A[i * k:i * k + k, j * k:j * k + k])
-        ip.append(len(ix))
-    ip, ix, vals = np.array(ip), np.array(ix), np.array(vals)
+            cols.append(j)
+            blocks.append(A[i * k:i * k + k, j * k:j * k + k])
+        row_start.append(len(cols))
+    ip, ix, vals = np.array(row_start), np.array(cols), np.array(blocks)
     S = np.linalg.inv(A)
     ref = np.stack([S[k * i:k * i + k, k * i:k * i + k] for i in range(n)])
     g = sp.csr_matrix((np.ones(len(ix)), ix, ip), shape=(n, n))
@@ -707,7 +709,8 @@ def test_handed_blocks_equal_the_dense_inverse_and_are_released(frame):
         handed_block_covariances(blocks)
     assert blocks == [] and values() is None
     with pytest.raises(ValueError, match="a list"):
-        handed_block_covariances(tuple(fisher_blocks(g, model)))
+        not_a_list: Any = tuple(fisher_blocks(g, model))       # wrong on purpose: checked at run time
+        handed_block_covariances(not_a_list)
 
 
 def test_node_blocks_of_a_bad_matrix_are_rejected():

@@ -47,18 +47,18 @@ def test_area_hand_cases():
     D = 1.0919
     r = D / 2
     circle = np.pi * r * r
-    assert footprint_union_area([[3.0, -2.0]], D) == pytest.approx(circle, rel=1e-13)
-    assert footprint_union_area([[0, 0], [10, 0]], D) == pytest.approx(2 * circle, rel=1e-13)
-    assert footprint_union_area([[0, 0], [D, 0]], D) == pytest.approx(2 * circle, rel=1e-13)  # tangent
+    assert footprint_union_area(np.array([[3.0, -2.0]]), D) == pytest.approx(circle, rel=1e-13)
+    assert footprint_union_area(np.array([[0, 0], [10, 0]]), D) == pytest.approx(2 * circle, rel=1e-13)
+    assert footprint_union_area(np.array([[0, 0], [D, 0]]), D) == pytest.approx(2 * circle, rel=1e-13)  # tangent
     for d in (0.01, 0.3, 0.8, 1.09):
-        assert footprint_union_area([[0, 0], [d, 0]], D) == pytest.approx(2 * circle - lens(r, d),
+        assert footprint_union_area(np.array([[0, 0], [d, 0]]), D) == pytest.approx(2 * circle - lens(r, d),
                                                                           rel=1e-12)
     # coincident images count once; a third disc far away adds a full circle
-    assert footprint_union_area([[0, 0], [0, 0], [0, 0], [5, 5]], D) == pytest.approx(2 * circle)
+    assert footprint_union_area(np.array([[0, 0], [0, 0], [0, 0], [5, 5]]), D) == pytest.approx(2 * circle)
     # three collinear discs spaced s: inclusion-exclusion; the outer pair's lens lies
     # inside the middle disc, so the pair and triple terms cancel: 3C - 2 lens(s)
     for s in (0.2, 0.5, 0.7):
-        assert footprint_union_area([[0, 0], [s, 0], [2 * s, 0]], D) == pytest.approx(
+        assert footprint_union_area(np.array([[0, 0], [s, 0], [2 * s, 0]]), D) == pytest.approx(
             3 * circle - 2 * lens(r, s), rel=1e-12)
     assert footprint_union_area(np.zeros((0, 2)), D) == 0.0
 
@@ -102,11 +102,11 @@ def test_area_is_translation_and_order_invariant():
 
 def test_area_rejects_bad_input():
     with pytest.raises(ValueError):
-        footprint_union_area([[0.0, np.nan]], 1.0)
+        footprint_union_area(np.array([[0.0, np.nan]]), 1.0)
     with pytest.raises(ValueError):
-        footprint_union_area([[0.0, 0.0]], -1.0)
+        footprint_union_area(np.array([[0.0, 0.0]]), -1.0)
     with pytest.raises(ValueError):
-        footprint_union_area([1.0, 2.0], 1.0)
+        footprint_union_area(np.array([1.0, 2.0]), 1.0)
 
 
 def test_evaluate_one_call():

@@ -60,7 +60,7 @@ def test_information_of_a_near_coincident_link_stays_finite(phi):
     for r in [1e-3, 1e-6, 1e-9, 1e-12, 4e-15]:
         states = np.array([[0.0, 0.0, 0.0], [r * np.cos(phi), r * np.sin(phi), 0.0]])
         g = PoseGraph(states, np.zeros((0, 2)), np.zeros((0, 2, 2)), np.full(2, DEG),
-                      [[0, 1]], model.camera_sigma(r))
+                      np.array([[0, 1]]), model.camera_sigma(r))
         J = fisher_information(g, model).toarray()
         assert np.all(np.isfinite(J))
         blocks.append(J[3:5, 3:5])

@@ -155,9 +155,10 @@ def test_two_nodes_solved_by_hand() -> None:
     # mean of c_1 and theta_0 + dtheta.
     so, sc, sh, phi, dtheta, c1 = 0.05, 0.01, 0.02, 0.1, 0.25, 0.3
     model = MODEL.with_(anchor_information=1e12)
-    graph = PoseGraph(np.zeros((2, 3)) + [[0, 0, 0], [1, 0, 0]], [[0, 1]], [so ** 2 * np.eye(2)],
-                      [sh, sh], [[0, 1]], [sc])
-    z = GraphMeasurements([[1.0, 0.0]], [0.0, c1], [[phi, dtheta]], [0.0, 0.0, 0.0])
+    graph = PoseGraph(np.zeros((2, 3)) + [[0, 0, 0], [1, 0, 0]], np.array([[0, 1]]),
+                      np.array([so ** 2 * np.eye(2)]), np.array([sh, sh]), np.array([[0, 1]]), np.array([sc]))
+    z = GraphMeasurements(np.array([[1.0, 0.0]]), np.array([0.0, c1]), np.array([[phi, dtheta]]),
+                          np.array([0.0, 0.0, 0.0]))
     sol = solve(graph, z, model, gate_sigma=math.inf)
     a = optimize.brentq(lambda a: (sc ** 2 / so ** 2) * math.sin(2 * a) / 2 + a - phi, 0.0, phi, xtol=1e-15)
     assert a == pytest.approx(0.1 - 0.02 * math.sin(0.192), abs=1e-5)   # the azimuth gives a little
@@ -225,15 +226,16 @@ def test_heading_reference_is_the_compass_and_link_least_squares() -> None:
     expected = np.linalg.lstsq(H, b, rcond=None)[0]
     np.testing.assert_allclose(wrap(ref - expected), 0, atol=1e-12)
     # A linked pair without any compass has no absolute heading.
-    g_free = PoseGraph(np.zeros((2, 3)), np.zeros((0, 2)), np.zeros((0, 2, 2)), np.inf, [[0, 1]], [0.01])
+    g_free = PoseGraph(np.zeros((2, 3)), np.zeros((0, 2)), np.zeros((0, 2, 2)), np.full(2, np.inf),
+                       np.array([[0, 1]]), np.array([0.01]))
     with pytest.raises(ValueError, match="not determined"):
-        heading_reference(g_free, [0.0, 0.0], [0.1])
+        heading_reference(g_free, np.array([0.0, 0.0]), np.array([0.1]))
 
 
 def test_world_azimuth_of_a_registration() -> None:
     # Heading north, node j due east: j is to the right (starboard), bearing -pi/2 in FLU,
     # and the world azimuth is 0 (east).
-    z = camera_measurements_from_registration([-np.pi / 2], [0.2], [np.pi / 2])
+    z = camera_measurements_from_registration(np.array([-np.pi / 2]), np.array([0.2]), np.array([np.pi / 2]))
     np.testing.assert_allclose(z, [[0.0, 0.2]], atol=1e-15)
     # Any states: bearing from the body-frame offset (crlb.geometry) plus the heading is atan2.
     rng = np.random.default_rng(5)
@@ -242,7 +244,7 @@ def test_world_azimuth_of_a_registration() -> None:
     body = world_to_body(xj - xi, th)
     az = camera_measurements_from_registration(np.arctan2(body[:, 1], body[:, 0]), np.zeros(50), th)[:, 0]
     np.testing.assert_allclose(wrap(az - np.arctan2(*(xj - xi).T[::-1])), 0, atol=1e-12)
-    body_frame = camera_measurements_from_registration([0.3], [0.0], [1.0], frame="body")
+    body_frame = camera_measurements_from_registration(np.array([0.3]), np.array([0.0]), np.array([1.0]), frame="body")
     assert body_frame[0, 0] == pytest.approx(0.3)
 
 

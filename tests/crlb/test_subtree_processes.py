@@ -4,6 +4,7 @@ dies or fails is replaced by the main process with a warning."""
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -154,7 +155,8 @@ def test_breakdown_in_a_worker_names_the_same_nodes(square_J, always_parallel, b
 
 
 def test_workers_must_be_positive(square_J):
-    for bad in (0, -1, 1.5, True):
+    wrong: list[Any] = [0, -1, 1.5, True]      # not positive ints, on purpose: checked at run time
+    for bad in wrong:
         with pytest.raises(ValueError, match="workers"):
             node_covariances(square_J, workers=bad)
 
@@ -176,7 +178,7 @@ def test_no_workers_inside_a_daemonic_process(monkeypatch):
     import multiprocessing
 
     monkeypatch.setattr(multiprocessing.current_process(), "_config",
-                        {**multiprocessing.current_process()._config, "daemon": True})
+                        {**vars(multiprocessing.current_process())["_config"], "daemon": True})
     assert not subtree_processes.can_fork()
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rosbags.typesys import get_types_from_msg
@@ -132,9 +133,9 @@ def write_log(path: Path, fmt: str, log: list, custom: bool = True,
             msgs.append((t, topic, msgtype, build(st, msgtype, values)))
     msgs.sort(key=lambda m: m[0])
     if fmt == "mcap":
-        from mcap_ros2.writer import Writer
+        from mcap_ros2.writer import Writer as Ros2McapWriter
         with open(path, "wb") as f:
-            w = Writer(f, chunk_size=chunk_size)
+            w = Ros2McapWriter(f, chunk_size=chunk_size)
             schemas = {}
             for _, msgtype, _ in log:
                 if msgtype not in schemas:
@@ -144,36 +145,37 @@ def write_log(path: Path, fmt: str, log: list, custom: bool = True,
                 w.write_message(topic, schemas[msgtype], to_dict(obj), log_time=t, publish_time=t)
             w.finish()
     elif fmt == "mcap-ros1":
-        from mcap.writer import Writer
+        from mcap.writer import Writer as McapWriter
         with open(path, "wb") as f:
-            w = Writer(f, chunk_size=chunk_size)
-            w.start(profile="ros1", library="test")
+            raw = McapWriter(f, chunk_size=chunk_size)
+            raw.start(profile="ros1", library="test")
             chans = {}
             for topic, msgtype, _ in log:
                 text = st.generate_msgdef(msgtype, ros_version=1)[0]
-                sid = w.register_schema(name=msgtype.replace("/msg/", "/"), encoding="ros1msg",
-                                        data=text.encode())
-                chans[topic] = w.register_channel(topic=topic, message_encoding="ros1",
-                                                  schema_id=sid)
+                sid = raw.register_schema(name=msgtype.replace("/msg/", "/"), encoding="ros1msg",
+                                          data=text.encode())
+                chans[topic] = raw.register_channel(topic=topic, message_encoding="ros1",
+                                                    schema_id=sid)
             for t, topic, msgtype, obj in msgs:
-                w.add_message(chans[topic], log_time=t, publish_time=t,
-                              data=bytes(st.serialize_ros1(obj, msgtype)))
-            w.finish()
+                raw.add_message(chans[topic], log_time=t, publish_time=t,
+                                data=bytes(st.serialize_ros1(obj, msgtype)))
+            raw.finish()
     elif fmt == "ros1":
-        from rosbags.rosbag1 import Writer
-        with Writer(path) as w:
-            conns = {topic: w.add_connection(topic, msgtype, typestore=st)
+        from rosbags.rosbag1 import Writer as Bag1Writer
+        with Bag1Writer(path) as bag1:
+            conns = {topic: bag1.add_connection(topic, msgtype, typestore=st)
                      for topic, msgtype, _ in log}
             for t, topic, msgtype, obj in msgs:
-                w.write(conns[topic], t, st.serialize_ros1(obj, msgtype))
+                bag1.write(conns[topic], t, st.serialize_ros1(obj, msgtype))
     elif fmt in ("ros2", "ros2-mcap"):
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Bag2Writer
         plugin = StoragePlugin.MCAP if fmt == "ros2-mcap" else StoragePlugin.SQLITE3
-        with Writer(path, version=9, storage_plugin=plugin) as w:
-            conns = {topic: w.add_connection(topic, msgtype, typestore=st)
+        with Bag2Writer(path, version=9, storage_plugin=plugin) as bag2:
+            conns = {topic: bag2.add_connection(topic, msgtype, typestore=st)
                      for topic, msgtype, _ in log}
             for t, topic, msgtype, obj in msgs:
-                w.write(conns[topic], t, st.serialize_cdr(obj, msgtype))
+                bag2.write(conns[topic], t, st.serialize_cdr(obj, msgtype))
     else:
         raise ValueError(fmt)
     return path
@@ -188,7 +190,9 @@ def basic_log(n_img: int = 4, dvl_type: str = T.DVL, heading_type: str = T.IMU,
     """A small mission: DVL 5 Hz, heading 10 Hz, images 1 Hz (PNG of a gradient)."""
     import cv2
     dur = n_img * dt_img
-    dvl, head, img = [], [], []
+    dvl: list[tuple[int, dict[str, Any]]] = []
+    head: list[tuple[int, dict[str, Any]]] = []
+    img: list[tuple[int, dict[str, Any]]] = []
     for i in range(int(dur * 5)):
         t = T0 + int(i * 0.2e9)
         v = {"x": 0.5 + 0.01 * i, "y": 0.1, "z": -0.02}

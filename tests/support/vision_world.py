@@ -22,8 +22,7 @@ class NoiseWorld:
         rows = int(math.ceil((bounds[3] - bounds[1]) / res))
         tex = np.zeros((rows, cols), np.float32)
         for sigma_px, w in ((1.5, 1.0), (4.0, 1.0), (12.0, 0.7)):
-            n = rng.standard_normal((rows, cols)).astype(np.float32)
-            n = cv2.GaussianBlur(n, (0, 0), sigma_px)
+            n = cv2.GaussianBlur(rng.standard_normal((rows, cols)).astype(np.float32), (0, 0), sigma_px)
             tex += w * n / n.std()
         tex = 128 + 40 * tex / tex.std()
         xs = self.x0 + (np.arange(cols) + 0.5) * res
