@@ -72,7 +72,7 @@ def _rosbags_messages(path: Path) -> list[tuple[str, int, object]]:
         return [(c.topic, t, r.deserialize(raw, c.msgtype)) for c, t, raw in r.messages()]
 
 
-def _index_pos(data: bytes) -> int:
+def _index_pos(data: bytes | bytearray) -> int:
     """Where the index starts, from the bag header as rosbags parses it."""
     bio = BytesIO(data)
     bio.readline()
@@ -102,8 +102,9 @@ def _read_through_source(path: Path) -> tuple[list[tuple[str, int, object]], lis
 
 def _plain(obj: object) -> object:
     """A rosbags message as (type name, field values...), comparable across typestores."""
-    if dataclasses.is_dataclass(obj):
-        return (obj.__msgtype__, *(_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+    msgtype = getattr(obj, "__msgtype__", None)
+    if msgtype is not None and dataclasses.is_dataclass(obj):
+        return (msgtype, *(_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
                                    if not f.name.startswith("__")))
     return obj
 

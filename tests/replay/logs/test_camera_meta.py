@@ -65,7 +65,7 @@ def test_fov_with_radial_distortion():
 def test_unusable_camera_info():
     assert _info(320.0).problem() is None
     bad = Intrinsics("/c", "cam", 640, 480, (0.0,) * 9, "", ())
-    assert "uncalibrated" in bad.problem()
+    assert "uncalibrated" in (bad.problem() or "")
 
 
 def test_camera_info_matched_by_namespace_then_frame():
@@ -81,7 +81,8 @@ def test_camera_info_matched_by_namespace_then_frame():
 
 
 def _q(r: Rotation) -> tuple[float, float, float, float]:
-    return tuple(float(v) for v in r.as_quat())
+    x, y, z, w = (float(v) for v in r.as_quat())
+    return x, y, z, w
 
 
 @pytest.mark.parametrize("psi_deg", [0.0, 90.0, -30.0, 180.0])
@@ -92,30 +93,30 @@ def test_mount_yaw_through_a_chain(psi_deg):
     tfs = [StaticTransform("base_link", "camera_link", (0.3, 0.0, -0.2), _q(Rotation.from_euler("z", psi))),
            StaticTransform("camera_link", "camera_optical_frame", (0.0, 0.0, 0.0), _q(OPTICAL))]
     m, why = mount_from_transforms(tfs, "camera_optical_frame")
-    assert why == "" and m.body_frame == "base_link"
+    assert why == "" and m is not None and m.body_frame == "base_link"
     assert m.chain == ("base_link", "camera_link", "camera_optical_frame")
     c, s = math.cos(psi), math.sin(psi)
-    np.testing.assert_allclose(m.rotation, [[c, s, 0], [s, -c, 0], [0, 0, -1]], atol=1e-12)
+    np.testing.assert_allclose(m.rotation, [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]], atol=1e-12)
     assert math.remainder(math.degrees(m.yaw_rad) - psi_deg, 360) == pytest.approx(0.0, abs=1e-9)
     assert m.tilt_deg == pytest.approx(0.0, abs=1e-6)
     # base_link under odom / map (a whole tree in /tf_static): the body frame is still base_link
     m2, _ = mount_from_transforms([StaticTransform("odom", "base_link", (1, 2, 3), _q(Rotation.from_euler("z", 1.0))),
                                    *tfs], "camera_optical_frame")
-    assert m2.body_frame == "base_link" and m2.yaw_rad == pytest.approx(m.yaw_rad, abs=1e-12)
+    assert m2 is not None and m2.body_frame == "base_link" and m2.yaw_rad == pytest.approx(m.yaw_rad, abs=1e-12)
 
 
 def test_mount_of_a_tilted_and_a_sideways_camera():
     # pitched forward 20 deg about body y, then pointing down: +u stays in the x-z plane
     r = Rotation.from_euler("y", math.radians(20)) * OPTICAL
     m, _ = mount_from_transforms([StaticTransform("base_link", "cam", (0, 0, 0), _q(r))], "cam")
-    assert m.yaw_rad == pytest.approx(0.0, abs=1e-12) and m.tilt_deg == pytest.approx(20.0, abs=1e-9)
+    assert m is not None and m.yaw_rad == pytest.approx(0.0, abs=1e-12) and m.tilt_deg == pytest.approx(20.0, abs=1e-9)
     # a camera_link-style frame (x out of the lens) pointed down: its z axis is horizontal
     r = Rotation.from_euler("y", math.pi / 2)
     m, _ = mount_from_transforms([StaticTransform("base_link", "cam", (0, 0, 0), _q(r))], "cam")
-    assert m.tilt_deg == pytest.approx(90.0, abs=1e-9)
+    assert m is not None and m.tilt_deg == pytest.approx(90.0, abs=1e-9)
     # no base_link: the root of the camera's tree is the body frame
     m, _ = mount_from_transforms([StaticTransform("vehicle", "cam", (0, 0, 0), _q(OPTICAL))], "cam")
-    assert m.body_frame == "vehicle"
+    assert m is not None and m.body_frame == "vehicle"
     # missing frame and loops are reported, not raised
     assert mount_from_transforms([], "cam")[0] is None
     loop = [StaticTransform("a", "b", (0, 0, 0), _q(OPTICAL)), StaticTransform("b", "a", (0, 0, 0), _q(OPTICAL))]
@@ -148,4 +149,4 @@ def test_camera_info_and_tf_static_read_from_logs(tmp_path, fmt):
     assert (ci.topic, ci.frame_id, ci.width, ci.height) == ("/camera/camera_info", "cam_optical", 32, 24)
     assert math.degrees(ci.fov_rad()) == pytest.approx(90.0, abs=1e-9)
     m, _ = mount_from_transforms(s.static_transforms, s.image_frame_id)
-    assert math.degrees(m.yaw_rad) == pytest.approx(90.0, abs=1e-9)
+    assert m is not None and math.degrees(m.yaw_rad) == pytest.approx(90.0, abs=1e-9)

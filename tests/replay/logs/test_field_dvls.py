@@ -55,8 +55,10 @@ def test_water_linked_dvl_is_read_natively(tmp_path, fmt):
     assert np.isnan(s.dvl.cov[[0, 7]]).all()
     # altitude from the DVL (the republish has none); -1 means invalid
     assert np.isnan(s.dvl.altitude[9]) and np.allclose(np.delete(s.dvl.altitude, 9), 2.3)
+    assert s.altitude is not None
     np.testing.assert_allclose(s.altitude.altitude, 2.3)
     # yaw sigma from the Imu covariance's yaw element (2 deg)
+    assert s.heading.sigma is not None
     np.testing.assert_allclose(s.heading.sigma, math.radians(2.0))
 
 
@@ -150,7 +152,7 @@ def test_field_path_reads_any_type(tmp_path):
     np.testing.assert_allclose(s.dvl.velocity[:, 0], 0.25)
     assert list(np.flatnonzero(~s.dvl.valid)) == [2]                  # bottom_track.valid beside it
     np.testing.assert_allclose(s.dvl.cov[0], 1e-4 * np.eye(3))        # its covariance beside it
-    assert s.roles.altitude == "/rdi/ensemble"
+    assert s.roles.altitude == "/rdi/ensemble" and s.altitude is not None
     np.testing.assert_allclose(s.altitude.altitude, 3.1)
     note = next(n for n in s.roles.notes if n.startswith("dvl:"))
     assert "bottom_track.velocity" in note and "named on the command line" in note

@@ -95,11 +95,11 @@ def test_dead_reckoning_within_predicted_error_of_ground_truth(flown):
     rng = np.random.default_rng(7)
     noisy = copy.deepcopy(clean)
     sig_h = np.radians(CFG.sigma_h_deg)
-    runs = []
+    run_errors = []
     for _ in range(48):
         noisy.heading.yaw[:] = plan.imu_yaw_true + rng.normal(0.0, sig_h, len(plan.imu_yaw_true))
-        runs.append(dead_reckon(noisy, SensorModel()).graph.states[:, :2] - truth - e0)
-    runs = np.array(runs)
+        run_errors.append(dead_reckon(noisy, SensorModel()).graph.states[:, :2] - truth - e0)
+    runs = np.array(run_errors)
     cov_h = np.einsum("rna,rnb->nab", runs, runs) / len(runs)
     cov_dvl = np.concatenate([np.zeros((1, 2, 2)), np.cumsum(tr.graph.odometry_cov, axis=0)])
     cov = cov_dvl + cov_h
@@ -113,11 +113,11 @@ def test_dead_reckoning_within_predicted_error_of_ground_truth(flown):
     along /= np.linalg.norm(along, axis=1, keepdims=True)
     cross = np.column_stack([-along[:, 1], along[:, 0]])
     r = e - e0
-    z = []
+    z_rows = []
     for d in (along, cross):
         sd = np.sqrt(np.einsum("na,nab,nb->n", d, cov, d))[1:]
-        z.append(np.einsum("na,na->n", d, r)[1:] / sd)
-    z = np.array(z)
+        z_rows.append(np.einsum("na,na->n", d, r)[1:] / sd)
+    z = np.array(z_rows)
     assert np.all(np.abs(z) < 4.0), np.abs(z).max()
     rms = np.sqrt(np.mean(z ** 2, axis=1))
     assert np.all((rms > 0.25) & (rms < 2.5)), rms

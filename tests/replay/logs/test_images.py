@@ -33,7 +33,7 @@ def _read_images(tmp_path, fmt, img_msgs, msgtype=T.IMAGE, **kw):
                                   for k, m in enumerate(img_msgs)]))
     name = {"mcap": "i.mcap", "ros1": "i.bag", "ros2": "ibag"}[fmt]
     p = write_log(tmp_path / name, fmt, log)
-    got = {}
+    got: dict[int, np.ndarray | None] = {}
     s = read_survey(p, image_sink=lambda i, t, im: got.__setitem__(i, im), **kw)
     return s, [got[i] for i in range(len(got))]
 

@@ -37,7 +37,9 @@ def survey(dvl_t, velocity, altitude=None, heading_t=None, image_t=None, alt=Non
 
 def test_window_is_the_central_bulk_widened_by_half_its_length_and_a_minute():
     t = np.arange(0.0, 1001.0)                    # 1001 samples at 1 Hz
-    lo, hi = plausible_window([t])
+    window = plausible_window([t])
+    assert window is not None
+    lo, hi = window
     q_lo, q_hi = 10.0, 990.0                      # the 1 % and 99 % quantiles of 0..1000
     pad = 0.5 * (q_hi - q_lo) + TIME_SLACK_S
     assert lo == pytest.approx(q_lo - pad) and hi == pytest.approx(q_hi + pad)
@@ -57,7 +59,7 @@ def test_a_stamp_decades_away_is_dropped_from_every_series_and_counted():
     assert np.isnan(s.dvl.t[100]) and np.isfinite(np.delete(s.dvl.t, 100)).all()
     assert np.isnan(s.heading.t[[5, 7]]).all() and np.isfinite(s.heading.t).sum() == len(t) - 2
     assert np.isnan(s.image_t[3]) and len(s.image_t) == len(image_t)   # images keep their index
-    assert np.isnan(s.ground_truth.t[-1]) and np.isfinite(s.ground_truth.t[:-1]).all()
+    assert s.ground_truth is not None and np.isnan(s.ground_truth.t[-1]) and np.isfinite(s.ground_truth.t[:-1]).all()
     assert s.stats == {"dvl_time_implausible": 1, "heading_time_implausible": 2,
                        "image_time_implausible": 1, "ground_truth_time_implausible": 1}
     assert sum("stamped far outside" in w for w in s.warnings) == 4
@@ -104,7 +106,7 @@ def test_altitudes_beyond_dvl_range_are_dropped_from_dvl_and_altitude_topic():
     alt = AltitudeSeries(t.copy(), np.r_[np.full(8, 3.0), 65535.0, 2.0])
     s = gate_survey(survey(t, np.tile([1.0, 0, 0], (10, 1)), altitude=dvl_alt, alt=alt))
     assert np.isnan(s.dvl.altitude[[2, 3]]).all() and (s.dvl.altitude[[0, 1, 4]] == 4.0).all()
-    assert len(s.altitude.t) == 9 and 65535.0 not in s.altitude.altitude
+    assert s.altitude is not None and len(s.altitude.t) == 9 and 65535.0 not in s.altitude.altitude
     assert s.stats == {"altitude_implausible": 2}
 
 

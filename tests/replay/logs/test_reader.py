@@ -45,6 +45,7 @@ def test_all_formats_same_samples(tmp_path, fmt):
     assert s.dvl.valid.all()
     assert np.isnan(s.dvl.cov).all()  # velocity_covar = -1: unknown
     np.testing.assert_allclose(s.dvl.altitude, 2.0 + 0.01 * i)
+    assert s.altitude is not None
     np.testing.assert_allclose(s.altitude.altitude, 2.0 + 0.01 * i)
     assert s.roles.altitude == "/dvl"
     # heading: Imu quaternion about z by yaw = 0.3 + 0.01 j (ENU already)
@@ -91,7 +92,7 @@ def test_a50_validity_and_altitude(tmp_path, fmt):
     assert s.stats["dvl_nonfinite"] == 1 and s.stats["dvl_invalid"] == 2
     assert np.isnan(s.dvl.velocity[3]).all()
     assert any("NaN/inf" in w for w in s.warnings)
-    assert len(s.altitude.t) == len(s.dvl.t) - 1
+    assert s.altitude is not None and len(s.altitude.t) == len(s.dvl.t) - 1
 
 
 def test_marine_dvl_beams_and_covariance(tmp_path):
@@ -158,6 +159,7 @@ def test_ned_conversion(tmp_path):
     assert ned.dvl.cov[0][0, 1] == pytest.approx(-0.001)
     # ground truth (found by name), NED (north, east) -> ENU (east, north)
     assert ned.roles.ground_truth == "/ground_truth"
+    assert enu.ground_truth is not None and ned.ground_truth is not None
     np.testing.assert_allclose(enu.ground_truth.xy[0], [3.0, -2.0])
     np.testing.assert_allclose(ned.ground_truth.xy[0], [-2.0, 3.0])
     np.testing.assert_allclose(ned.ground_truth.yaw[0], math.pi / 2 - yaw_ned)
@@ -270,7 +272,7 @@ def test_range_altitude_and_progress(tmp_path):
         "range": [1.5, 40.0, 1.7, math.inf][k]}) for k in range(4)]))
     calls = []
     s = read_survey(_write(tmp_path, "ros2-mcap", log), progress=lambda d, n: calls.append((d, n)))
-    assert s.roles.altitude == "/altimeter"
+    assert s.roles.altitude == "/altimeter" and s.altitude is not None
     np.testing.assert_allclose(s.altitude.altitude, [1.5, 1.7])
     np.testing.assert_allclose(s.altitude.t, [0.0, 1.0], atol=1e-9)
     assert calls[-1] == (10 + 20 + 2 + 4, 10 + 20 + 2 + 4)

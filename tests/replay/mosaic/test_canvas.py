@@ -33,6 +33,7 @@ def mission():
         img = render_image(plan, seabed, i)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
         dec = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        assert dec is not None
         jpeg_err.append(float(np.std(dec.astype(float) - img)))
         images.append(dec)
     return cfg, plan, seabed, images, float(np.mean(jpeg_err))
@@ -42,7 +43,9 @@ def mosaic_of(images, poses, cfg, grid=MosaicGrid(RES), **kw) -> tuple[MosaicCan
     canvas = MosaicCanvas(grid, **kw)
     for img, pose in zip(images, poses):
         canvas.add(img, image_to_world(pose, cfg.scene_depth, cfg.fov, (img.shape[1], img.shape[0])))
-    return canvas, assemble(canvas.store, canvas.grid, canvas.bbox)
+    pic = assemble(canvas.store, canvas.grid, canvas.bbox)
+    assert pic is not None
+    return canvas, pic
 
 
 def test_mosaic_is_the_seabed(mission) -> None:
@@ -97,6 +100,7 @@ def test_tiled_equals_untiled() -> None:
     assert big.bbox == small.bbox
     pb = assemble(big.store, big.grid, big.bbox)
     ps = assemble(small.store, small.grid, small.bbox)
+    assert pb is not None and ps is not None
     np.testing.assert_array_equal(pb.gray, ps.gray)
     np.testing.assert_array_equal(pb.alpha, ps.alpha)
     assert pb.world == ps.world
@@ -127,6 +131,7 @@ def test_latest_on_top_with_a_soft_seam() -> None:
     c.add(flat_image(50), a1)
     c.add(flat_image(200), a2)
     pic = assemble(c.store, grid, c.bbox)
+    assert pic is not None
     row = pic.gray[pic.gray.shape[0] // 2]
     x = pic.world.pixel_to_world(np.arange(len(row)), 0)[0]
     width = 2 * 1.5 * math.tan(fov / 2)
@@ -151,6 +156,7 @@ def test_empty_none_and_featureless_images() -> None:
     # A featureless (uniform) image is drawn like any other, at its grey, over its footprint.
     assert c.add(flat_image(128), a)
     pic = assemble(c.store, grid, c.bbox)
+    assert pic is not None
     seen = pic.alpha > 0
     assert np.all(pic.gray[seen] == 128) and np.all(pic.gray[~seen] == 0)
     width = 2 * 1.5 * math.tan(math.radians(20))
@@ -170,6 +176,7 @@ def test_coverage_is_the_footprint() -> None:
     a = image_to_world(pose, 1.2, fov, size)
     c.add(flat_image(77, *size), a)
     pic = assemble(c.store, grid, c.bbox)
+    assert pic is not None
     h, w = pic.gray.shape
     x, y = pic.world.pixel_to_world(*np.meshgrid(np.arange(w), np.arange(h)))
     # Footprint test in image pixels: -0.5 <= u <= W - 0.5 and the same for v.

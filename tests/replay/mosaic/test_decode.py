@@ -22,7 +22,7 @@ def test_decode_reduced_is_block_means() -> None:
     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
     for k in (1, 2, 4, 8):
         out = decode_reduced(buf.tobytes(), k)
-        assert out.shape == (240 // k, 320 // k)
+        assert out is not None and out.shape == (240 // k, 320 // k)
         means = img.reshape(240 // k, k, 320 // k, k).mean(axis=(1, 3))
         assert np.abs(out - means).mean() < 2.0          # JPEG q95 error, a grey level or so
     assert decode_reduced(b"", 4) is None

@@ -17,7 +17,7 @@ from replay.mosaic.placement import image_to_world, pixel_to_world
 FOV = math.radians(40)
 
 
-def dotted_image(w: int = 160, h: int = 120) -> tuple[np.ndarray, list[tuple[int, int]]]:
+def dotted_image(w: int = 160, h: int = 120) -> tuple[np.ndarray, list[tuple[float, float]]]:
     """Mid-grey image with three bright 4 x 4 squares; their centres (u, v) in image pixels."""
     img = np.full((h, w), 100, np.uint8)
     centres = []
@@ -57,7 +57,7 @@ def test_world_file_maps_pixels_to_enu(tmp_path, max_pixels: int, want_k: int) -
     c = MosaicCanvas(grid)
     c.add(img, image_to_world(pose, depth, FOV, img.shape[::-1]))
     pic = assemble(c.store, grid, c.bbox, max_pixels=max_pixels)
-    assert pic.reduction == want_k
+    assert pic is not None and pic.reduction == want_k
     png, pgw = write_picture(tmp_path / "LOG.mosaic.png", pic)
     assert pgw == tmp_path / "LOG.mosaic.pgw" == world_file_path(png)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["LOG.mosaic.pgw", "LOG.mosaic.png"]
@@ -72,7 +72,8 @@ def test_world_file_maps_pixels_to_enu(tmp_path, max_pixels: int, want_k: int) -
     # World file: x = A col + C, y = E row + F, applied by hand to the lines of the file.
     a_, _, _, e_, c_, f_ = (float(v) for v in lines)
     got = np.column_stack([a_ * found[:, 0] + c_, e_ * found[:, 1] + f_])
-    want = np.column_stack(pixel_to_world(*np.array(centres).T, pose, depth, FOV, img.shape[::-1]))
+    cu, cv = np.array(centres).T
+    want = np.column_stack(pixel_to_world(cu, cv, pose, depth, FOV, img.shape[::-1]))
     want = want[np.argsort(want[:, 0])]
     # Blobs 4 image px (2.9 mm at 1 m altitude) wide; the centroid of a resampled blob is
     # exact to a small fraction of a mosaic pixel.
@@ -88,7 +89,7 @@ def test_reduction_is_a_weighted_block_mean() -> None:
     tile[1, 0:2, 0:2] = [[255, 255], [255, 0]]      # the 200 was never seen
     c.bbox = (0, 0, 2, 2)
     pic = assemble(c.store, grid, c.bbox, max_pixels=1)
-    assert pic.reduction == 2 and pic.gray.shape == (1, 1)
+    assert pic is not None and pic.reduction == 2 and pic.gray.shape == (1, 1)
     assert pic.gray[0, 0] == 20 and pic.alpha[0, 0] == round(3 * 255 / 4)
     assert pic.world.x_top_left_m == pytest.approx(0.01) and pic.world.y_top_left_m == pytest.approx(-0.01)
 
@@ -119,5 +120,7 @@ def test_unwritable_output_is_an_output_error(tmp_path) -> None:
     c.add(np.full((20, 20), 9, np.uint8), image_to_world((0, 0, 0), 0.1, FOV, (20, 20)))
     blocker = tmp_path / "file"
     blocker.write_text("x")
+    pic = assemble(c.store, grid, c.bbox)
+    assert pic is not None
     with pytest.raises(OutputError):
-        write_picture(blocker / "LOG.mosaic.png", assemble(c.store, grid, c.bbox))
+        write_picture(blocker / "LOG.mosaic.png", pic)

@@ -124,4 +124,5 @@ def test_reduced_decode_keeps_the_footprint(seabed: Seabed) -> None:
     # Reduced pixel (k, l) covers full pixels 4k..4k+3: its centre is full pixel 4k + 1.5.
     for uv in ([0, 0], [79, 59], [13, 41]):
         assert a_small @ [uv[0], uv[1], 1] == pytest.approx(a_full @ [4 * uv[0] + 1.5, 4 * uv[1] + 1.5, 1])
-    assert small.shape == cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_4).shape
+    reduced = cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_4)
+    assert reduced is not None and small.shape == reduced.shape

@@ -88,7 +88,7 @@ def test_null_sigma_matches_monte_carlo() -> None:
     seabed = Seabed(seed=4, bounds=(0.0, 0.0, 9.0, 9.0))
     rng = np.random.default_rng(3)
     fov, z = math.radians(40), 1.5
-    scores, sig = [], []
+    ncc_values, null_sigmas = [], []
     for _ in range(120):
         pa = (rng.uniform(1, 8), rng.uniform(1, 8), rng.uniform(-3, 3))
         pu = (rng.uniform(1, 8), rng.uniform(1, 8), rng.uniform(-3, 3))     # where b really is
@@ -99,9 +99,9 @@ def test_null_sigma_matches_monte_carlo() -> None:
         b = CANVAS.reduce(b_img, image_to_world(pb, z, fov, (160, 120)))
         s = score_link(*a, *b, RES)
         if s.reason == OK:
-            scores.append(s.ncc)
-            sig.append(s.null_sigma)
-    scores, sig = np.array(scores), np.array(sig)
+            ncc_values.append(s.ncc)
+            null_sigmas.append(s.null_sigma)
+    scores, sig = np.array(ncc_values), np.array(null_sigmas)
     assert len(scores) > 100
     assert abs(scores.mean()) < 3 * scores.std() / math.sqrt(len(scores))
     ratio = scores.std() / math.sqrt(np.mean(sig ** 2))
@@ -135,7 +135,7 @@ def test_strobe_and_turbidity_still_agree(mission) -> None:
 def test_flat_small_and_missing() -> None:
     seabed = Seabed(seed=6, bounds=(0.0, 0.0, 6.0, 4.0), featureless=[(0.5, 0.5, 4.0, 3.5)])
     fov, z = math.radians(40), 1.5
-    frames = []
+    frames: list[tuple[int, np.ndarray | None, np.ndarray | None]] = []
     poses = [(1.8, 2.0, 0.0), (2.1, 2.0, 0.0), (5.0, 2.0, 0.0), (5.3, 2.0, 0.0), (5.0, 2.85, 0.0)]
     for i, p in enumerate(poses):
         img = render_view(seabed, *p, z, fov, 160, 120, rng=np.random.default_rng(i))

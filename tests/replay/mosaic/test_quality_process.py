@@ -105,6 +105,7 @@ def test_the_stage_scores_apart_from_min_links_up_with_the_same_result(mission, 
         assert started and apart.warnings == ()
         with stage.build_mosaic(frames, cfg.fov, links=links[:-1], params=params) as below:
             assert len(started) == 1                  # one link fewer than MIN_LINKS: scored here
+        assert apart.quality is not None and below.quality is not None
         same(apart.quality, score_links(list(placed(images, plan.img_pose, cfg)), links, RES))
         assert below.quality.n_scored > 0
 

@@ -64,6 +64,7 @@ def test_image_tiles_place_the_seabed() -> None:
         assert img.draw_order.as_arrow_array().to_pylist() == [MOSAIC_DRAW_ORDER]
         data = bytes(img.blob.as_arrow_array().to_pylist()[0])
         bgra = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert bgra is not None
         (tx, ty, tz), = tf.translation.as_arrow_array().to_pylist()
         (sx, sy, sz), = tf.scale.as_arrow_array().to_pylist()
         assert sx == sy == pytest.approx(0.005) and tz == 0
@@ -87,6 +88,7 @@ def test_single_tile_blob_position_is_exact() -> None:
     assert log_mosaic(cap, m) == 1
     (tf, img), = cap.logged.values()
     bgra = cv2.imdecode(np.frombuffer(bytes(img.blob.as_arrow_array().to_pylist()[0]), np.uint8), cv2.IMREAD_UNCHANGED)
+    assert bgra is not None
     (tx, ty, _), = tf.translation.as_arrow_array().to_pylist()
     u, v = centroid(bgra[:, :, 0])
     assert (tx + 0.005 * (u + 0.5), ty + 0.005 * (v + 0.5)) == pytest.approx(tuple(blob), abs=0.0015)

@@ -66,6 +66,7 @@ def test_camera_mount_yaw(survey) -> None:
     turned = build_mosaic(((i, render(seabed, p, turn), p, Z) for i, p in enumerate(poses)), FOV,
                           mount_yaw_rad=turn).picture()
     wrong = build_mosaic(((i, render(seabed, p, turn), p, Z) for i, p in enumerate(poses)), FOV).picture()
+    assert plain is not None and turned is not None and wrong is not None
     assert turned.world == plain.world and turned.gray.shape == plain.gray.shape
     seen = (plain.alpha == 255) & (turned.alpha == 255)
     diff = turned.gray.astype(float) - plain.gray

@@ -427,19 +427,19 @@ def test_monte_carlo_endpoint_error_matches_odometry_covariance(msg_cov):
     truth = dead_reckon(base, m)
     L = np.linalg.cholesky(body_cov)
     rng = np.random.default_rng(20261212)
-    ends, nodes = [], []
+    end_errors, node_errors = [], []
     for _ in range(400):
         base.dvl.velocity[:, :2] = v_true + rng.standard_normal((len(dvl_t), 2)) @ L.T
         tr = dead_reckon(base, m)
         e = tr.graph.states[:, :2] - truth.graph.states[:, :2]
-        ends.append(e[-1])
-        nodes.append(e[1:])
-    ends = np.array(ends)
+        end_errors.append(e[-1])
+        node_errors.append(e[1:])
+    ends = np.array(end_errors)
     emp = np.cov(ends.T)
     pred = truth.graph.odometry_cov.sum(axis=0)
     assert np.linalg.norm(emp - pred) / np.linalg.norm(pred) < 0.15
     np.testing.assert_allclose(np.diag(emp), np.diag(pred), rtol=0.15)
-    nodes = np.array(nodes)                              # (runs, n - 1, 2)
+    nodes = np.array(node_errors)                        # (runs, n - 1, 2)
     Li = np.linalg.inv(np.linalg.cholesky(np.cumsum(truth.graph.odometry_cov, axis=0)))
     z = np.einsum("lab,rlb->rla", Li, nodes)
     assert abs(np.mean(np.sum(z ** 2, axis=-1)) / 2 - 1) < 0.1

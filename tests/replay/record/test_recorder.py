@@ -19,8 +19,9 @@ RERUN = Path(sys.executable).parent / "rerun"
 def test_encode_image_downscales_and_roundtrips() -> None:
     img = (np.add.outer(np.arange(480), np.arange(640)) % 256).astype(np.uint8)
     data = encode_image(img)
+    assert data is not None
     back = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
-    assert back.shape == (240, 320)
+    assert back is not None and back.shape == (240, 320)
     assert encode_image(np.zeros((0, 0), np.uint8)) is None
 
 

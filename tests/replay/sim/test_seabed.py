@@ -31,7 +31,7 @@ def test_deterministic_per_seed() -> None:
 
 
 def test_featureless_patch_has_almost_no_orb_keypoints(seabed: Seabed) -> None:
-    orb = cv2.ORB_create(1000)
+    orb = cv2.ORB.create(1000)
     textured = [render_view(seabed, x, y, yaw, 1.5, FOV, 640, 480, rng=np.random.default_rng(1))
                 for x, y, yaw in ((1.2, 1.2, 0.0), (2.0, 2.8, 1.0), (1.0, 3.0, -2.0))]
     plain = render_view(seabed, 4.5, 2.0, 0.4, 1.5, FOV, 640, 480, rng=np.random.default_rng(1))
@@ -84,7 +84,7 @@ def test_width_spans_c_thresh(seabed: Seabed) -> None:
 
 def test_not_self_similar_at_distance(seabed: Seabed) -> None:
     """No false matches: views 1 m apart share no ORB matches passing a ratio test beyond chance."""
-    orb = cv2.ORB_create(800)
+    orb = cv2.ORB.create(800)
     a = render_view(seabed, 1.0, 1.0, 0.0, 1.0, FOV, 320, 240, rng=np.random.default_rng(0))
     b = render_view(seabed, 2.0, 2.5, 0.0, 1.0, FOV, 320, 240, rng=np.random.default_rng(1))
     near = render_view(seabed, 1.05, 1.0, 0.0, 1.0, FOV, 320, 240, rng=np.random.default_rng(2))

@@ -39,6 +39,12 @@ def _yaw(q) -> float:
     return 2.0 * math.atan2(q.z, q.w)
 
 
+def _decode(data: bytes) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert img is not None, "an undecodable image"
+    return img
+
+
 def _extract(messages) -> dict:
     """Per topic: log times, header stamps and the values compared across formats."""
     out: dict = {t: {"log": [], "stamp": [], "val": []} for t in (TOPIC_DVL, TOPIC_IMU, TOPIC_IMG, TOPIC_GT)}
@@ -155,15 +161,15 @@ def test_dvl_and_heading_are_consistent_with_the_ground_truth(decoded) -> None:
     # Each DVL sample stands for 0.2 s (samples are 13 ms off the image stamps).
     c, s = np.cos(np.interp(t_dvl, t_imu, yaw)), np.sin(np.interp(t_dvl, t_imu, yaw))
     vw = np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]])
-    errs = []
+    seg_errors = []
     for i in range(N - 1):
         seg = gt[i + 1] - gt[i]
         on_line = abs(seg[1]) < 1e-9 and min(gt[i, 0], gt[i + 1, 0]) > 0 and max(gt[i, 0], gt[i + 1, 0]) < L
         if not on_line:
             continue
         sel = (t_dvl > t_img[i]) & (t_dvl <= t_img[i + 1])
-        errs.append(vw[sel].sum(axis=0) * 0.2 - seg)
-    errs = np.array(errs)
+        seg_errors.append(vw[sel].sum(axis=0) * 0.2 - seg)
+    errs = np.array(seg_errors)
     assert len(errs) > 20
     expected = 0.012 * math.sqrt(D / SPEED * 0.2)      # sigma_v * sqrt(dt * tau) per axis
     rms = np.sqrt((errs ** 2).mean())
@@ -175,7 +181,7 @@ def test_dvl_and_heading_are_consistent_with_the_ground_truth(decoded) -> None:
 def test_images_follow_the_camera_convention(decoded) -> None:
     """Consecutive images shift by the true body-frame displacement: -bx/mpp in u, +by/mpp in v."""
     m = decoded["mcap"]
-    imgs = [cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED) for _, b in m[TOPIC_IMG]["val"]]
+    imgs = [_decode(b) for _, b in m[TOPIC_IMG]["val"]]
     assert imgs[0].shape == (HPX, W) and imgs[0].dtype == np.uint8
     gt = np.array([r[:2] for r in m[TOPIC_GT]["val"]])
     yaw = np.array([r[3] for r in m[TOPIC_GT]["val"]])
@@ -197,7 +203,7 @@ def test_images_follow_the_camera_convention(decoded) -> None:
         checked += 1
     assert checked >= 8
     # Featureless rectangle: the nodes well inside it have almost no ORB keypoints.
-    orb = cv2.ORB_create(500, edgeThreshold=15, patchSize=15)
+    orb = cv2.ORB.create(500, edgeThreshold=15, patchSize=15)
     inside = [i for i in range(N) if RECT[0] + 0.35 < gt[i, 0] < RECT[2] - 0.35 and abs(gt[i, 1] - 0.5) < 1e-9]
     outside = [i for i in range(N) if gt[i, 1] < 1e-9]
     assert inside and outside
@@ -211,7 +217,9 @@ def test_dvl_definition_stored_in_the_log(logs) -> None:
 
     assert (ROOT / "tests/support/ros_msgs/marine_acoustic_msgs__msg__Dvl.msg").read_text() == DVL_MSG
     with open(logs["mcap"], "rb") as f:
-        schemas = {s.name: s for s in make_reader(f).get_summary().schemas.values()}
+        summary = make_reader(f).get_summary()
+        assert summary is not None
+        schemas = {s.name: s for s in summary.schemas.values()}
     text = schemas["marine_acoustic_msgs/msg/Dvl"].data.decode()
     assert schemas["marine_acoustic_msgs/msg/Dvl"].encoding == "ros2msg"
     assert "uint8 DVL_MODE_BOTTOM=1" in text and "MSG: geometry_msgs/Vector3" in text
@@ -347,8 +355,7 @@ def test_mounted_camera_images_camera_info_and_tf_static(tmp_path) -> None:
     u_axis = (q[0] * q[1]).apply([1.0, 0.0, 0.0])            # image +u in base_link
     np.testing.assert_allclose(u_axis, [0.0, 1.0, 0.0], atol=1e-12)
     assert msgs["/camera/image_raw/compressed"][0].header.frame_id == "camera_optical_frame"
-    imgs = [cv2.imdecode(np.frombuffer(bytes(m.data), np.uint8), cv2.IMREAD_UNCHANGED)
-            for m in msgs["/camera/image_raw/compressed"]]
+    imgs = [_decode(bytes(m.data)) for m in msgs["/camera/image_raw/compressed"]]
     gt = [(m.pose.position.x, m.pose.position.y, _yaw(m.pose.orientation)) for m in msgs["/ground_truth/pose"]]
     mpp = metres_per_pixel(Z, math.radians(FOV), W)
     win = cv2.createHanningWindow((W, HPX), cv2.CV_32F)

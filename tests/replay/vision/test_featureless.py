@@ -108,7 +108,7 @@ def mission():
 def test_featureless_precision_recall_and_no_links_inside(mission) -> None:
     states, feats, frac = mission
     truth = frac >= 0.5
-    mask, thr = featureless_nodes(densities(feats), valid=[f.ok for f in feats])
+    mask, thr = featureless_nodes(densities(feats), valid=np.array([f.ok for f in feats]))
     tp = np.sum(mask & truth)
     precision, recall = tp / max(1, mask.sum()), tp / truth.sum()
     assert truth.sum() >= 30 and precision >= 0.9 and recall >= 0.9, (precision, recall, thr)

@@ -65,7 +65,7 @@ def test_textured_image(ext: FeatureExtractor, textured: np.ndarray) -> None:
     assert f.ok and 500 <= f.n <= 1000
     assert f.keypoints.dtype == np.float32 and f.descriptors.shape == (f.n, 32)
     assert f.size == (640, 480) and f.original_size == (640, 480)
-    assert np.all(np.diff(f.octaves) >= 0)                     # stored grouped by level
+    assert f.octaves is not None and np.all(np.diff(f.octaves) >= 0)    # stored grouped by level
     assert f.keypoints[:, 0].min() >= 0 and f.keypoints[:, 0].max() < 640
     assert f.density > 0.7
 
@@ -98,7 +98,7 @@ def test_downscale_once_to_working_width(world: NoiseWorld) -> None:
     dist, idx = cv2.batchDistance(fb.descriptors, fs.descriptors, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=1)
     good = dist[:, 0] < 20
     assert good.sum() > 100
-    err = np.linalg.norm(fb.keypoints[good] - fs.keypoints[idx[good, 0]], axis=1)
+    err = np.linalg.norm(fb.keypoints[good] - fs.keypoints[idx[good, 0].astype(np.intp)], axis=1)
     assert np.median(err) < 1.5
 
 
@@ -153,7 +153,7 @@ def test_density_hand_computed() -> None:
 
 
 def test_streaming_extractor_order_and_determinism(ext: FeatureExtractor, world: NoiseWorld) -> None:
-    imgs = [world.view(0.1 * k, 0.8, 0.1 * k, C) for k in range(6)]
+    imgs: list[np.ndarray | None] = [world.view(0.1 * k, 0.8, 0.1 * k, C) for k in range(6)]
     imgs[2] = None
     with StreamingExtractor(ext, workers=2) as sink:
         for k in (0, 1, 2, 3, 5, 4):            # out of order submission

@@ -156,6 +156,7 @@ def test_estimators_and_octave_window_agree(noise_world, ext: FeatureExtractor) 
           for e in ("similarity", "homography") for w in (None, 1)]
     assert all(is_link(m) for m in ms)
     for m in ms:
+        assert m is not None
         assert wrap_deg(m.rel_heading) == pytest.approx(25.0, abs=0.5)
         assert m.gamma == pytest.approx(math.hypot(0.35, 0.2) / C, abs=0.01)
 
@@ -245,6 +246,7 @@ def test_measure_links_without_headings_and_bad_input(noise_world, ext: FeatureE
 
 def test_strongest_keeps_level_order(noise_world, ext: FeatureExtractor) -> None:
     f = ext.extract(noise_world.view(0.0, 1.0, 0.0, C))
+    assert f.responses is not None and f.octaves is not None
     sub = np.arange(0, f.n, 2)
     top = strongest(f, sub, 100)
     assert len(top) == 100 and np.all(np.diff(top) > 0) and set(top) <= set(sub)
@@ -272,7 +274,7 @@ def test_single_cluster_of_inliers_is_not_a_link(noise_world, ext: FeatureExtrac
     assert small.rotation_sigma > loose.max_rotation_sigma, (small.inliers, np.degrees(small.rotation_sigma))
     assert not is_link(small, loose)
     big = fit_pair(*rock(60), loose)
-    assert is_link(big, loose) and abs(wrap_deg(big.rel_heading)) < 0.25
+    assert big is not None and is_link(big, loose) and abs(wrap_deg(big.rel_heading)) < 0.25
 
 
 def test_drift_variance_widens_the_search_only_where_odometry_allows(noise_world, ext: FeatureExtractor) -> None:

@@ -59,7 +59,7 @@ def test_simulated_log_featureless_and_links(run) -> None:
     assert n == len(truth_pose) >= 140 and all(f.ok for f in feats)
     frac = _inside_fraction(truth_pose, model.c_thresh)
     truth = frac >= 0.5
-    mask, thr = featureless_nodes(densities(feats), valid=[f.ok for f in feats])
+    mask, thr = featureless_nodes(densities(feats), valid=np.array([f.ok for f in feats]))
     tp = np.sum(mask & truth)
     assert truth.sum() >= 15
     assert tp / max(1, mask.sum()) >= 0.9 and tp / truth.sum() >= 0.9, (tp, mask.sum(), truth.sum(), thr)

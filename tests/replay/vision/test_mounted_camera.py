@@ -88,6 +88,7 @@ def test_the_wrong_mount_reads_offsets_in_the_wrong_axes(mission):
     i, j = (int(v) for v in right.links[np.argmax(right.inliers)])
     m_right = fit_pair(feats[i], feats[j], camera_yaw=math.radians(MOUNT_DEG))
     m_wrong = fit_pair(feats[i], feats[j])
+    assert m_right is not None and m_wrong is not None
     off, _ = _truth(truth, np.array([[i, j]]))
     np.testing.assert_allclose(m_right.offset * cam.c_thresh_m, off[0], atol=0.01 * cam.c_thresh_m)
     np.testing.assert_allclose(m_wrong.offset * cam.c_thresh_m, [off[0, 1], -off[0, 0]],

@@ -110,6 +110,7 @@ def test_a_pool_that_hangs_leaves_the_rest_to_this_process(mission, monkeypatch)
             if k == 0:                       # the workers have started: now a short timeout
                 monkeypatch.setattr(pm, "CHUNK_TIMEOUT_S", 1.0)
                 for child in multiprocessing.active_children():
+                    assert child.pid is not None
                     os.kill(child.pid, signal.SIGSTOP)
                     stopped.append(child)
             yield item

@@ -18,9 +18,13 @@ def random_features(rng: np.random.Generator, k: int, ok: bool = True) -> ImageF
                          rng.uniform(0, 1e-3, k).astype(np.float32))
 
 
+def same_or_none(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    return a is None and b is None or a is not None and b is not None and np.array_equal(a, b)
+
+
 def same(a: ImageFeatures, b: ImageFeatures) -> bool:
     return (np.array_equal(a.keypoints, b.keypoints) and np.array_equal(a.descriptors, b.descriptors)
-            and np.array_equal(a.octaves, b.octaves) and np.array_equal(a.responses, b.responses)
+            and same_or_none(a.octaves, b.octaves) and same_or_none(a.responses, b.responses)
             and a.size == b.size and a.original_size == b.original_size and a.ok == b.ok
             and np.float32(a.density) == np.float32(b.density))
 
