@@ -5,6 +5,7 @@ hand-derived values."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,7 +120,7 @@ def test_configuration_is_validated_with_field_names():
                         (lambda: ModelConfig(sigma_h_deg=-1.0), "sigma_h_deg"),
                         (lambda: ModelConfig(camera_sigma0_deg=math.inf), "camera_sigma0_deg"),
                         (lambda: ModelConfig(gamma_exponent=-0.5), "gamma_exponent"),
-                        (lambda: AnalysisConfig(log="x", node_period_s=0.0), "node_period_s")):
+                        (lambda: AnalysisConfig(log=Path("x"), node_period_s=0.0), "node_period_s")):
         with pytest.raises(ConfigError) as e:
             make()
         assert e.value.field == field

@@ -26,7 +26,8 @@ def run(tmp_path_factory):
     with open_log(path) as log:
         analysis = run_analysis(log, config)
     yield path, analysis
-    analysis.mosaic.close()
+    if analysis.mosaic is not None:
+        analysis.mosaic.close()
 
 
 def test_mosaic_of_the_run_is_the_seabed(run) -> None:
@@ -45,9 +46,11 @@ def test_mosaic_of_the_run_is_the_seabed(run) -> None:
     slam = replace(a.slam, solution=replace(a.slam.solution, states=truth))
     with open_log(path) as log:
         m = S.build_mosaic(log, a.config, a.log, a.trajectory, slam, a.texture, a.camera, Observer())
+    assert m is not None and a.mosaic is not None
     with m.mosaic:
         assert m.mosaic.n_drawn == a.trajectory.graph.n_nodes and m.mosaic.n_empty == 0
         pic = m.mosaic.picture()
+        assert pic is not None and m.mosaic.quality is not None
         ref = direct_render(make_seabed(plan), pic, cfg.scene_depth)
         seen = pic.alpha == 255
         corr = np.corrcoef(pic.gray[seen].astype(float), ref[seen])[0, 1]

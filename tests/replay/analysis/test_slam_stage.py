@@ -15,6 +15,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ import pytest
 from crlb import boustrophedon
 
 RERUN = Path(sys.executable).parent / "rerun"
-SIM = dict(nodes=80, d=0.3, h=0.5, line_length=5.0)
+SIM: dict[str, Any] = dict(nodes=80, d=0.3, h=0.5, line_length=5.0)
 
 
 @pytest.fixture(scope="module")

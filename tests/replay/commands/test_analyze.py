@@ -27,7 +27,12 @@ def _sample_settings() -> dict:
 
     text = (ROOT / "sample_data" / "README.md").read_text()
     cmd = text[text.index("```\nsurvey-replay simulate") + 3:].split("```")[0]
-    get = lambda opt: re.search(rf"--{opt}\s+(\S+)", cmd).group(1)
+
+    def get(opt: str) -> str:
+        m = re.search(rf"--{opt}\s+(\S+)", cmd)
+        assert m is not None, f"sample_data/README.md: no --{opt} in the simulate command"
+        return m.group(1)
+
     return {"rect": tuple(float(v) for v in get("featureless").split(",")), "d": float(get("d")),
             "h": float(get("h")), "line_length": float(get("line-length"))}
 
@@ -40,7 +45,7 @@ SIM_RECT = (1.5, 0.4, 3.5, 1.2)
 STD_FACTOR = 1.5
 
 
-def cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+def cli(*args: object, check: bool = True) -> subprocess.CompletedProcess:
     p = subprocess.run([sys.executable, "-m", "replay.cli", *map(str, args)], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
     if check and p.returncode != 0:
@@ -61,7 +66,7 @@ def sample_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
 
 
 @pytest.fixture(scope="module", params=["ros1", "ros2"])
-def bag_run(request, tmp_path_factory) -> tuple[Path, str]:
+def bag_run(request, tmp_path_factory) -> tuple[Path, str, list[str]]:
     d = tmp_path_factory.mktemp(request.param)
     log = simulate(d / ("m.bag" if request.param == "ros1" else "m"), request.param)
     before = sorted(p.name for p in d.iterdir())
@@ -111,6 +116,7 @@ def check_mosaic(png: Path, rep: dict) -> None:
     import cv2
 
     img = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)          # grey + alpha
+    assert img is not None
     a, d, b, e, c, f = map(float, png.with_suffix(".pgw").read_text().split())
     assert d == b == 0 and a == -e == pytest.approx(rep["mosaic"]["resolution_m"])
     rows = list(csv.DictReader(io.StringIO(Path(rep["outputs"]["nodes_csv"]).read_text())))

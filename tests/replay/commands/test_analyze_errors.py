@@ -105,7 +105,7 @@ def test_out_inside_a_ros2_bag_is_refused(tmp_path: Path) -> None:
     assert sorted(p.name for p in bag.iterdir()) == before
 
 
-def _main_exit(capsys, *argv: str) -> tuple[int, str]:
+def _main_exit(capsys, *argv: object) -> tuple[int, str]:
     """Run the command line in-process: (exit code, stderr)."""
     from replay.cli import main
 

@@ -15,6 +15,7 @@ from replay.analysis import AnalysisConfig, OutputConfig
 from replay.commands.analyze import analyse_log
 from replay.distributed.mission import ClusterStages, DistributedFeatures
 from replay.record.budget import ImageBudget
+from replay.vision.store import FeatureStore
 
 from mission_logs import small_mission, without_timings
 
@@ -89,6 +90,7 @@ def test_features_fetched_from_the_workers_equal_the_local_store(client, tmp_pat
         local = S.read_log(f, config, Observer())
     with open_log(log) as f:
         dist = stages.read_log(f, config, Observer())
+    assert isinstance(local.features, FeatureStore) and isinstance(dist.features, DistributedFeatures)
     try:
         assert np.array_equal(local.features.ok, dist.features.ok)
         assert np.array_equal(local.features.density, dist.features.density)

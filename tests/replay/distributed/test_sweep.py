@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from crlb.design import sweep
 from replay import cli
 from replay.distributed.sweep import DaskMap
 
-GRID = {"d_values": [0.3, 0.5, 0.8, 1.2], "h_values": [0.3, 0.6, 1.0], "nodes": 40}
+GRID: dict[str, Any] = {"d_values": [0.3, 0.5, 0.8, 1.2], "h_values": [0.3, 0.6, 1.0], "nodes": 40}
 
 
 def test_sweep_equals_the_local_sweep_exactly(client):
