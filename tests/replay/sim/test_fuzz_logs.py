@@ -19,6 +19,7 @@ import math
 import re
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -155,7 +156,8 @@ def test_harness_detects_real_failures(tmp_path: Path, name: str, outcome: str) 
 def test_a_run_past_the_rss_limit_is_out_of_memory(tmp_path: Path) -> None:
     """Within the address-space cap but past the RSS limit: 300 MB touched, limit 200 MB."""
     (tmp_path / "grower.py").write_text("import numpy as np\na = np.ones(300 * 2**20 // 8)\n")
-    kw = dict(module="grower", extra_env={"PYTHONPATH": str(tmp_path)}, timeout_s=30, mem_bytes=MEM_BYTES)
+    kw: dict[str, Any] = dict(module="grower", extra_env={"PYTHONPATH": str(tmp_path)}, timeout_s=30,
+                              mem_bytes=MEM_BYTES)
     over = H.run_cli([], rss_limit_mb=200, **kw)
     assert (over.outcome, over.returncode) == ("oom", 0) and over.maxrss_mb > 300
     assert "peak RSS" in over.first_line and over.failed
@@ -182,7 +184,7 @@ def test_parse_traceback() -> None:
 
 
 def test_report_problems(tmp_path: Path) -> None:
-    good = {"flown": {"max_std_m": 0.1, "mean_std_m": 0.05, "area_m2": 3.0},
+    good: dict[str, dict[str, float | None]] = {"flown": {"max_std_m": 0.1, "mean_std_m": 0.05, "area_m2": 3.0},
             "replanned": {"max_std_m": 0.1, "mean_std_m": 0.05, "area_m2": 3.0}}
     import json
 
@@ -278,7 +280,9 @@ def _check_byte_edits(before: bytes, after: bytes, m: M.Mutant) -> None:
             piece = before[e.offset:e.offset + e.length]
             buf[e.offset + e.length:e.offset + e.length] = piece
         elif e.op == "splice":
-            a, b = map(int, re.match(r"bytes (\d+)\.\.(\d+)", e.detail).groups())
+            span = re.match(r"bytes (\d+)\.\.(\d+)", e.detail)
+            assert span is not None, e.detail
+            a, b = map(int, span.groups())
             buf[e.offset:e.offset + e.length] = before[a:b]
     assert bytes(buf) == after, m.note
 
@@ -355,6 +359,7 @@ def _check_value_edits(orig: dict, mut: dict, m: M.Mutant) -> None:
                 import cv2
 
                 img = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+                assert img is not None
                 assert (new_msg.height, new_msg.width, new_msg.step, new_msg.encoding) == \
                     (img.shape[0], img.shape[1], img.shape[1], "mono8")
                 assert np.array_equal(np.asarray(new_msg.data).reshape(img.shape), img)
