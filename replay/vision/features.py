@@ -157,7 +157,7 @@ class FeatureExtractor:
     def _tools(self) -> tuple[cv2.ORB, cv2.CLAHE | None]:
         t = self._local
         if not hasattr(t, "orb"):
-            t.orb = cv2.ORB_create(nfeatures=self.n_features, edgeThreshold=self.edge_threshold,
+            t.orb = cv2.ORB.create(nfeatures=self.n_features, edgeThreshold=self.edge_threshold,
                                    patchSize=self.edge_threshold, fastThreshold=self.fast_threshold)
             t.clahe = (cv2.createCLAHE(clipLimit=self.clahe_clip, tileGridSize=self.clahe_tiles)
                        if self.clahe_clip > 0 else None)
@@ -197,7 +197,7 @@ class FeatureExtractor:
         if desc is None or len(kps) == 0:
             return ImageFeatures.empty(orig, size, ok=True)
         # numpy, not cv2.KeyPoint objects: ~100 bytes of Python object each would dominate memory.
-        pts = cv2.KeyPoint_convert(kps).astype(np.float32, copy=False).reshape(-1, 2)
+        pts = np.asarray(cv2.KeyPoint.convert(kps), dtype=np.float32).reshape(-1, 2)
         octv = np.fromiter((k.octave for k in kps), np.int8, len(kps))
         resp = np.fromiter((k.response for k in kps), np.float32, len(kps))
         order = np.argsort(octv, kind="stable")     # grouped by level: see matching.octave_window
@@ -289,11 +289,11 @@ class StreamingExtractor:
             i, fut = self._pending.pop(0)
             self._done(i, fut.result())
 
-    def submit(self, index: int, image: object) -> None:
+    def submit(self, index: int, image: np.ndarray | bytes | bytearray | memoryview | None) -> None:
         """Queue image number `index` (array, encoded bytes or None); blocks when enough
         images are in flight."""
         if self._pool is None:
-            self._done(int(index), self.extractor.extract(image))  # type: ignore[arg-type]
+            self._done(int(index), self.extractor.extract(image))
             return
         self._pending.append((int(index), self._pool.submit(self.extractor.extract, image)))
         self._collect(2 * self.workers)

@@ -30,7 +30,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Literal, TypeGuard
 
 import cv2
 import numpy as np
@@ -235,7 +235,7 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
                      overlap=float(overlap_ratio(gamma)), rotation_sigma=float(rot_sigma))
 
 
-def is_link(m: PairMatch | None, params: MatchParams = MatchParams()) -> bool:
+def is_link(m: PairMatch | None, params: MatchParams = MatchParams()) -> TypeGuard[PairMatch]:
     """True when a registration is good enough to be a measured camera link."""
     return m is not None and m.inliers >= params.min_inliers and m.overlap >= params.min_overlap \
         and m.gamma < 1.0 and m.rotation_sigma <= params.max_rotation_sigma
@@ -554,7 +554,7 @@ def match_candidates(features_of: Callable[[int], ImageFeatures], pairs: np.ndar
     def one(i: int, j: int, m_ij: float, guided: bool) -> PairMatch | None:
         fa, fb = features_of(i), features_of(j)
         gate = 2.0 * m_ij + 0.1 * foot
-        if guided:
+        if guided and states is not None:        # guided only where the states are given
             sa, sb = overlap_subsets(fa, fb, states[i], states[j], foot, m_ij, camera_yaw=camera_yaw)
             # Every inlier lies in both subsets: a pair with fewer candidates there than a link
             # needs inliers cannot be one (no predicted common area, or a featureless image).

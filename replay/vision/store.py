@@ -23,7 +23,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import overload
+from typing import IO, overload
 
 import numpy as np
 
@@ -79,8 +79,8 @@ class FeatureStore(FeatureSequence):
                      np.zeros(cap, bool))
         self._n = 0                 # capacity 1024, nothing put yet
 
-    def _attach(self, file: object, fd: int, end: int, cache_images: int, offset: np.ndarray, count: np.ndarray,
-                size: np.ndarray, density: np.ndarray, ok: np.ndarray, extras: np.ndarray) -> None:
+    def _attach(self, file: IO[bytes] | None, fd: int, end: int, cache_images: int, offset: np.ndarray,
+                count: np.ndarray, size: np.ndarray, density: np.ndarray, ok: np.ndarray, extras: np.ndarray) -> None:
         """The state of a store over spill file `fd` (owned by `file`, None: opened by fd alone)."""
         self._file, self._fd, self._end = file, fd, end
         self._offset, self._count, self._size = offset, count, size     # size: working w, h, original w, h
