@@ -55,7 +55,7 @@ def snapshot_of(features: object) -> tuple[StoreSnapshot, np.ndarray] | None:
     if not isinstance(features, FeatureView) or not isinstance(features.store, FeatureStore):
         return None
     snap = features.store.snapshot()
-    return None if snap is None else (snap, features.index)
+    return None if snap is None else (snap, features.image_index)
 
 
 def _start_worker(snap: StoreSnapshot, index: np.ndarray, states: np.ndarray | None, footprint_m: float,

@@ -247,17 +247,18 @@ class StoreSnapshot:
 
 class FeatureView(FeatureSequence):
     """The features of a subset of a store's images, in a given order (e.g. the nodes of a
-    trajectory: view[node] = store[image_index[node]]), with the per-image numbers."""
+    trajectory: view[node] = store[image_index[node]]), with the per-image numbers.
+    `image_index` (not `index`, which a Sequence has as a method): -1 where a node has no image."""
 
     def __init__(self, store: Sequence[ImageFeatures], index: np.ndarray) -> None:
         self.store = store
-        self.index = np.asarray(index, dtype=np.int64).reshape(-1)
+        self.image_index = np.asarray(index, dtype=np.int64).reshape(-1)
 
     def __len__(self) -> int:
-        return len(self.index)
+        return len(self.image_index)
 
     def feature(self, i: int) -> ImageFeatures:
-        j = int(self.index[i])
+        j = int(self.image_index[i])
         return ImageFeatures.empty() if j < 0 else self.store[j]
 
     def _numbers(self, name: str, default: Callable[[], np.ndarray]) -> np.ndarray:
@@ -265,9 +266,9 @@ class FeatureView(FeatureSequence):
         if src is None:
             return default()         # only then read every image: a store has the numbers
         values = np.asarray(src)
-        out = np.zeros(len(self.index), values.dtype)
-        ok = self.index >= 0
-        out[ok] = values[self.index[ok]]
+        out = np.zeros(len(self.image_index), values.dtype)
+        ok = self.image_index >= 0
+        out[ok] = values[self.image_index[ok]]
         return out
 
     @property

@@ -83,7 +83,7 @@ def test_a_pool_that_breaks_leaves_the_rest_to_this_process(mission, monkeypatch
     gone = StoreSnapshot("/nonexistent/spill", snap.offset, snap.count, snap.size, snap.density,
                             snap.ok, snap.extras)
     monkeypatch.setattr(matching, "MIN_PAIRS", 0)
-    monkeypatch.setattr(matching, "snapshot_of", lambda features: (gone, view.index))
+    monkeypatch.setattr(matching, "snapshot_of", lambda features: (gone, view.image_index))
     two = measure_links(view, states, model, workers=1, processes=2)
     assert len(two.warnings) == 1 and "worker processes stopped after 0 of" in two.warnings[0]
     assert not one.warnings
