@@ -41,6 +41,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from .mutants import tree_digest
 
@@ -155,7 +156,7 @@ def classify(rc: int | None, stderr: str, timed_out: bool, stdout: str = "") -> 
     return "bad_exit"
 
 
-def run_cli(args: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
+def run_cli(args: Sequence[str | os.PathLike[str]], *, timeout_s: float = DEFAULT_TIMEOUT_S,
             mem_bytes: int = DEFAULT_MEM_BYTES, cwd: str | Path | None = None,
             module: str = "replay.cli", extra_env: dict[str, str] | None = None,
             rss_limit_mb: float = DEFAULT_RSS_LIMIT_MB) -> RunResult:
@@ -321,9 +322,9 @@ def fuzz_log(log: str | Path, out_dir: str | Path, *, rrd: bool = False,
     log, out_dir = Path(log).absolute(), Path(out_dir).absolute()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     before = tree_digest(log)
-    limits = dict(timeout_s=timeout_s, mem_bytes=mem_bytes, rss_limit_mb=rss_limit_mb)
+    limits: dict[str, Any] = dict(timeout_s=timeout_s, mem_bytes=mem_bytes, rss_limit_mb=rss_limit_mb)
     info = run_cli(["info", log], cwd=out_dir.parent, **limits)
-    args = [log, "--out", out_dir, "--quiet", "--no-png"] + ([] if rrd else ["--no-rrd"])
+    args: list[str | Path] = [log, "--out", out_dir, "--quiet", "--no-png", *([] if rrd else ["--no-rrd"])]
     analyze = run_cli(args, cwd=out_dir.parent, **limits)
     headline = report_headline(out_dir) if analyze.outcome == "ok" else None
     if analyze.outcome == "ok":

@@ -218,6 +218,7 @@ def mutate(source: str | Path, out: str | Path, kind: str, seed: int) -> Mutant:
     if out.resolve() == source.resolve():
         raise MutantError("the mutant must go to a new path, not over its source")
     rng = rng_for(kind, seed)
+    edits: list[ByteEdit] | list[ValueEdit]
     try:
         if level == "byte":
             note, edits = _byte_mutant(source, out, fmt, kind, rng)
@@ -545,10 +546,10 @@ def _plan(kind: str, rng: np.random.Generator, topics: list[_Topic], fmt: str,
                 plan.sets.setdefault((t.name, i), []).append((pre, ("scale", s)))
             plan.note = f"{pre} scaled by {s!r} on {where(t, idx, how)}"
         else:
-            a = str(rng.choice(list("xyzw")))
+            axis = str(rng.choice(list("xyzw")))
             v = float(rng.choice([math.nan, math.inf, -math.inf, 1e300]))
-            set_all(t, idx, [(f"{pre}.{a}", v)])
-            plan.note = f"{pre}.{a} = {v!r} on {where(t, idx, how)}"
+            set_all(t, idx, [(f"{pre}.{axis}", v)])
+            plan.note = f"{pre}.{axis} = {v!r} on {where(t, idx, how)}"
     elif kind == "pose_hostile":
         cands = [t for t in topics if t.count and any(f.endswith("position.x") for f in t.fields)]
         t = _choose(rng, cands, "a pose position", kind)
