@@ -330,7 +330,7 @@ class ClusterStages:
                 w, h, ow, oh = (int(v) for v in sizes[i])
                 f = ImageFeatures(kps, np.zeros((len(kps), 32), np.uint8) if len(kps) else empty[1], (w, h), (ow, oh),
                                   float(density[i]), bool(ok[i]))
-                observer.image_read(int(i), t_ns, thumb)          # type: ignore[arg-type]
+                observer.image_read(int(i), t_ns, thumb)
                 observer.image_features(int(i), t_ns, f)
 
     # ------------------------------------------------------------------ match

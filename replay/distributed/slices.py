@@ -127,7 +127,8 @@ def read_slice(spec: SliceSpec) -> SliceImages:
     scaler = C.Mono16Scaler()
     scaler.shift = spec.mono16_shift
     extractor = FeatureExtractor()
-    log_ns, stamp_ns, has_header, errors, shapes, feats, thumbs = [], [], [], [], [], [], []
+    log_ns: list[int] = []
+    stamp_ns, has_header, errors, shapes, feats, thumbs = [], [], [], [], [], []
     frame_id = None
     with open_log(spec.path) as log:
         src = log.source
