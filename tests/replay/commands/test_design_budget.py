@@ -71,6 +71,20 @@ def test_design_title_names_the_budget_kind():
     assert "40 nodes" in design_title(fixed, m, False, 3.0, None)
 
 
+def test_design_title_states_the_survey_size_and_needs_one():
+    from crlb import SensorModel
+    from crlb.design import sweep
+    from replay.output.design_plot import design_title
+
+    m = SensorModel(scene_depth=2.0)
+    r = sweep([0.3], [0.5], 40, m, width=2.0)
+    assert "\nwidth 2 m, scene depth 2 m" in design_title(r, m, False, None, 2.0)
+    assert "\nwidth 1, scene depth 2 m" in design_title(r, m, True, None, 2.0)      # in scene depths
+    assert "\nL = 1.5, scene depth 2 m" in design_title(r, m, True, 3.0, None)
+    with pytest.raises(ValueError, match="line_length_m or width_m"):
+        design_title(r, m, False, None, None)
+
+
 @pytest.mark.parametrize("args,option", [
     (["--nodes", "40", "--duration-s", "60"], "--duration-s"),
     (["--duration-s", "60", "--energy-wh", "10", "--power-w", "5"], "--energy-wh"),
