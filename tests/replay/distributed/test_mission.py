@@ -13,6 +13,7 @@ import pytest
 from replay import AnalysisConfig, OutputConfig, analyse, cli
 from replay.distributed.mission import ClusterStages, DistributedFeatures
 from replay.record.budget import ImageBudget
+from replay.vision.store import FeatureStore
 
 from mission_logs import small_mission, without_timings
 
@@ -92,6 +93,7 @@ def test_features_fetched_from_the_workers_equal_the_local_store(client, tmp_pat
         local = S.read_log(f, config, Observer())
     with open_log(log) as f:
         dist = stages.read_log(f, config, Observer())
+    assert isinstance(local.features, FeatureStore) and isinstance(dist.features, DistributedFeatures)
     try:
         assert np.array_equal(local.features.ok, dist.features.ok)
         assert np.array_equal(local.features.density, dist.features.density)

@@ -85,7 +85,7 @@ def test_a_pool_that_breaks_leaves_the_rest_to_this_process(mission, monkeypatch
     gone = StoreSnapshot("/nonexistent/spill", snap.offset, snap.count, snap.size, snap.density,
                             snap.ok, snap.extras)
     monkeypatch.setattr(matching, "MIN_PAIRS", 0)
-    monkeypatch.setattr(matching, "snapshot_of", lambda features: (gone, view.index))
+    monkeypatch.setattr(matching, "snapshot_of", lambda features: (gone, view.image_index))
     two = measure_links(view, states, model, workers=1, processes=2)
     assert len(two.warnings) == 1 and "worker processes stopped after 0 of" in two.warnings[0]
     assert not one.warnings
@@ -112,6 +112,7 @@ def test_a_pool_that_hangs_leaves_the_rest_to_this_process(mission, monkeypatch)
             if k == 0:                       # the workers have started: now a short timeout
                 monkeypatch.setattr(pm, "CHUNK_TIMEOUT_S", 1.0)
                 for child in multiprocessing.active_children():
+                    assert child.pid is not None
                     os.kill(child.pid, signal.SIGSTOP)
                     stopped.append(child)
             yield item
