@@ -48,9 +48,11 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import multiprocessing.connection
 import pickle
 import re
 import sys
+import time
 import warnings
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -299,19 +301,23 @@ def _is_done(future: Future | None) -> bool:
     return future is None or future.done()
 
 
-def _kill(pool: Executor) -> None:
+def _kill(pool: Executor, wait_s: float = 5.0) -> None:
     """Shut a pool down without waiting for its running tasks: its processes are killed first
-    (a hanging worker would never end them). Python 3.14 has `kill_workers`; before it, the
-    process pool's processes are read from its `_processes`, defensively."""
-    kill = getattr(pool, "kill_workers", None)
-    if kill is not None:
-        with contextlib.suppress(Exception):
-            kill()
-    else:
-        for process in list((getattr(pool, "_processes", None) or {}).values()):
-            with contextlib.suppress(OSError, ValueError, AttributeError):
-                process.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
+    (a hanging worker would never end them); once they have ended, the pool's own thread,
+    which reaps them, is awaited. The processes are read from the pool's `_processes`,
+    defensively: the executor has no public handle on them before Python 3.14. A thread
+    cannot be killed: a thread pool is left to end its running tasks."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            process.kill()
+    running = [p.sentinel for p in processes]
+    deadline = time.monotonic() + wait_s
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        while running and time.monotonic() < deadline:
+            for ended in multiprocessing.connection.wait(running, timeout=max(0.0, deadline - time.monotonic())):
+                running.remove(ended)
+    pool.shutdown(wait=bool(processes) and not running, cancel_futures=True)
 
 
 def ordered_map(fn: Callable[[T], R], tasks: Iterable[T], mode: Mode = "inline", workers: int = 1,
