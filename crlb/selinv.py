@@ -49,24 +49,15 @@ import numpy as np
 import scipy.linalg.blas as blas
 import scipy.linalg.lapack as lapack
 
+from .breakdown import FactorBreakdown
 from .ordering import SupernodeTree
+from .parallel import fork_available
+from .subtree_processes import run_forked
 
 # Smallest Cholesky pivot (relative to the equilibrated diagonal, which is 1) accepted as
 # positive definite. Measured: plan G 2e-5, plan I 8e-4, a cond-2e13 graph 8e-11; an
 # unobserved direction breaks down outright or leaves a pivot at rounding level (~1e-16).
 PIVOT_TOL = 1e-13
-
-
-class FactorBreakdown(ArithmeticError):
-    """The Cholesky factorisation broke down in supernode `supernode` (nodes `nodes`,
-    positions in the tree's order); `pivot` is the offending pivot (NaN or <= 0 if
-    potrf failed outright)."""
-
-    def __init__(self, supernode: int, nodes: np.ndarray, pivot: float):
-        self.supernode = int(supernode)
-        self.nodes = np.asarray(nodes, dtype=np.int64)
-        self.pivot = float(pivot)
-        super().__init__(f"Cholesky breakdown in supernode {supernode} (pivot {pivot:.3g})")
 
 
 @dataclass
@@ -504,8 +495,6 @@ class _Engine:
         matrix and its block of S cross a pipe. A parent adds its children's updates
         in the children's order whoever computed them, so the arithmetic, and the
         result, are those of one process."""
-        from .subtree_processes import can_fork, run_forked
-
         ns = self.tree.n_supernodes
         self.values = values
         self.redo_root, self.first = recompute_plan(self.tree, self.k, budget)
@@ -520,7 +509,7 @@ class _Engine:
         # processes would each hold a chain of the largest fronts and their own freed heap
         # (1,000,000 nodes: 18.8 GB in use against 11.8 GB in one process), so one process.
         groups, top = ([], None) if self.recomputed else parallel_plan(self.tree, self.k, self.workers)
-        if len(groups) > 1 and can_fork():
+        if len(groups) > 1 and fork_available():
             self.used_workers = len(groups)
             run_forked(self, groups, np.flatnonzero(np.asarray(top)).tolist())
         else:

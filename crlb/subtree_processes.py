@@ -2,10 +2,10 @@
 
 Why processes: scipy's BLAS/LAPACK wrappers hold the GIL, and the engine's
 bookkeeping (assembling fronts, extend-add, gathers) is numpy work that holds it
-too, about half of the engine's time. Threads gave no speed-up (measured on the
+too, about half of the engine's time. Threads give no speed-up (measured on the
 100,000-node L = 30 m survey, 2 cores: 13.6 s against 14.1 s in one thread even
 with BLAS called through ctypes, which releases the GIL, and three times the
-system time); two processes take it to 10.4 s.
+system time); two processes take 10.4 s.
 
 How. `crlb.selinv.parallel_plan` gives groups of subtrees with about equal cost.
 The process that calls the engine runs the first group and the tree's top; each
@@ -22,19 +22,24 @@ again. A subtree depends on the rest of the tree at its root only:
 
 So only two dense blocks per subtree root, and the child's result rows, cross a
 pipe, and each factor block lives in one process. The blocks go as their raw bytes
-after a small pickled header (`send_blocks`), not pickled: pickling copied each
-one twice and was measured at 0.2-0.8 s for a 32 MB block on the 100,000-node
-L = 100 m survey, while both processes waited. If a child fails or dies (out
-of memory, killed), the parent does that group's work itself and warns; a
-Cholesky breakdown in any group is raised as in one process (the lowest
-supernode's). Used on Linux only (fork is the default start method there and
-OpenBLAS and glibc's allocator are fork-safe); elsewhere the engine runs in one
-process.
+after a small pickled header (`send_blocks`), not pickled: pickling copies each
+one twice, 0.2-0.8 s for a 32 MB block on the 100,000-node L = 100 m survey
+(measured), while both processes wait. If a child fails or dies (out of memory,
+killed), the parent does that group's work itself and warns; a Cholesky breakdown
+in any group is raised as in one process (the lowest supernode's). Used where
+`crlb.parallel.fork_available` (Linux, where OpenBLAS and glibc's allocator are
+fork-safe); elsewhere the engine runs in one process.
+
+Why not `crlb.parallel`'s map: its tasks are independent calls whose arguments and
+results are pickled, while a child here is one step of a two-way exchange (its updates
+up, its blocks of S down, the parent working in between), needs the engine's state as
+the parent holds it (shared copy-on-write: pickling it would copy the matrix), and
+streams raw blocks. It uses the module's fork pieces (`fork_available`, `start_forked`,
+`stop_process`).
 """
 from __future__ import annotations
 
 import multiprocessing
-import sys
 import warnings
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
@@ -43,15 +48,8 @@ from multiprocessing.process import BaseProcess
 import numpy as np
 
 from .allocation import return_free_pages
-from .selinv import FactorBreakdown
-
-
-def can_fork() -> bool:
-    """Whether subtree processes are available here: Linux with fork, and not inside a
-    daemonic process (a dask worker, a multiprocessing pool's daemon), which may have
-    no children."""
-    return (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
-            and not multiprocessing.current_process().daemon)
+from .breakdown import FactorBreakdown
+from .parallel import start_forked, stop_process
 
 
 @dataclass
@@ -63,19 +61,6 @@ class _Worker:
     failure: str = ""
     started: bool = True
     fronts: list = field(default_factory=list)   # the roots' blocks of S, kept until the child's result is in
-
-
-def start_forked(process: BaseProcess) -> str:
-    """Start a fork-context process; "" if it started, else why not (no process to be had:
-    EAGAIN, ENOMEM, a daemonic parent)."""
-    try:
-        with warnings.catch_warnings():   # Python 3.12+ warns on forking a threaded process;
-            warnings.filterwarnings(      # the child takes no lock another thread could hold
-                "ignore", category=DeprecationWarning, message=r".*fork\(\).*")
-            process.start()
-    except (OSError, AssertionError) as exc:
-        return str(exc) or type(exc).__name__
-    return ""
 
 
 def _child(engine, roots: list, conn) -> None:
@@ -210,12 +195,8 @@ def run_forked(engine, groups: list, top: list) -> None:
     finally:
         for w in workers:
             w.conn.close()
-            if not w.started:
-                continue
-            w.process.join(timeout=5)
-            if w.process.is_alive():
-                w.process.kill()
-                w.process.join()
+            if w.started:
+                stop_process(w.process)
 
 
 def _warn(w: _Worker) -> None:

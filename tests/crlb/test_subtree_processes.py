@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+import crlb.parallel as parallel
 import crlb.selinv as selinv
 import crlb.subtree_processes as subtree_processes
 from crlb import (
@@ -22,7 +23,7 @@ from crlb import (
 from crlb.marginals import _choose_tree
 from crlb.node_blocks import node_blocks
 
-pytestmark = pytest.mark.skipif(not subtree_processes.can_fork(), reason="subtree processes need fork (Linux)")
+pytestmark = pytest.mark.skipif(not parallel.fork_available(), reason="subtree processes need fork (Linux)")
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +178,7 @@ def test_no_workers_inside_a_daemonic_process(monkeypatch):
 
     monkeypatch.setattr(multiprocessing.current_process(), "_config",
                         {**multiprocessing.current_process()._config, "daemon": True})
-    assert not subtree_processes.can_fork()
+    assert not parallel.fork_available()
 
 
 def test_factor_over_budget_stays_in_one_process(square_J, always_parallel):
