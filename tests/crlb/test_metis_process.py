@@ -26,9 +26,9 @@ def graph():
 def test_the_child_sends_metis_own_order(graph, monkeypatch):
     monkeypatch.setattr(metis_process, "FORK_FROM_NNZ", 0)
     pending = metis_process.PendingOrder(graph)
-    assert pending._process is not None                 # it did fork
+    assert pending.in_child and multiprocessing.active_children()      # it did fork
     np.testing.assert_array_equal(pending.result(), nested_dissection_order(graph))
-    assert pending._process is None and not multiprocessing.active_children()
+    assert not multiprocessing.active_children()
 
 
 def _dies(graph, conn):
@@ -38,12 +38,26 @@ def _dies(graph, conn):
 def test_a_failed_child_is_replaced_by_the_same_order_here(graph, monkeypatch):
     monkeypatch.setattr(metis_process, "FORK_FROM_NNZ", 0)
     monkeypatch.setattr(metis_process, "_child", _dies)
-    np.testing.assert_array_equal(metis_process.PendingOrder(graph).result(), nested_dissection_order(graph))
+    pending = metis_process.PendingOrder(graph)
+    assert pending.in_child
+    np.testing.assert_array_equal(pending.result(), nested_dissection_order(graph))
+    assert not multiprocessing.active_children()
+
+
+def test_a_fork_that_fails_gives_the_order_here(graph, monkeypatch):
+    def no_fork(self):
+        raise OSError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(metis_process, "FORK_FROM_NNZ", 0)
+    monkeypatch.setattr("multiprocessing.process.BaseProcess.start", no_fork)
+    pending = metis_process.PendingOrder(graph)
+    assert not pending.in_child
+    np.testing.assert_array_equal(pending.result(), nested_dissection_order(graph))
 
 
 def test_small_graphs_do_not_fork(graph):
     pending = metis_process.PendingOrder(graph)           # under FORK_FROM_NNZ
-    assert pending._process is None
+    assert not pending.in_child
     np.testing.assert_array_equal(pending.result(), nested_dissection_order(graph))
 
 
