@@ -39,6 +39,7 @@ from .fisher import fisher_information
 from .graph import planned_graph
 from .marginals import SingularInformationError, UnboundedNodesError, memory_estimate
 from .metrics import evaluate, footprint_union_area
+from .parallel import Mode, ordered_map, start_method
 from .sensors import SensorModel
 from .survey import boustrophedon, plan_area, resolve_line_length
 
@@ -368,19 +369,20 @@ def _apply_chunk(func: Callable, chunk: list) -> list:
 
 
 class ProcessMap:
-    """A `map_fn` for `sweep` over a process pool, with at most `parallel` chunks of
-    cells in flight (results in input order).
+    """A `map_fn` for `sweep` over `parallel` worker processes (`crlb.parallel.ordered_map`,
+    started by `mode`), results in input order, chunks of `chunksize` cells per task.
 
-    Each worker holds one cell's factorisation at a time; `fit_memory` lowers
-    `parallel` so that `parallel` of them fit the available memory (a sweep of large
-    plans then runs with fewer workers instead of swapping or being killed).
+    Each worker holds one cell's factorisation at a time; `fit_memory` lowers `parallel` so
+    that `parallel` of them fit the available memory (a sweep of large plans then runs with
+    fewer workers instead of swapping or being killed). If the workers break (one killed for
+    its memory), the remaining cells are evaluated in this process, with a warning.
     """
 
-    def __init__(self, pool, jobs: int, chunksize: int):
-        self.pool = pool
+    def __init__(self, jobs: int, chunksize: int, mode: Mode = "spawn"):
         self.jobs = jobs
         self.parallel = jobs
         self.chunksize = max(1, int(chunksize))
+        self.mode: Mode = mode
 
     def fit_memory(self, bytes_per_cell: float, available: float | None = None) -> int:
         """Cap the workers in flight to what fits 80% of the available memory; returns it."""
@@ -394,26 +396,16 @@ class ProcessMap:
         return self.parallel
 
     def __call__(self, func: Callable, cells: Iterable) -> Iterator:
-        """func over cells, in input order. A chunk is submitted as soon as any chunk in
-        flight finishes, not only the oldest: cells differ in cost by 30x (1,113 to 38,544
-        camera links over the demo grid), and waiting on the oldest left a worker idle
-        behind it (40 x 40 sweep, 2 workers: 24.7 s, with 42 CPU s of work)."""
-        from concurrent.futures import FIRST_COMPLETED, wait
-
+        """func over cells, in input order. Every chunk is queued at once (cells and their
+        results are small: what binds is the workers, one factorisation each), so a worker
+        takes the next chunk as soon as it is free: cells differ in cost by 30x (1,113 to
+        38,544 camera links over the demo grid), and a worker that waited for the oldest chunk
+        would idle behind it (40 x 40 sweep, 2 workers: 24.7 s for 42 CPU s of work)."""
         cells = list(cells)
         chunks = [cells[i:i + self.chunksize] for i in range(0, len(cells), self.chunksize)]
-        running: dict = {}                 # future -> chunk index, at most `parallel` of them
-        finished: dict = {}                # chunk index -> future, until its turn comes
-        nxt = 0
-        for turn in range(len(chunks)):
-            while turn not in finished:
-                while nxt < len(chunks) and len(running) < self.parallel:
-                    running[self.pool.submit(_apply_chunk, func, chunks[nxt])] = nxt
-                    nxt += 1
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for f in done:
-                    finished[running.pop(f)] = f
-            yield from finished.pop(turn).result()
+        for results in ordered_map(functools.partial(_apply_chunk, func), chunks, self.mode, self.parallel,
+                                   window=max(1, len(chunks)), label="sweep"):
+            yield from results
 
 
 @contextlib.contextmanager
@@ -422,22 +414,26 @@ def process_map(jobs: int, chunksize: int = 4) -> Iterator[ProcessMap]:
 
     Workers are spawned (not forked) with single-threaded BLAS: with one process
     per core, multi-threaded BLAS in each would oversubscribe the cores. The
-    variables are set only while the pool lives (workers start on demand); this
+    variables are set only while the context lasts (the workers start in it); this
     process's BLAS, already loaded, is unaffected. `sweep` calls its `fit_memory`
     with the estimated memory of one cell, so that the workers' factorisations fit
-    in memory together. A plain concurrent.futures pool: on a cluster, pass Dask's
-    or Ray's map to `sweep` instead.
+    in memory together. Where no process may be spawned (a main script without an
+    `if __name__ == "__main__":` guard, a daemonic process: `crlb.parallel.start_method`)
+    the cells run in this process, with a warning. On a cluster, pass Dask's or Ray's
+    map to `sweep` instead.
     """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     if jobs < 1:
         raise ValueError(f"jobs must be at least 1, got {jobs!r}")
+    mode: Mode = "spawn"
+    if start_method(fork_safe=False) is None:
+        warnings.warn("sweep: worker processes cannot be started from this process (a daemonic process, or a "
+                      "main script without an `if __name__ == \"__main__\":` guard, which every spawned "
+                      "worker would run again): the cells run in this process", RuntimeWarning, stacklevel=3)
+        mode = "inline"
     saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
     os.environ.update({k: "1" for k in _BLAS_THREAD_VARS})
     try:
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            yield ProcessMap(pool, jobs, chunksize)
+        yield ProcessMap(jobs, chunksize, mode)
     finally:
         for k, v in saved.items():
             if v is None:

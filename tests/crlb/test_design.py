@@ -151,6 +151,22 @@ def test_process_map_matches_serial_and_restores_env():
     assert os.environ.get("OPENBLAS_NUM_THREADS") == before
 
 
+def test_process_map_without_processes_runs_the_cells_here(monkeypatch):
+    """A daemonic process (a dask worker) may have no children: the cells run here, with a
+    warning, and give the serial sweep's numbers."""
+    import multiprocessing
+    import types
+
+    from crlb.design import process_map
+
+    monkeypatch.setattr(multiprocessing, "current_process", lambda: types.SimpleNamespace(daemon=True))
+    model = SensorModel(scene_depth=1.0)
+    with pytest.warns(RuntimeWarning, match="cells run in this process"), process_map(2) as pmap:
+        par = sweep([0.3, 0.5], [0.4], 30, model, line_length=3.0, map_fn=pmap)
+    assert pmap.mode == "inline"
+    np.testing.assert_array_equal(par.max_std_m, sweep([0.3, 0.5], [0.4], 30, model, line_length=3.0).max_std_m)
+
+
 def test_best_plan_margin_skips_isolated_cells():
     std = np.full((5, 5), 0.2)
     std[0:3, 0:3] = 0.01          # a 3 x 3 block within the budget

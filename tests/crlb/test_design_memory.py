@@ -2,13 +2,11 @@
 
 - crlb.marginals.memory_estimate against the sizes of J and of the stored factor
   counted here from the supernode tree.
-- crlb.design.ProcessMap: results in input order whatever the window; fit_memory
+- crlb.design.ProcessMap: results in input order whatever the chunks; fit_memory
   caps the workers in flight to what fits (and warns), never below one.
 - sweep tells a map_fn with fit_memory the densest cell's estimate before mapping.
 """
 from __future__ import annotations
-
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -35,15 +33,14 @@ def square(x):
 
 
 def test_process_map_window_keeps_order_and_fits_memory():
-    with ThreadPoolExecutor(3) as pool:
-        pm = ProcessMap(pool, jobs=3, chunksize=2)
-        assert list(pm(square, range(11))) == [x * x for x in range(11)]
-        with pytest.warns(RuntimeWarning, match="1 worker"):
-            assert pm.fit_memory(10e9, available=8e9) == 1          # 8 GB * 0.8 fits no second cell
-        assert list(pm(square, range(7))) == [x * x for x in range(7)]
-        assert pm.fit_memory(1e9, available=8e9) == 3               # six would fit: capped at jobs
-        with pytest.warns(RuntimeWarning, match="2 worker"):
-            assert pm.fit_memory(3e9, available=8e9) == 2
+    pm = ProcessMap(jobs=3, chunksize=2, mode="thread")
+    assert list(pm(square, range(11))) == [x * x for x in range(11)]
+    with pytest.warns(RuntimeWarning, match="1 worker"):
+        assert pm.fit_memory(10e9, available=8e9) == 1          # 8 GB * 0.8 fits no second cell
+    assert list(pm(square, range(7))) == [x * x for x in range(7)]
+    assert pm.fit_memory(1e9, available=8e9) == 3               # six would fit: capped at jobs
+    with pytest.warns(RuntimeWarning, match="2 worker"):
+        assert pm.fit_memory(3e9, available=8e9) == 2
 
 
 class RecordingMap:
@@ -92,7 +89,6 @@ def test_process_map_keeps_workers_busy_behind_a_slow_chunk():
             with lock:
                 active[0] -= 1
 
-    with ThreadPoolExecutor(4) as pool:
-        pm = ProcessMap(pool, jobs=2, chunksize=1)
-        assert list(pm(cell, range(5))) == [0, -1, -2, -3, -4]
+    pm = ProcessMap(jobs=2, chunksize=1, mode="thread")
+    assert list(pm(cell, range(5))) == [0, -1, -2, -3, -4]
     assert active[1] == 2
