@@ -26,9 +26,7 @@ the pixel translation c_a + F R(-psi) offset / m - R(-dtheta) c_b.
 from __future__ import annotations
 
 import math
-from collections import deque
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -37,14 +35,17 @@ import numpy as np
 
 from crlb.geometry import world_to_body, wrap_angle
 from crlb.graph import PoseGraph
+from crlb.parallel import Fallback, Mode, ordered_map, start_method
 from crlb.sensors import SensorModel, gamma_from_overlap, overlap_ratio
 
-from ..processes import spawn_is_safe
+from . import process_matching
 from .features import ImageFeatures
 from .hamming import knn2, knn2_blocks
 from .pairs import candidate_pairs, default_margin
-from .process_matching import MIN_PAIRS, ProcessMatchingError, match_in_processes, snapshot_of
 from .store import feature_numbers
+
+#: Pairs per task on threads, or in this thread (progress and on_links are told after each).
+CHUNK_PAIRS = 32
 
 
 @dataclass(frozen=True)
@@ -416,64 +417,65 @@ def measure_links(features: Sequence[ImageFeatures], positions: np.ndarray, mode
                                headings=headings, guided=guided, footprint_m=footprint_m,
                                drift_var=drift_var, drift_k=drift_k, max_margin_m=max_margin_m)
     cand = search.candidates
-
-    def feats(i: int) -> ImageFeatures:
-        f = features[i]
-        return ImageFeatures.empty() if f is None else f
-
-    size = 32
-
-    def chunks_from(first: int) -> list[slice]:
-        return [slice(k, min(k + size, len(cand))) for k in range(first, len(cand), size)]
-
-    chunks = chunks_from(0)
     candidate_inliers = np.zeros(len(cand), np.int64)
     found_links = FoundLinks()
-    done_pairs = 0
-
-    def chunk(rows: slice) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
-        return match_candidates(feats, cand[rows], search.pair_margin[rows], search.states,
-                                search.footprint_m, params, camera_yaw)
-
-    def done(rows: slice, res: tuple[np.ndarray, list[tuple[int, PairMatch]]]) -> None:
-        """Take in one chunk's result (match_candidates': rows within the chunk)."""
-        nonlocal done_pairs
-        inl, in_chunk = res
+    warnings: list[str] = []
+    for rows, (inl, in_chunk) in _matched_chunks(features, search, params, camera_yaw, workers, processes,
+                                                 warnings):
         candidate_inliers[rows] = inl
         found = found_links.add(rows.start, in_chunk)
-        done_pairs = rows.stop
         if on_links is not None and len(found):
             on_links(cand[found])
         if progress is not None:
-            progress(done_pairs, len(cand))
-
-    warnings: list[str] = []
-    shared = (snapshot_of(features) if processes > 1 and len(cand) >= MIN_PAIRS and spawn_is_safe()
-              else None)
-    if shared is not None:
-        try:
-            for c, res in match_in_processes(shared, cand, search.pair_margin, search.states,
-                                             search.footprint_m, params, camera_yaw, processes):
-                done(c, res)
-        except ProcessMatchingError as exc:
-            warnings.append(f"matching: the {processes} worker processes stopped after {done_pairs} of "
-                            f"{len(cand)} pairs ({exc}); the rest was matched in this process")
-        chunks = chunks_from(done_pairs)
-    if workers > 1 and len(chunks) > 1:
-        with ThreadPoolExecutor(workers) as pool:
-            # A bounded window of chunks in flight, in candidate order: deterministic, and the
-            # features of the images being matched stay in the store's cache.
-            window = 4 * workers
-            pending = deque(pool.submit(chunk, c) for c in chunks[:window])
-            for k, c in enumerate(chunks):
-                res = pending.popleft().result()
-                if k + window < len(chunks):
-                    pending.append(pool.submit(chunk, chunks[k + window]))
-                done(c, res)
-    else:
-        for c in chunks:
-            done(c, chunk(c))
+            progress(rows.stop, len(cand))
     return assemble_links(search, candidate_inliers, found_links, model, tuple(warnings))
+
+
+def _matched_chunks(features: Sequence[ImageFeatures], search: CandidateSearch, params: MatchParams,
+                    camera_yaw: float, workers: int, processes: int,
+                    warnings: list[str]) -> Iterator[tuple[slice, tuple[np.ndarray, list[tuple[int, PairMatch]]]]]:
+    """(rows, `match_candidates` of those candidates) for consecutive chunks of the search's
+    candidates, in candidate order: in `processes` worker processes where they can run
+    (`process_matching`), else on `workers` threads (in this thread for one). A chunk's result
+    depends on its pairs alone, so the split and the mode do not change it. What made the
+    workers stop is appended to `warnings`."""
+    cand, margin = search.candidates, search.pair_margin
+
+    def features_of(i: int) -> ImageFeatures:
+        f = features[i]
+        return ImageFeatures.empty() if f is None else f
+
+    def here(task: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, list[tuple[int, PairMatch]]]:
+        return match_candidates(features_of, task[0], task[1], search.states, search.footprint_m, params,
+                                camera_yaw)
+
+    shared = (process_matching.snapshot_of(features)
+              if processes > 1 and len(cand) >= process_matching.MIN_PAIRS and start_method(fork_safe=False)
+              else None)
+    size = process_matching.CHUNK_PAIRS if shared is not None else CHUNK_PAIRS
+    chunks = [slice(k, min(k + size, len(cand))) for k in range(0, len(cand), size)]
+
+    def stopped(f: Fallback) -> None:
+        what = f"{processes} worker processes" if shared is not None else f"{workers} worker threads"
+        warnings.append(f"matching: the {what} stopped after {min(f.done * size, len(cand))} of {len(cand)} "
+                        f"pairs ({f.detail}); the rest was matched in this process")
+
+    tasks = ((cand[c], margin[c]) for c in chunks)
+    if shared is not None:
+        results = ordered_map(process_matching.match_chunk, tasks, "spawn", processes, window=4 * processes,
+                              timeout_s=process_matching.CHUNK_TIMEOUT_S, local=here,
+                              initializer=process_matching.start_worker,
+                              initargs=(*shared, match_candidates, search.states, search.footprint_m, params,
+                                        camera_yaw),
+                              on_fallback=stopped, label="matching")
+    else:
+        # A bounded window of chunks in flight, in candidate order: deterministic, and the
+        # features of the images being matched stay in the store's cache.
+        mode: Mode = "thread" if workers > 1 and len(chunks) > 1 else "inline"
+        results = ordered_map(here, tasks, mode, max(1, workers), window=4 * max(1, workers),
+                              on_fallback=stopped, label="matching")
+    for k, res in enumerate(results):
+        yield chunks[k], res
 
 
 @dataclass(frozen=True)

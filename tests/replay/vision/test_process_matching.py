@@ -3,6 +3,8 @@ matched in this thread: a simulated mission's features in a FeatureStore, the pr
 reading them through its snapshot. The links and every per-link number must be identical."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -46,26 +48,45 @@ def test_a_reader_of_the_snapshot_sees_the_same_features(mission):
         reader.close()
 
 
+def recording(monkeypatch) -> list:
+    """The (mode, workers) of every map measure_links runs."""
+    calls = []
+    real = matching.ordered_map
+
+    def counted(fn, tasks, mode, workers, **options):
+        calls.append((mode, workers))
+        return real(fn, tasks, mode, workers, **options)
+
+    monkeypatch.setattr(matching, "ordered_map", counted)
+    return calls
+
+
 def test_processes_give_the_links_of_one_thread(mission, monkeypatch):
     view, states, model = mission
     one = measure_links(view, states, model, workers=1)
-    monkeypatch.setattr(matching, "MIN_PAIRS", 0)
+    monkeypatch.setattr(pm, "MIN_PAIRS", 0)
     monkeypatch.setattr(pm, "CHUNK_PAIRS", 16)          # many chunks, both processes busy
-    calls = []
-
-    def counted(*args, **kwargs):
-        calls.append(args[-1])
-        yield from pm.match_in_processes(*args, **kwargs)
-
-    monkeypatch.setattr(matching, "match_in_processes", counted)
+    calls = recording(monkeypatch)
     seen = []
     two = measure_links(view, states, model, workers=1, processes=2,
                         progress=lambda done, total: seen.append((done, total)))
-    assert calls == [2]                                   # the processes did the matching
+    assert calls == [("spawn", 2)]                        # the processes did the matching
+    assert not two.warnings
     assert len(one.candidates) > 100 and len(one.links) > 20
     assert seen[-1] == (len(one.candidates), len(one.candidates))
+    assert [done for done, _ in seen[:-1]] == list(range(16, len(one.candidates), 16))
     for name in ("links", "inliers", "matches", "overlap", "gamma", "rel_heading", "bearing_body",
                  "offset_m", "scale", "sigma", "rotation_sigma", "candidates", "candidate_inliers"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
+
+
+def test_threads_give_the_links_of_one_thread(mission, monkeypatch):
+    view, states, model = mission
+    one = measure_links(view, states, model, workers=1)
+    calls = recording(monkeypatch)
+    two = measure_links(view, states, model, workers=2)
+    assert calls == [("thread", 2)] and not two.warnings
+    for name in ("links", "inliers", "matches", "overlap", "rel_heading", "offset_m", "candidate_inliers"):
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
 
 
@@ -82,10 +103,11 @@ def test_a_pool_that_breaks_leaves_the_rest_to_this_process(mission, monkeypatch
     snap = view.store.snapshot()
     gone = StoreSnapshot("/nonexistent/spill", snap.offset, snap.count, snap.size, snap.density,
                             snap.ok, snap.extras)
-    monkeypatch.setattr(matching, "MIN_PAIRS", 0)
-    monkeypatch.setattr(matching, "snapshot_of", lambda features: (gone, view.index))
+    monkeypatch.setattr(pm, "MIN_PAIRS", 0)
+    monkeypatch.setattr(pm, "snapshot_of", lambda features: (gone, view.index))
     two = measure_links(view, states, model, workers=1, processes=2)
-    assert len(two.warnings) == 1 and "worker processes stopped after 0 of" in two.warnings[0]
+    assert len(two.warnings) == 1 and "the 2 worker processes stopped after 0 of" in two.warnings[0]
+    assert "BrokenProcessPool" in two.warnings[0]
     assert not one.warnings
     for name in ("links", "inliers", "sigma", "candidate_inliers"):
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
@@ -94,30 +116,34 @@ def test_a_pool_that_breaks_leaves_the_rest_to_this_process(mission, monkeypatch
 def test_a_pool_that_hangs_leaves_the_rest_to_this_process(mission, monkeypatch):
     """The workers are stopped (SIGSTOP: alive, never answering) once the first chunk is back:
     the next chunk times out, the workers are killed, and this process matches the rest, with
-    the same links as one thread and a warning saying so."""
+    the same links as one thread and a warning saying so. (The first chunk may take the
+    workers' start-up on top of the timeout: crlb.parallel.START_S.)"""
     import multiprocessing
     import os
     import signal
 
     view, states, model = mission
     one = measure_links(view, states, model, workers=1)
-    monkeypatch.setattr(matching, "MIN_PAIRS", 0)
+    monkeypatch.setattr(pm, "MIN_PAIRS", 0)
     monkeypatch.setattr(pm, "CHUNK_PAIRS", 16)
+    monkeypatch.setattr(pm, "CHUNK_TIMEOUT_S", 1.0)
     stopped = []
+    real = matching.ordered_map
 
     def stalled(*args, **kwargs):
-        for k, item in enumerate(pm.match_in_processes(*args, **kwargs)):
-            if k == 0:                       # the workers have started: now a short timeout
-                monkeypatch.setattr(pm, "CHUNK_TIMEOUT_S", 1.0)
+        for k, item in enumerate(real(*args, **kwargs)):
+            if k == 0:                       # the workers have started: stop them
                 for child in multiprocessing.active_children():
                     os.kill(child.pid, signal.SIGSTOP)
                     stopped.append(child)
             yield item
 
-    monkeypatch.setattr(matching, "match_in_processes", stalled)
+    monkeypatch.setattr(matching, "ordered_map", stalled)
     two = measure_links(view, states, model, workers=1, processes=2)
     assert stopped
-    assert len(two.warnings) == 1 and "a worker process hangs" in two.warnings[0]
+    assert len(two.warnings) == 1 and "no result in 1 s: a worker hangs" in two.warnings[0]
+    done = int(re.search(r"stopped after (\d+) of (\d+) pairs", two.warnings[0]).group(1))
+    assert 16 <= done < len(one.candidates) and done % 16 == 0
     for child in stopped:
         child.join(timeout=5)
         assert not child.is_alive()
