@@ -238,10 +238,9 @@ class TaskMap(Generic[T, R]):
         return due
 
     def drain(self) -> Iterator[R]:
-        """The results of every outstanding task, in order; then the workers end."""
+        """The results of every outstanding task, in order (the map takes more tasks after)."""
         while self._outstanding:
             yield self._take_oldest()
-        self.close()
 
     def close(self) -> None:
         """End the workers (idempotent): a clean shut-down when no task is outstanding, else

@@ -10,58 +10,14 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
-if TYPE_CHECKING:
-    from .store import FeatureStore
+from crlb.parallel import TaskMap
 
-
-@dataclass(frozen=True)
-class ImageFeatures:
-    """ORB features of one image.
-
-    keypoints : (k, 2) float32 working pixels (u right, v down).
-    descriptors : (k, 32) uint8 ORB descriptors (row i describes keypoint i).
-    size : (width, height) of the working image, pixels; (0, 0) if unreadable.
-    original_size : (width, height) of the input image, pixels; (0, 0) if unreadable.
-    density : feature-density score in [0, 1] (see `FeatureExtractor.density`).
-    ok : False when the image was missing, unreadable, too small or corrupt.
-    octaves : (k,) int8 ORB pyramid level of each keypoint, ascending (keypoints are
-        stored sorted by level), or None if unknown.
-    responses : (k,) float32 ORB (Harris) corner response of each keypoint, or None.
-    """
-
-    keypoints: np.ndarray
-    descriptors: np.ndarray
-    size: tuple[int, int]
-    original_size: tuple[int, int]
-    density: float
-    ok: bool
-    octaves: np.ndarray | None = None
-    responses: np.ndarray | None = None
-
-    @property
-    def n(self) -> int:
-        """Number of keypoints."""
-        return int(len(self.keypoints))
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.keypoints.nbytes + self.descriptors.nbytes
-                   + sum(0 if a is None else a.nbytes for a in (self.octaves, self.responses)))
-
-    @staticmethod
-    def empty(original_size: tuple[int, int] = (0, 0), size: tuple[int, int] = (0, 0),
-              ok: bool = False) -> ImageFeatures:
-        """Zero features (a failed, blank or featureless image)."""
-        return ImageFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8),
-                             size, original_size, 0.0, ok, np.zeros(0, np.int8),
-                             np.zeros(0, np.float32))
+from .image_features import ImageFeatures
+from .store import FeatureStore
 
 
 def to_gray8(image: np.ndarray) -> np.ndarray:
@@ -254,14 +210,14 @@ class StreamingExtractor:
     def __init__(self, extractor: FeatureExtractor, workers: int = 2,
                  progress: Callable[[int], None] | None = None, store: FeatureStore | None = None,
                  on_features: Callable[[int, ImageFeatures], None] | None = None) -> None:
-        from .store import FeatureStore
-
         self.extractor = extractor
         self.workers = max(1, int(workers))
         self.progress = progress
         self.on_features = on_features
-        self._pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
-        self._pending: list[tuple[int, Future]] = []
+        # At most 2 * workers images in flight, handed back in submission order.
+        self._map: TaskMap[tuple[int, object], tuple[int, ImageFeatures]] = TaskMap(
+            self._extract, "thread" if self.workers > 1 else "inline", self.workers, window=2 * self.workers,
+            label="feature extraction")
         self.store = store if store is not None else FeatureStore()
         self._count = 0
 
@@ -272,9 +228,11 @@ class StreamingExtractor:
         self.close()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        self._map.close()
+
+    def _extract(self, task: tuple[int, object]) -> tuple[int, ImageFeatures]:
+        index, image = task
+        return index, self.extractor.extract(image)  # type: ignore[arg-type]
 
     def _done(self, index: int, features: ImageFeatures) -> None:
         self.store.put(index, features)
@@ -284,24 +242,17 @@ class StreamingExtractor:
         if self.progress is not None:
             self.progress(self._count)
 
-    def _collect(self, keep: int) -> None:
-        while len(self._pending) > keep:
-            i, fut = self._pending.pop(0)
-            self._done(i, fut.result())
-
     def submit(self, index: int, image: object) -> None:
         """Queue image number `index` (array, encoded bytes or None); blocks when enough
         images are in flight."""
-        if self._pool is None:
-            self._done(int(index), self.extractor.extract(image))  # type: ignore[arg-type]
-            return
-        self._pending.append((int(index), self._pool.submit(self.extractor.extract, image)))
-        self._collect(2 * self.workers)
+        for i, features in self._map.submit((int(index), image)):
+            self._done(i, features)
 
     def results(self, n: int | None = None) -> FeatureStore:
         """The store of the features of images 0..n-1 (n defaults to 1 + the largest index
         seen); indices never submitted read as empty features (ok=False)."""
-        self._collect(0)
+        for i, features in self._map.drain():
+            self._done(i, features)
         if n is not None:
             self.store.reserve(n)
         return self.store

@@ -27,7 +27,7 @@ from typing import overload
 
 import numpy as np
 
-from .features import ImageFeatures
+from .image_features import ImageFeatures
 
 #: Images whose features stay in memory after use (about 45 kB each at 1,000 keypoints).
 DEFAULT_CACHE_IMAGES = 512
