@@ -8,27 +8,27 @@ benchmark), therefore runs in a spawned worker process, and the stage takes abou
 the slower of the two.
 
 Protocol. Frames (node, reduced uint8 image or None, affine) go to the worker in batches of
-BATCH, with at most one batch unanswered: the next batch fills here while the worker scores
-the last one. For every batch the worker answers with the scores it computed, so the results
-here are always complete up to the last answered batch; the worker runs the meter the main
-process would run, on the same frames in the same order, so the scores are the same, bit for
-bit.
+BATCH, the tasks of a `crlb.parallel.TaskMap` with one worker and a window of two: the next
+batch fills here while the worker scores one and has the other queued, so it never waits for
+a round trip (a few milliseconds through the pool, against about 35 ms of scoring a batch).
+The worker's meter (made by its
+initializer) is fed every batch in order (one worker runs its tasks in order) and answers
+each with the scores it computed, so the results here are always complete up to the last
+answered batch; it is the meter the main process would run, on the same frames in the same
+order, so the scores are the same, bit for bit.
 
-Failure. If the worker cannot start, dies, hangs (no answer within ANSWER_TIMEOUT_S) or sends
-something unreadable, the stage goes on in this process and loses nothing: a local meter is
-fed the frames of every node that still has a link to score (kept here, `_Holding`, as the
-worker holds them: a few kB each while a link waits for its other image) and then the
-unanswered batch, and the rest of the stream.
-Links scored twice that way get the same score. The reason goes to `warnings`.
+Failure. If the worker cannot start, dies, hangs (no answer within ANSWER_TIMEOUT_S) or a
+batch cannot be sent, the map goes on in this process and nothing is lost: its local function
+feeds a local meter the frames of every node that still has a link to score (kept here,
+`_Holding`, as the worker holds them: a few kB each while a link waits for its other image),
+then the unanswered batches and every later one. Links scored twice that way get the same
+score. The reason goes to `warnings`.
 """
 from __future__ import annotations
 
-import contextlib
-import multiprocessing
-from collections.abc import Iterable
-from typing import Any
-
 import numpy as np
+
+from crlb.parallel import Fallback, TaskMap
 
 from .quality import LinkQuality, LinkQualityMeter, LinkSchedule, LinkScore, QualityParams
 
@@ -42,17 +42,24 @@ BATCH = 32
 ANSWER_TIMEOUT_S = 120.0
 
 Frame = tuple[int, "np.ndarray | None", "np.ndarray | None"]
+Batch = tuple[int, list[Frame]]                                  # (sequence number, frames)
+Scored = tuple[int, list[tuple[int, float, float, int, int]]]    # (sequence number, link scores)
+
+_meter: list[LinkQualityMeter] = []
 
 
-def _serve(conn: Any, links: np.ndarray, resolution_m: float, params: QualityParams) -> None:
-    """The worker: a meter fed batch by batch; answers each batch with the scores it made."""
-    meter = LinkQualityMeter(links, resolution_m, params)
-    while (batch := conn.recv()) is not None:
-        scored: list[tuple[int, float, float, int, int]] = []
-        for frame in batch:
-            scored.extend((i, s.ncc, s.null_sigma, s.pixels, s.reason) for i, s in meter.add(*frame))
-        conn.send(scored)
-    conn.close()
+def _start_meter(links: np.ndarray, resolution_m: float, params: QualityParams) -> None:
+    """Initializer of the worker: its meter."""
+    _meter[:] = [LinkQualityMeter(links, resolution_m, params)]
+
+
+def _score(meter: LinkQualityMeter, seq: int, frames: list[Frame]) -> Scored:
+    return seq, [(i, s.ncc, s.null_sigma, s.pixels, s.reason) for frame in frames for i, s in meter.add(*frame)]
+
+
+def _score_batch(batch: Batch) -> Scored:
+    """The worker's task: its meter fed one batch; the scores it made."""
+    return _score(_meter[0], *batch)
 
 
 class _Holding:
@@ -89,19 +96,14 @@ class MeterProcess:
         self.warnings: list[str] = []
         self._holding = _Holding(self.links)
         self._batch: list[Frame] = []
-        self._unanswered: list[Frame] | None = None
+        self._sent: dict[int, list[Frame]] = {}   # batches sent, not yet in _holding, by number
+        self._held_to = 0                         # batches before this number are in _holding
+        self._sends = 0
         self._local: LinkQualityMeter | None = None
-        self._conn: Any = None
-        self._proc: Any = None
-        try:
-            ctx = multiprocessing.get_context("spawn")
-            self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_serve, args=(child, self.links, self.resolution_m, params),
-                                     name="link-quality", daemon=True)
-            self._proc.start()
-            child.close()
-        except (OSError, RuntimeError, ValueError) as exc:
-            self._fail("could not start", exc)
+        self._map: TaskMap[Batch, Scored] = TaskMap(
+            _score_batch, "spawn", workers=1, window=2, timeout_s=ANSWER_TIMEOUT_S, local=self._score_here,
+            initializer=_start_meter, initargs=(self.links, self.resolution_m, params), on_fallback=self._failed,
+            label="mosaic link scoring")
 
     @property
     def peak_held(self) -> int:
@@ -110,93 +112,56 @@ class MeterProcess:
 
     def add(self, node: int, image: np.ndarray | None, affine: np.ndarray | None) -> None:
         """One frame (see LinkQualityMeter.add)."""
-        frame: Frame = (int(node), image, affine)
-        if self._local is not None:
-            self._score_here([frame])
-            return
-        self._batch.append(frame)
+        self._batch.append((int(node), image, affine))
         if len(self._batch) >= BATCH:
             self._send()
 
     def _send(self) -> None:
-        if self._unanswered is not None:
-            self._receive()
-        if self._local is not None:          # the worker failed while answering
-            self._score_here(self._take_batch())
-            return
-        batch = self._take_batch()
-        try:
-            self._conn.send(batch)
-        except (OSError, ValueError) as exc:
-            self._unanswered = batch
-            self._fail("stopped", exc)
-            return
-        self._unanswered = batch
-
-    def _take_batch(self) -> list[Frame]:
+        seq, self._sends = self._sends, self._sends + 1
         batch, self._batch = self._batch, []
-        return batch
+        if self._local is None:
+            self._sent[seq] = batch
+        for scored in self._map.submit((seq, batch)):
+            self._take(scored)
 
-    def _receive(self) -> None:
-        try:
-            if not self._conn.poll(ANSWER_TIMEOUT_S):
-                raise TimeoutError(f"no answer in {ANSWER_TIMEOUT_S:g} s")
-            scored = self._conn.recv()
-            for i, ncc, sig, px, reason in scored:
-                self.scores.record(int(i), LinkScore(float(ncc), float(sig), int(px), int(reason)))
-        except TimeoutError as exc:
-            self._fail("hangs", exc)
-            return
-        except (EOFError, OSError, ValueError, TypeError) as exc:
-            self._fail("stopped", exc)
-            return
-        for frame in self._unanswered or ():
-            self._holding.add(frame)
-        self._unanswered = None
+    def _take(self, scored: Scored) -> None:
+        seq, scores = scored
+        for i, ncc, sig, px, reason in scores:
+            self.scores.record(int(i), LinkScore(float(ncc), float(sig), int(px), int(reason)))
+        if self._local is None:
+            self._hold_to(seq + 1)
 
-    def _fail(self, what: str, exc: BaseException) -> None:
-        """Go on here: replay the held frames and the unanswered batch into a local meter."""
-        self.warnings.append(f"mosaic: the link-scoring process {what} ({type(exc).__name__}: {exc}); "
-                             "the links were scored in the main process")
-        self._close_worker()
-        self._local = LinkQualityMeter(self.links, self.resolution_m, self.params)
-        self._score_here([*self._holding.frames.values(), *(self._unanswered or ())])
-        self._unanswered = None
+    def _hold_to(self, end: int) -> None:
+        """Keep the frames still needed of the batches numbered below `end`."""
+        for seq in range(self._held_to, end):
+            for frame in self._sent.pop(seq):
+                self._holding.add(frame)
+        self._held_to = max(self._held_to, end)
 
-    def _score_here(self, frames: Iterable[Frame]) -> None:
-        assert self._local is not None
-        for frame in frames:
-            for i, s in self._local.add(*frame):
-                self.scores.record(i, s)
+    def _failed(self, fallback: Fallback) -> None:
+        self.warnings.append(f"mosaic: the link-scoring process {fallback}; the links were scored in the "
+                             "main process")
 
-    def _close_worker(self) -> None:
-        if self._proc is not None:
-            try:
-                if self._proc.is_alive():
-                    self._proc.kill()            # nothing in it to save; this also ends a stopped process
-                self._proc.join(timeout=5)
-            except (OSError, ValueError, AssertionError):
-                pass
-            self._proc = None
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+    def _score_here(self, batch: Batch) -> Scored:
+        """The map's local function: the first batch it is given is the oldest the worker did
+        not answer, so a local meter is first fed the frames held after every earlier one."""
+        seq, frames = batch
+        if self._local is None:
+            self._hold_to(seq)
+            self._local = LinkQualityMeter(self.links, self.resolution_m, self.params)
+            frames = [*self._holding.frames.values(), *frames]
+            self._sent.clear()
+        return _score(self._local, seq, frames)
 
     def result(self) -> LinkQuality:
         """The scores of every link, once the worker has answered the last frames."""
-        if self._local is None:
-            if self._batch:
-                self._send()
-            if self._local is None and self._unanswered is not None:
-                self._receive()
-            if self._local is None:
-                with contextlib.suppress(OSError, ValueError):     # it ends with the pipe then
-                    self._conn.send(None)
-        if self._local is not None and self._batch:
-            self._score_here(self._take_batch())
-        self._close_worker()
+        if self._batch:
+            self._send()
+        for scored in self._map.drain():
+            self._take(scored)
+        self._map.close()
         return self.scores.result()
 
     def stop(self) -> None:
         """End the worker without waiting for scores (idempotent)."""
-        self._close_worker()
+        self._map.close()

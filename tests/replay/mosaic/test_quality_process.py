@@ -2,6 +2,8 @@
 run in this process, bit for bit, also when the worker is killed at any point or cannot start."""
 from __future__ import annotations
 
+import multiprocessing
+
 import numpy as np
 import pytest
 
@@ -26,6 +28,12 @@ def same(a: LinkQuality, b: LinkQuality) -> None:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
+def the_worker() -> multiprocessing.Process:
+    children = multiprocessing.active_children()
+    assert len(children) == 1, children
+    return children[0]
+
+
 def test_worker_scores_equal_the_meter_here(mission, monkeypatch) -> None:
     frames, links, _ = mission
     monkeypatch.setattr(qp, "BATCH", 5)      # several batches, the last one partial
@@ -38,15 +46,17 @@ def test_worker_scores_equal_the_meter_here(mission, monkeypatch) -> None:
     assert meter.warnings == [] and q.counts()["ok"] > 50
 
 
-@pytest.mark.parametrize("kill_after", [0, 3, 17, 40, 59])
+@pytest.mark.parametrize("kill_after", [4, 9, 17, 40, 59])
 def test_a_killed_worker_is_taken_over_with_nothing_lost(mission, monkeypatch, kill_after) -> None:
+    """The worker starts with the first batch (frames 0-3), so at frame 4 it is still starting."""
     frames, links, _ = mission
     monkeypatch.setattr(qp, "BATCH", 4)
     meter = qp.MeterProcess(links, RES)
     for k, f in enumerate(frames):
         if k == kill_after:
-            meter._proc.kill()
-            meter._proc.join()
+            worker = the_worker()
+            worker.kill()
+            worker.join()
         meter.add(*f)
     q = meter.result()
     same(q, score_links(frames, links, RES))
@@ -61,11 +71,11 @@ def test_a_worker_that_hangs_is_taken_over_with_nothing_lost(mission, monkeypatc
 
     frames, links, _ = mission
     monkeypatch.setattr(qp, "BATCH", 4)
+    monkeypatch.setattr(qp, "ANSWER_TIMEOUT_S", 0.5)     # the first answer may take the start on top
     meter = qp.MeterProcess(links, RES)
-    proc = meter._proc
     for k, f in enumerate(frames):
-        if k == 21:                          # the worker has answered (its start took longer than this timeout)
-            monkeypatch.setattr(qp, "ANSWER_TIMEOUT_S", 0.5)
+        if k == 21:                          # the worker has answered four batches
+            proc = the_worker()
             os.kill(proc.pid, signal.SIGSTOP)
         meter.add(*f)
     q = meter.result()
@@ -80,7 +90,7 @@ def test_a_worker_that_cannot_start(mission, monkeypatch) -> None:
     def refuse(method: str):
         raise OSError("no processes here")
 
-    monkeypatch.setattr(qp.multiprocessing, "get_context", refuse)
+    monkeypatch.setattr(multiprocessing, "get_context", refuse)
     meter = qp.MeterProcess(links, RES)
     for f in frames:
         meter.add(*f)
@@ -112,8 +122,10 @@ def test_the_stage_scores_apart_from_min_links_up_with_the_same_result(mission, 
 def test_abort_ends_the_worker(mission, monkeypatch) -> None:
     _, links, (cfg, _, _) = mission
     monkeypatch.setattr(stage, "MIN_LINKS", 0)
+    monkeypatch.setattr(qp, "BATCH", 1)
     b = MosaicBuilder(cfg.fov, links=links, params=MosaicParams(resolution_m=RES))
-    assert isinstance(b.meter, qp.MeterProcess) and b.meter._proc.is_alive()
-    proc = b.meter._proc
+    assert isinstance(b.meter, qp.MeterProcess)
+    b.meter.add(0, None, None)               # the worker starts with the first batch
+    proc = the_worker()
     b.abort()
-    assert not proc.is_alive() and b.meter._proc is None
+    assert not proc.is_alive() and not multiprocessing.active_children()
