@@ -647,7 +647,7 @@ class _Engine:
 def single_threaded_blas():
     """Context in which BLAS and LAPACK run on one thread (threadpoolctl; a no-op
     without it). The engine's subtree processes are its parallelism: threaded
-    OpenBLAS on top of them oversubscribes the cores, and on its own it was slower
+    OpenBLAS on top of them oversubscribes the cores, and on its own it is slower
     (measured on the 100,000-node L = 30 m survey, 2 cores: 16.4 s with the large
     fronts threaded against 13.8 s on one thread; its idle workers spin)."""
     controller = _controller()

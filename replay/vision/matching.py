@@ -593,8 +593,8 @@ LINK_ROW = np.dtype([("row", np.int64), ("matches", np.int32), ("inliers", np.in
 
 class FoundLinks:
     """The links matched so far, in candidate order, as compact rows (LINK_ROW): what
-    MeasuredLinks needs of each PairMatch. A day-long mission has about 500,000 links; as
-    PairMatch objects until the end of matching they held about half a gigabyte."""
+    MeasuredLinks needs of each PairMatch. A day-long mission has about 500,000 links: as
+    PairMatch objects they would hold about half a gigabyte until the end of matching."""
 
     def __init__(self) -> None:
         self._chunks: list[np.ndarray] = []
