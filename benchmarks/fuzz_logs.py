@@ -1,4 +1,4 @@
-"""Mutational fuzz campaign against `survey-replay info` and the analysis (issue 9).
+"""Mutational fuzz campaign against `survey-replay info` and the analysis.
 
     .venv/bin/python benchmarks/fuzz_logs.py [--count 20] [--formats mcap,ros1,ros2]
         [--kinds all|byte|value|KIND,...] [--seed 0] [--jobs 2] [--timeout 60] [--mem-gb 8]
@@ -8,14 +8,14 @@
 
 Source logs are written by `survey-replay simulate` (a small mission by default, about a second
 of analysis each; override with --source-args, or give a log with --source mcap=PATH). For every
-format and kind, --count mutants with seeds --seed, --seed+1, ... are made by replay.sim.mutants
+format and kind, --count mutants with seeds --seed, --seed+1, ... are made by devtools.fuzz.mutants
 (the same seed makes the same choices in every format), and each one goes through
 
     python -m replay.cli info MUTANT
     python -m replay.cli MUTANT --out DIR --quiet --no-png --no-rrd   (the recording on for
                                                                        --rrd-fraction of them)
 
-in subprocesses capped at --mem-gb of address space and --timeout seconds (replay.sim.harness;
+in subprocesses capped at --mem-gb of address space and --timeout seconds (devtools.fuzz.harness;
 a run whose peak RSS passes --rss-gb counts as out of memory).
 Each run is classified: ok, clean error by exit code (2/3/4/5, one line), traceback, timeout,
 oom, crash, unclean error, bad exit code, bad report (an exit-0 report whose flown / replanned
@@ -49,8 +49,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from replay.sim import harness as H
-from replay.sim import mutants as M
+from devtools.fuzz import harness as H
+from devtools.fuzz import mutants as M
 
 DEFAULT_SOURCE_ARGS = ("--nodes 40 --line-length 3 --h 0.5 --image-size 320x240 "
                        "--featureless 1.0,0.2,2.0,0.8 --seed 1")
@@ -186,7 +186,7 @@ def reproduce(rec: dict, run: dict, sources: dict[str, tuple[Path, str]]) -> lis
     src, sim = sources.get(fmt, (Path(rec["source"]), ""))
     mut = f"/tmp/fuzz-{fmt}-{rec['kind']}-{rec['seed']}{EXT[fmt]}"
     lines = [sim] if sim else []
-    lines.append(f"{PY} -m replay.sim.mutants {shlex.quote(str(src))} {mut} "
+    lines.append(f"PYTHONPATH={shlex.quote(str(ROOT))} {PY} -m devtools.fuzz.mutants {shlex.quote(str(src))} {mut} "
                  f"--kind {rec['kind']} --seed {rec['seed']}")
     args = [mut if a == rec["case"]["path"] else a for a in run["args"]]
     if "--out" in args:
@@ -195,12 +195,23 @@ def reproduce(rec: dict, run: dict, sources: dict[str, tuple[Path, str]]) -> lis
     return lines
 
 
-def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> None:
+def summarise(records: list[dict], sources: dict[str, tuple[Path, str]], show: int, elapsed: float, args) -> None:
+    """Print a campaign's tables: outcomes per format / level / command, failing runs per kind,
+    the distinct failures with their reproductions, and the runs' resources."""
     from rich.console import Console
-    from rich.table import Table
 
     con = Console(width=200)
     made = [r for r in records if r["made"]]
+    _outcome_table(con, records, made, elapsed)
+    _kind_table(con, made)
+    _distinct_failures(con, made, sources, show)
+    _resources(con, made)
+
+
+def _outcome_table(con, records: list[dict], made: list[dict], elapsed: float) -> None:
+    """Outcomes per format, level and command; the mutants not made; the tooling's own bugs."""
+    from rich.table import Table
+
     for r in made:   # signatures from the stored stderr (results files of older harnesses too)
         for cmd in ("info", "analyze"):
             run = H.RunResult(**r["case"][cmd])
@@ -243,7 +254,11 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
         con.print(f"[red]mutator / harness bug[/] {r['format']} {r['kind']} {r['seed']}:\n"
                   f"{r.get('mutator_bug') or r.get('harness_bug')}", markup=False)
 
-    # per kind: failures
+
+def _kind_table(con, made: list[dict]) -> None:
+    """Failing runs per kind, all formats together."""
+    from rich.table import Table
+
     per_kind: dict[tuple, Counter] = defaultdict(Counter)
     for r in made:
         for cmd, run in _runs(r):
@@ -261,7 +276,9 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
                          ", ".join(f"{k} {v}" for k, v in sorted(fails.items())) or "-")
     con.print(kind_tab)
 
-    # distinct failures
+
+def _distinct_failures(con, made: list[dict], sources, show: int) -> None:
+    """Each distinct failure (outcome, signature) with `show` example reproductions."""
     distinct: dict[tuple, list] = defaultdict(list)
     for r in made:
         for cmd, run in _runs(r):
@@ -287,7 +304,9 @@ def summarise(records: list[dict], sources, show: int, elapsed: float, args) -> 
             if r.get("kept"):
                 con.print(f"    (mutant kept at {r['kept']})", markup=False, highlight=False)
 
-    # resources
+
+def _resources(con, made: list[dict]) -> None:
+    """CPU time and peak RSS of the runs (timeouts left out), the largest, and the exit codes seen."""
     runs = [(r, cmd, run) for r in made for cmd, run in _runs(r) if run["outcome"] not in ("timeout",)]
     if runs:
         import numpy as np
@@ -323,9 +342,9 @@ def main(argv=None) -> int:
         for results in args.summarise:
             for r in read_results(results):
                 latest[(r["format"], r["kind"], r["seed"])] = r
-        records = list(latest.values())
+        records: list[dict] = list(latest.values())
         records.sort(key=lambda r: (r["seed"], r["format"], r["kind"]))
-        srcs = {}
+        srcs: dict[str, tuple[Path, str]] = {}     # as make_sources gives them
         for r in records:
             path = Path(r["source"])
             srcs.setdefault(r["format"], (path, "" if r["format"] in given else " ".join(
@@ -359,7 +378,7 @@ def main(argv=None) -> int:
           ", ".join(f"{f}={p}" for f, (p, _) in sources.items()), flush=True)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    records: list[dict] = []
+    records = []
     t0 = time.monotonic()
     results_file = open(work / "results.jsonl", "a") if args.keep else None  # noqa: SIM115 (closed below)
     try:

@@ -13,14 +13,14 @@ import sys
 from pathlib import Path
 
 from ..errors import UsageError
-from .analyze import add_analysis_options, configs_from_args
+from .analyze import add_analysis_options, configs_from_args, for_command_line
 
 #: Feature-extraction threads of each mission: one mission per worker thread.
 MISSION_THREADS = 1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ..distributed.cluster import add_cluster_options
+    from .cluster_options import add_cluster_options
 
     parser.add_argument("logs", metavar="LOG", nargs="+", type=Path,
                         help="survey logs: .mcap, ROS 1 .bag, or ROS 2 bag directories")
@@ -69,8 +69,9 @@ def run(args: argparse.Namespace) -> int:
     from ..distributed.cluster import ClusterSpec, connect, dashboard_link
     from ..output.files import probe_writable, refuse_inputs
     from ..output.progress import ProgressBars
+    from .cluster_options import cluster_spec
 
-    spec = ClusterSpec.from_args(args)
+    spec = cluster_spec(args)
     if spec is None:                     # default: a LocalCluster of one worker per core
         import os
 
@@ -100,10 +101,11 @@ def run(args: argparse.Namespace) -> int:
                 done[0] += 1
                 update(done[0], len(tasks))
 
-            for o in run_batch(client, todo, on_done=one_done):
+            for o in run_batch(client, todo, on_done=one_done, explain=for_command_line):
                 outcomes[o.name] = o
     ordered = [outcomes[t.name] for t in tasks]
-    doc = campaign_document(ordered)
+    doc = campaign_document(ordered, {t.name: {"analysis": t.config.to_dict(), "outputs": t.outputs.to_dict()}
+                                      for t in tasks})
     from ..output.campaign import campaign_markdown, write_campaign
 
     write_campaign(args.out, doc, COLUMNS, png=not args.no_png)

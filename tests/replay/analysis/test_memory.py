@@ -10,6 +10,7 @@ import pytest
 from replay.analysis import AnalysisConfig, OutputConfig, run_analysis
 from replay.analysis.memory import release_freed_memory
 from replay.analysis.observers import Observer
+from replay.analysis.stage_names import Stage
 from replay.cli import main
 from replay.logs.logfile import open_log
 
@@ -58,17 +59,18 @@ class LitteringObserver(Observer):
         self.freed_mb = self.next_stage_mb = float("nan")
         self.armed = False
 
-    def stage_finished(self, stage: str, result: object) -> None:
-        if stage == "camera":
+    def stage_finished(self, stage: Stage, result: object) -> None:
+        if stage == Stage.CAMERA:
             self.freed_mb = litter(self.kept)
             self.armed = True
 
-    def stage_started(self, stage: str, total: float | None = None) -> None:
+    def stage_started(self, stage: Stage, total: float | None = None) -> None:
         if self.armed:
             self.next_stage_mb = rss_mb()
             self.armed = False
 
 
+@pytest.mark.e2e
 def test_pages_an_observer_freed_are_returned_before_the_next_stage(small_log) -> None:
     observer = LitteringObserver()
     with open_log(small_log) as log:
@@ -77,12 +79,13 @@ def test_pages_an_observer_freed_are_returned_before_the_next_stage(small_log) -
     assert observer.freed_mb - observer.next_stage_mb > 150, (observer.freed_mb, observer.next_stage_mb)
 
 
+@pytest.mark.e2e
 def test_pages_an_output_freed_are_returned_before_the_next_output(small_log, tmp_path, monkeypatch) -> None:
     """The mosaic's writer litters; the summary picture's writer, which comes after it,
     starts with the pages given back."""
     import replay.output.mosaic as mosaic_output
     import replay.output.summary as summary_output
-    from replay.commands.analyze import analyse_log
+    from replay import analyse
 
     seen: dict[str, float] = {}
     kept: list = []
@@ -99,7 +102,7 @@ def test_pages_an_output_freed_are_returned_before_the_next_output(small_log, tm
 
     monkeypatch.setattr(mosaic_output, "write_mosaic", littering_write_mosaic)
     monkeypatch.setattr(summary_output, "render_summary", measuring_render_summary)
-    outcome = analyse_log(AnalysisConfig(log=small_log),
-                          OutputConfig(out_dir=tmp_path / "out", record=False, quiet=True))
+    outcome = analyse(AnalysisConfig(log=small_log),
+                      OutputConfig(out_dir=tmp_path / "out", record=False, quiet=True))
     outcome.analysis.close()
     assert seen["freed"] - seen["next"] > 150, seen

@@ -16,6 +16,8 @@ from replay import cli
 from log_fixtures import basic_log, write_log
 from mission_logs import small_mission, without_timings
 
+pytestmark = pytest.mark.e2e
+
 
 def _without_timings(path: Path) -> dict:
     doc = json.loads(path.read_text())
@@ -82,7 +84,13 @@ def test_batch_campaign_and_single_run_outputs(client, logs, tmp_path, capfd):
         if name.endswith((".report.json", ".rrd")):
             continue
         assert batch_files[name] == single_files[name], name
-    assert batch_report == _without_timings(out / "good" / "good.report.json")
+    single_report = _without_timings(out / "good" / "good.report.json")
+    # The one difference: a batch's mission extracts features in one thread (the same features).
+    batch_config, single_config = (r["provenance"]["configuration"]["analysis"] for r in (batch_report, single_report))
+    assert (batch_config.pop("workers"), single_config.pop("workers")) == (1, 2)
+    assert batch_report == single_report
+    configs = {m: c["analysis"] for m, c in doc["provenance"]["configuration"].items()}
+    assert set(configs) == {"good", "bad", "nodvl"} and configs["bad"]["log"] == str(logs["bad"])
 
 
 def test_resume_skips_current_missions(client, logs, tmp_path):
@@ -116,3 +124,13 @@ def test_two_logs_with_one_name_are_a_usage_error(logs, tmp_path, capfd):
     assert cli.main(["batch", str(logs["good"]), str(other / "good.mcap"), "--out", str(tmp_path / "c"),
                      "--workers", "1", "--quiet"]) == 2
     assert "give each log of a batch its own name" in capfd.readouterr().err
+
+
+def test_a_topic_the_log_lacks_is_worded_with_its_flag(client, logs, tmp_path, capfd):
+    """A configuration error of one mission reads as a single run prints it: with the flag."""
+    out = tmp_path / "campaign"
+    assert cli.main(["batch", str(logs["good"]), "--out", str(out), "--scheduler", client.scheduler.address,
+                     "--quiet", "--dvl", "/nope"]) == 1
+    row = json.loads((out / "campaign.json").read_text())["missions"][0]
+    assert row["exit_code"] == 2 and row["message"].startswith("--dvl /nope: no such topic")
+    assert "mission good failed (exit 2): --dvl /nope: no such topic" in capfd.readouterr().err
