@@ -17,7 +17,9 @@ from crlb.parallel import Fallback, TaskMap, ordered_map
 
 import parallel_tasks as tasks
 
-PROCESS_MODES = [m for m in ("fork", "spawn") if m in multiprocessing.get_all_start_methods()]
+# A spawned worker starts a fresh interpreter (about a second): those cases are end-to-end tests.
+PROCESS_MODES = [pytest.param(m, marks=pytest.mark.e2e) if m == "spawn" else m
+                 for m in ("fork", "spawn") if m in multiprocessing.get_all_start_methods()]
 MODES = [*PROCESS_MODES, "thread", "inline"]
 needs_fork = pytest.mark.skipif(not parallel.fork_available(), reason="fork workers need Linux")
 
@@ -104,7 +106,7 @@ def test_a_slow_task_does_not_idle_the_other_workers():
 def test_a_task_that_hangs_times_out_and_the_rest_is_done_here_with_a_warning(mode):
     if mode == "fork" and not parallel.fork_available():
         pytest.skip("fork workers need Linux")
-    work = [(x, 5.0 if x == 3 else 0.0) for x in range(8)]      # task 3 hangs (for 5 s)
+    work = [(x, 3.0 if x == 3 else 0.0) for x in range(8)]      # task 3 hangs (for 3 s)
     here = []
     caller = threading.current_thread()
 
