@@ -17,7 +17,8 @@ calling thread). Its contract, the same in every mode:
   child imports the main module and the task's modules, about a second each).
 - Fallback: when the pool cannot start, breaks (a worker died: killed by the kernel, a
   crash; a task or its result could not be sent) or a task times out, `on_fallback` is called
-  with a `Fallback` saying why (default: `warnings.warn`), the workers are killed, and every
+  with a `Fallback` saying why (default: `warnings.warn`), the worker processes are killed
+  (a thread cannot be: a hung one is left behind), and every
   task not yet handed back, and every later one, is done in the calling thread by `local`
   (default fn), in input order, whether or not a worker had finished it. A caller whose
   tasks build on each other (one worker, tasks in order) can thus resume from its last
@@ -39,7 +40,10 @@ a fresh interpreter, safe whatever threads run here, but the child imports the p
 module first: only where that has no side effects (`spawn_is_safe`). Neither inside a
 daemonic process (a dask worker, a pool's worker), which may have no children.
 
-Process code whose work is not a map of independent tasks (`crlb.subtree_processes`: a
+Users: `crlb.design.process_map` (sweep cells), `replay.vision.matching` (pairs, in processes
+or threads), `replay.vision.features.StreamingExtractor` (images on threads) and
+`replay.mosaic.quality_process` (link scoring, one stateful worker). Process code whose work
+is not a map of independent tasks (`crlb.subtree_processes`: a
 two-way exchange with the parent over pipes; `crlb.metis_process`: one task begun now and
 collected later, its input shared copy-on-write) uses `fork_available`, `start_forked` and
 `stop_process`.
