@@ -37,7 +37,7 @@ from replay.analysis import stages as S
 from replay.analysis.config import AnalysisConfig
 from replay.analysis.observers import Observer
 from replay.logs.logfile import open_log
-from replay.vision import matching
+from replay.vision import process_matching
 from replay.vision.store import FeatureStore
 
 
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     texture = S.node_texture(data, trajectory, config)
     print(f"read {len(data.survey.image_t)} images, {trajectory.graph.n_nodes} nodes in "
           f"{time.perf_counter() - t0:.1f} s (not timed)")
-    matching.MIN_PAIRS = 0
+    process_matching.MIN_PAIRS = 0
 
     results: dict[str, tuple[float, float, float, Any]] = {}     # wall s, CPU s, peak MB, links
     for name, workers in (("one thread", 1), (f"{args.processes} processes", args.processes)):
