@@ -5,8 +5,32 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
+
+#: Values that start with a minus and a digit, including comma lists ("-33.86,151.21",
+#: "-3,-1,2,4"): argparse by itself takes only "-1" or "-.5" for a value, and anything else
+#: that starts with "-" for an option. The `=` form (--origin=-33.86,151.21) always works.
+NEGATIVE_VALUE = re.compile(r"^-\d+(\.\d*)?([eE][-+]?\d+)?(,[-+]?[\d.]+([eE][-+]?\d+)?)*$|^-\.\d+")
+
+
+def accept_negative_values(parser: argparse.ArgumentParser) -> None:
+    """Let the parser take NEGATIVE_VALUE strings as option values (none of its options is
+    named like a number). argparse keeps the matcher in an attribute of the parser; where a
+    Python lacks it, the `=` form still works."""
+    if hasattr(parser, "_negative_number_matcher"):
+        parser._negative_number_matcher = NEGATIVE_VALUE
+
+
+def lat_lon(text: str) -> tuple[float, float]:
+    """LAT,LON in decimal degrees (a WGS 84 origin: finite, in range, not 0,0)."""
+    from ..geo import OriginError, parse_lat_lon
+
+    try:
+        return parse_lat_lon(text)
+    except OriginError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def number(text: str, what: str = "value") -> float:

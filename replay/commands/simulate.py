@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import ConfigError, UsageError
+from .argtypes import accept_negative_values, lat_lon
 
 if TYPE_CHECKING:
     from ..sim.mission import MissionConfig
@@ -38,14 +38,20 @@ def _image_size(text: str) -> tuple[int, int]:
         raise UsageError(f"--image-size {text!r}: need WxH in pixels, e.g. 640x480") from None
 
 
-# Lets `--featureless -3,-1,2,4` and `--current -0.02,0.01` parse: argparse only treats "-1" or
-# "-.5" as values, not comma lists starting with a minus (the `=` form always works).
-_NEGATIVE_LIST = re.compile(r"^-\d+(\.\d*)?([eE][-+]?\d+)?(,[-+]?[\d.]+([eE][-+]?\d+)?)*$|^-\.\d+")
+def _index_range(text: str) -> tuple[int, int]:
+    """FIRST:LAST image indices (inclusive)."""
+    try:
+        first, last = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: need FIRST:LAST image indices, e.g. 40:45") from None
+    if not 0 <= first <= last:
+        raise argparse.ArgumentTypeError(f"{text!r}: need 0 <= FIRST <= LAST")
+    return first, last
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    if hasattr(parser, "_negative_number_matcher"):
-        parser._negative_number_matcher = _NEGATIVE_LIST
+    # `--featureless -3,-1,2,4`, `--current -0.02,0.01` and `--origin -33.86,151.21` as typed
+    accept_negative_values(parser)
     parser.add_argument("out", metavar="OUT",
                         help="output: FILE.mcap (ROS 2 MCAP), FILE.bag (ROS 1), or a directory (ROS 2 bag)")
     parser.add_argument("--format", choices=("mcap", "ros1", "ros2"), default=None,
@@ -81,6 +87,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--sigma-v", type=float, default=0.012, help="DVL velocity noise per axis, m/s [0.012]")
     s.add_argument("--heading-rate", type=float, default=10.0, help="heading (IMU) rate, Hz [10]")
     s.add_argument("--sigma-h", type=float, default=1.0, metavar="DEG", help="heading noise, deg [1]")
+    s.add_argument("--origin", type=lat_lon, default=None, metavar="LAT,LON",
+                   help="WGS 84 position of node 0 (the world's 0,0), decimal degrees: also write a "
+                   "sensor_msgs/NavSatFix on /gps/fix, a fix at the surface at the log start and no fix "
+                   "(NaN) under water")
+    s.add_argument("--drop-images", action="append", type=_index_range, default=[], metavar="FIRST:LAST",
+                   help="lose images FIRST..LAST (indices, inclusive; repeatable): not written, the other "
+                   "sensors go on (a coverage holiday)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -91,7 +104,7 @@ FLAGS = {"nodes": "--nodes", "d": "--d", "h": "--h", "line_length": "--line-leng
          "featureless": "--featureless", "current": "--current", "heading_wander_deg": "--heading-wander",
          "sigma_v": "--sigma-v", "sigma_h_deg": "--sigma-h", "dvl_rate": "--dvl-rate",
          "heading_rate": "--heading-rate", "jpeg_quality": "--jpeg-quality", "seed": "--seed",
-         "format": "--format"}
+         "format": "--format", "origin": "--origin", "drop_images": "--drop-images"}
 
 
 def _for_command_line(exc: ConfigError) -> Exception:
@@ -117,7 +130,7 @@ def _mission_config(args: argparse.Namespace) -> MissionConfig:
         current=_floats("--current", args.current, 2),  # type: ignore[arg-type]
         heading_wander_deg=args.heading_wander, sigma_v=args.sigma_v, sigma_h_deg=args.sigma_h,
         dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, jpeg_quality=args.jpeg_quality,
-        seed=args.seed)
+        seed=args.seed, origin=args.origin, drop_images=tuple(args.drop_images))
 
 
 def run(args: argparse.Namespace) -> int:

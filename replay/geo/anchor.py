@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import trapezoid
 
+from ..logs.samples import FixSeries
 from .frames import enu_to_geodetic
 from .origin import GeoOrigin, OriginError, check_lat_lon
 
@@ -36,18 +36,8 @@ class NoOrigin(ValueError):
     """The log's fixes give no origin; the message says why."""
 
 
-@dataclass(frozen=True)
-class Fixes:
-    """Geodetic fixes of one topic: t (k,) s, lat, lon (k,) deg, height (k,) m, status (k,) int
-    (NavSatFix status; 0 for origin types), kind "navsat" or "origin_topic"."""
-
-    topic: str
-    kind: str
-    t: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    height: np.ndarray
-    status: np.ndarray
+#: The fixes of one topic (`replay.logs.samples.FixSeries`).
+Fixes = FixSeries
 
 
 def valid_fixes(f: Fixes) -> tuple[np.ndarray, dict[str, int]]:

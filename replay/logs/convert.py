@@ -170,6 +170,24 @@ def pose_values(msg: Any, msgtype: str, frame: str) -> tuple[float, float, float
     return x, y, world_yaw(quat_yaw(pose.orientation), frame)
 
 
+def fix_values(msg: Any, msgtype: str) -> tuple[float, float, float, int]:
+    """(latitude deg, longitude deg, height m, status) of a NavSatFix (status.status: -1 no
+    fix) or of a geographic_msgs GeoPoint / GeoPointStamped / GeoPoseStamped (status 0: a
+    declared position). Values that cannot be read are NaN."""
+    if msgtype == T.NAVSAT:
+        point, status = msg, int(getattr(getattr(msg, "status", None), "status", 0))
+    elif msgtype == T.GEOPOSE_STAMPED:
+        point, status = msg.pose.position, 0
+    elif msgtype == T.GEOPOINT_STAMPED:
+        point, status = msg.position, 0
+    else:
+        point, status = msg, 0
+    try:
+        return float(point.latitude), float(point.longitude), float(point.altitude), status
+    except (AttributeError, TypeError, ValueError):
+        return math.nan, math.nan, math.nan, status
+
+
 def range_value(msg: Any) -> float:
     """Range (m) of a sensor_msgs/Range, NaN outside [min_range, max_range] or non-finite."""
     r = float(msg.range)

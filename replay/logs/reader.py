@@ -20,7 +20,7 @@ from . import types as T
 from .camera_meta import Intrinsics, StaticTransform, transforms_from_message
 from .image_pipe import ImagePipe, image_payload
 from .plausibility import gate_survey
-from .samples import AltitudeSeries, DvlSeries, HeadingSeries, PoseSeries, Roles, SurveyLog, TopicInfo
+from .samples import AltitudeSeries, DvlSeries, FixSeries, HeadingSeries, PoseSeries, Roles, SurveyLog, TopicInfo
 from .selection import TopicSelection
 from .source import LogSource
 
@@ -85,6 +85,8 @@ class _Collector:
         self.al_t, self.al_v = array("d"), array("d")
         self.gt_t, self.gt_p = array("d"), array("d")     # gt_p: x, y, yaw per pose
         self.im_t = array("d")
+        self.fixes = array("d")                # t, lat, lon, height, status per fix
+        self.fix_type = by_name[roles.navsat].msgtype if roles.navsat else None
         self.image_frame: list[str] = []
         self.infos: dict[str, Intrinsics] = {}
         self.transforms: list[StaticTransform] = []
@@ -108,6 +110,8 @@ class _Collector:
             out.setdefault(roles.altitude, []).append(self.on_range)
         if roles.ground_truth:
             out.setdefault(roles.ground_truth, []).append(self.on_gt)
+        if roles.navsat:
+            out.setdefault(roles.navsat, []).append(self.on_fix)
         return out
 
     @property
@@ -153,6 +157,18 @@ class _Collector:
         pose = np.asarray(C.pose_values(msg, self.gt_type, self.frame), dtype=float).reshape(3)
         self.gt_t.append(t)
         self.gt_p.frombytes(pose.tobytes())
+
+    def on_fix(self, msg: Any, t: float) -> None:
+        lat, lon, h, status = C.fix_values(msg, self.fix_type or "")
+        self.fixes.extend((t, lat, lon, h, float(status)))
+
+    def fix_series(self) -> FixSeries | None:
+        """The navsat role's fixes (None without the role)."""
+        if not self.roles.navsat:
+            return None
+        f = _floats(self.fixes).reshape(-1, 5)
+        kind = "origin_topic" if self.fix_type in T.ORIGIN_TYPES else "navsat"
+        return FixSeries(self.roles.navsat, kind, f[:, 0], f[:, 1], f[:, 2], f[:, 3], f[:, 4].astype(np.int64))
 
     def camera_info_handler(self, topic: str) -> Callable[[Any, float], None]:
         def keep_first(msg: Any, t: float) -> None:
@@ -327,7 +343,8 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         image_ok=image_ok, altitude=altitude, ground_truth=truth, topics=topics,
         warnings=warnings, image_shape=pipe.shape if pipe else None, image_reduce=image_reduce,
         images_decoded=pipe is not None, stats=c.stats, camera_infos=tuple(c.infos.values()),
-        static_transforms=tuple(c.transforms), image_frame_id=c.image_frame[0] if c.image_frame else None))
+        static_transforms=tuple(c.transforms), image_frame_id=c.image_frame[0] if c.image_frame else None,
+        navsat=c.fix_series()))
 
 
 def stream_images(src: LogSource, topics: list[TopicInfo], roles: Roles,

@@ -1,5 +1,5 @@
-"""Topic roles (dvl, heading, images, altitude, ground_truth): chosen by message type and
-structure, or taken from a TopicSelection.
+"""Topic roles (dvl, heading, images, altitude, ground_truth, navsat): chosen by message type
+and structure, or taken from a TopicSelection.
 
 DVL rule (several topics fit), in order:
 
@@ -14,9 +14,10 @@ DVL rule (several topics fit), in order:
    a structure match without `dvl` in its names.
 4. Within a type group, a name holding `dvl` first, then the most messages, then the name.
 
-Other roles: the most specific type wins (`RANK_GROUPS`), then the topic with the most
-messages, then the first name alphabetically. Altitude comes from the DVL message when its
-type carries one, otherwise from a sensor_msgs/Range. Every choice is explained in
+Other roles: the most specific type wins (`RANK_GROUPS`; for navsat a declared origin, a
+geographic_msgs GeoPoseStamped / GeoPointStamped / GeoPoint, before sensor_msgs/NavSatFix
+fixes), then the topic with the most messages, then the first name alphabetically. Altitude
+comes from the DVL message when its type carries one, otherwise from a sensor_msgs/Range. Every choice is explained in
 `Roles.notes` (`survey-replay info` prints them).
 """
 from __future__ import annotations
@@ -34,6 +35,8 @@ RANK_GROUPS: dict[str, tuple[tuple[str, ...], ...]] = {
     "images": ((T.COMPRESSED, T.IMAGE),),
     "altitude": ((T.RANGE,),),
     "ground_truth": ((T.POSE,), (T.ODOM,), (T.POSE_COV,)),
+    # A declared origin of the local frame wins over fixes; a pose over a bare point.
+    "navsat": ((T.GEOPOSE_STAMPED, T.GEOPOINT_STAMPED), (T.GEOPOINT,), (T.NAVSAT,)),
 }
 #: Words in a topic or type name that mark the output of a state estimator.
 FUSED_WORDS = ("filtered", "ekf", "ukf", "fused", "global")
@@ -43,7 +46,8 @@ ROLE_NEEDS = {"dvl": "a DVL type, or a header and a geometry_msgs/Vector3 'veloc
               "heading": "Imu, QuaternionStamped, PoseStamped, Odometry or Float64",
               "images": "sensor_msgs/Image or CompressedImage",
               "altitude": "sensor_msgs/Range or a DVL with an altitude field",
-              "ground_truth": "PoseStamped, PoseWithCovarianceStamped or Odometry"}
+              "ground_truth": "PoseStamped, PoseWithCovarianceStamped or Odometry",
+              "navsat": "sensor_msgs/NavSatFix, or geographic_msgs GeoPoint, GeoPointStamped or GeoPoseStamped"}
 #: The command-line flag that names a topic for each role (hints in messages for the user).
 ROLE_FLAGS = {r: "--" + r.replace("_", "-") for r in ROLE_FIELDS}
 
@@ -141,7 +145,8 @@ def _warn_fused_dvl(t: TopicInfo, roles: Roles) -> None:
 # ---------------------------------------------------------------- all roles
 def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str | None = None,
                  images: str | None = None, altitude: str | None = None,
-                 ground_truth: str | None = None, dvl_field: str | None = None) -> Roles:
+                 ground_truth: str | None = None, dvl_field: str | None = None,
+                 navsat: str | None = None) -> Roles:
     """Choose a topic for each role by message type and structure, or take the topics named.
 
     A named topic that the log lacks, or whose type cannot serve the role, is a ConfigError on
@@ -153,7 +158,7 @@ def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str |
     by_name = {t.name: t for t in topics}
     roles = Roles()
     named = {"dvl": dvl, "heading": heading, "images": images, "altitude": altitude,
-             "ground_truth": ground_truth}
+             "ground_truth": ground_truth, "navsat": navsat}
     for role, name in named.items():
         if name is None:
             continue
@@ -172,7 +177,7 @@ def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str |
         how = f", velocity at {roles.dvl_layout.describe()}" if role == "dvl" and roles.dvl_layout else ""
         roles.notes.append(f"{role}: {name} (named on the command line{how})")
 
-    for role in ("dvl", "heading", "images", "ground_truth"):
+    for role in ("dvl", "heading", "images", "ground_truth", "navsat"):
         if getattr(roles, role) is not None:
             continue
         cands = [t for t in topics if role in _fits(t)[0]]

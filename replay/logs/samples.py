@@ -69,6 +69,22 @@ class PoseSeries:
     yaw: np.ndarray
 
 
+@dataclass(frozen=True)
+class FixSeries:
+    """Geodetic positions of the navsat role's topic: t (k,) s, lat / lon (k,) degrees WGS 84
+    (NaN where the message had none), height (k,) m above the ellipsoid, status (k,) int (the
+    NavSatFix status, -1 = no fix; 0 for a declared origin), and kind: "navsat" (fixes of the
+    vehicle) or "origin_topic" (a declared origin of the local frame, geographic_msgs)."""
+
+    topic: str
+    kind: str
+    t: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    height: np.ndarray
+    status: np.ndarray
+
+
 @dataclass
 class TopicInfo:
     """One topic of a log: name, ROS type (pkg/msg/Name), message count, rate (Hz)."""
@@ -104,6 +120,7 @@ class Roles:
     altitude: str | None = None
     ground_truth: str | None = None
     notes: list[str] = field(default_factory=list)
+    navsat: str | None = None
     dvl_layout: DvlLayout | None = None
     camera_info: str | None = None
     tf_static: str | None = None
@@ -143,6 +160,7 @@ class SurveyLog:
     camera_infos: tuple[Intrinsics, ...] = ()
     static_transforms: tuple[StaticTransform, ...] = ()
     image_frame_id: str | None = None
+    navsat: FixSeries | None = None    # the navsat role's fixes, when the log has the role
 
     def to_ns(self, t_s: np.ndarray) -> np.ndarray:
         """(k,) int64 absolute log times (ns since the Unix epoch) of times t_s (s since t0_ns)."""

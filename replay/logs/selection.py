@@ -7,7 +7,7 @@ from typing import Literal
 from ..errors import ConfigError
 from .dvl_layout import FIELD_PATH
 
-ROLE_FIELDS = ("dvl", "heading", "images", "altitude", "ground_truth")
+ROLE_FIELDS = ("dvl", "heading", "images", "altitude", "ground_truth", "navsat")
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,7 @@ class TopicSelection:
     images: str | None = None
     altitude: str | None = None
     ground_truth: str | None = None
+    navsat: str | None = None       # geodetic fixes or a declared origin (replay.geo.anchor)
     frame: Literal["enu", "ned"] = "enu"
     heading_units: Literal["deg", "rad"] = "deg"
 

@@ -34,6 +34,13 @@ COMPRESSED = "sensor_msgs/msg/CompressedImage"
 RANGE = "sensor_msgs/msg/Range"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+# Geodetic positions: a GNSS fix, or a declared origin (datum) of the local frame.
+NAVSAT = "sensor_msgs/msg/NavSatFix"
+GEOPOINT = "geographic_msgs/msg/GeoPoint"
+GEOPOINT_STAMPED = "geographic_msgs/msg/GeoPointStamped"
+GEOPOSE_STAMPED = "geographic_msgs/msg/GeoPoseStamped"
+#: The types of a declared origin, as opposed to a fix (`replay.geo.anchor`).
+ORIGIN_TYPES = (GEOPOSE_STAMPED, GEOPOINT_STAMPED, GEOPOINT)
 #: The DVL message types read natively (their validity, covariance and altitude conventions).
 DVL_TYPES = (DVL, WL_DVL, A50)
 
@@ -43,8 +50,9 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "images": (COMPRESSED, IMAGE),
     "altitude": (RANGE,),
     "ground_truth": (POSE, ODOM, POSE_COV),
+    "navsat": (NAVSAT, *ORIGIN_TYPES),
 }
-ROLES = ("dvl", "heading", "images", "altitude", "ground_truth")
+ROLES = ("dvl", "heading", "images", "altitude", "ground_truth", "navsat")
 
 # A std_msgs/Float64 is anything (depth, temperature...): it is a heading candidate by type only
 # when its topic name says so; otherwise it must be named with --heading.

@@ -30,6 +30,7 @@ IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+NAVSAT_TYPE = "sensor_msgs/msg/NavSatFix"
 
 TOPICS: dict[str, tuple[str, str]] = {   # kind -> (topic, ROS 2 type)
     "dvl": ("/dvl/data", DVL_TYPE),
@@ -40,9 +41,10 @@ TOPICS: dict[str, tuple[str, str]] = {   # kind -> (topic, ROS 2 type)
 OPTIONAL_TOPICS: dict[str, tuple[str, str]] = {
     "camera_info": ("/camera/camera_info", CAMERA_INFO_TYPE),
     "tf_static": ("/tf_static", TF_TYPE),
+    "navsat": ("/gps/fix", NAVSAT_TYPE),
 }
 FRAME_IDS = {"dvl": "dvl_link", "imu": "imu_link", "image": "camera_link", "truth": "map",
-             "camera_info": "camera_link", "tf_static": "base_link"}
+             "camera_info": "camera_link", "tf_static": "base_link", "navsat": "gps_link"}
 OPTICAL_FRAME = "camera_optical_frame"
 #: Where the camera sits on the vehicle (base_link -> camera_link translation, m).
 CAMERA_LEVER_M = (0.25, 0.0, -0.15)
@@ -57,6 +59,8 @@ def topics_for(plan: MissionPlan) -> dict[str, tuple[str, str]]:
         out["camera_info"] = OPTIONAL_TOPICS["camera_info"]
     if cfg.tf_static:
         out["tf_static"] = OPTIONAL_TOPICS["tf_static"]
+    if cfg.origin is not None:
+        out["navsat"] = OPTIONAL_TOPICS["navsat"]
     return out
 
 
@@ -78,8 +82,14 @@ class Event:
 
 def iter_events(plan: MissionPlan) -> Iterator[Event]:
     """All messages of the mission in log-time order (kind, index into the plan's arrays)."""
+    dropped = np.zeros(len(plan.img_t), dtype=bool)
+    for first, last in plan.config.drop_images:
+        dropped[int(first):int(last) + 1] = True
+
     def stream(rank: int, kind: str, t: np.ndarray) -> Iterator[Event]:
         for i, v in enumerate(plan.to_ns(t).tolist()):
+            if kind in ("image", "camera_info") and dropped[i]:
+                continue            # a lost image: the other sensors go on
             yield Event(v, rank, i, kind)
 
     streams = [("dvl", plan.dvl_t), ("imu", plan.imu_t), ("truth", plan.img_t), ("image", plan.img_t)]
@@ -87,6 +97,8 @@ def iter_events(plan: MissionPlan) -> Iterator[Event]:
         streams.append(("camera_info", plan.img_t))
     if plan.config.tf_static:
         streams.append(("tf_static", np.array([plan.t_first])))
+    if plan.config.origin is not None:
+        streams.append(("navsat", plan.fix_t))
     return heapq.merge(*(stream(rank, kind, t) for rank, (kind, t) in enumerate(streams)))
 
 
@@ -167,6 +179,8 @@ class MessageFactory:
             return self.camera_info(hdr)
         if ev.kind == "tf_static":
             return self.tf_static(ev.t_ns)
+        if ev.kind == "navsat":
+            return self.navsat(hdr, i)
         raise ValueError(ev.kind)  # pragma: no cover
 
     def camera_info(self, hdr: Any) -> Any:
@@ -200,6 +214,24 @@ class MessageFactory:
         return T[TF_TYPE](transforms=[
             stamped("base_link", "camera_link", CAMERA_LEVER_M, self.quat(self.plan.config.camera_yaw)),
             stamped("camera_link", OPTICAL_FRAME, (0.0, 0.0, 0.0), flip)])
+
+    def navsat(self, hdr: Any, i: int) -> Any:
+        """sensor_msgs/NavSatFix i: the vehicle's position (WGS 84, pymap3d from the world's
+        origin) with a fix, or NaN with status -1 (no fix) as drivers report under water."""
+        from ..geo import GeoOrigin, enu_to_geodetic
+
+        T = self.ts.types
+        x, y = self.plan.fix_xy[i]
+        fixed = bool(np.isfinite(x))
+        lat = lon = alt = math.nan
+        if fixed:
+            la, lo, _ = enu_to_geodetic(GeoOrigin(*self.plan.config.origin), x, y, 0.0)
+            lat, lon, alt = float(la), float(lo), 0.0
+        status = T["sensor_msgs/msg/NavSatStatus"](status=0 if fixed else -1, service=1)
+        cov = np.diag([2.5 ** 2, 2.5 ** 2, 5.0 ** 2]).ravel() if fixed else np.zeros(9)
+        return T[NAVSAT_TYPE](header=hdr, status=status, latitude=lat, longitude=lon, altitude=alt,
+                              position_covariance=cov.astype(np.float64),
+                              position_covariance_type=2 if fixed else 0)
 
     def header_for(self, frame_id: str, t_ns: int) -> Any:
         stamp = self.Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))

@@ -12,7 +12,7 @@ stays at one seabed raster + one image.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -30,6 +30,8 @@ EPOCH_NS = 1_767_225_600 * 1_000_000_000
 #: Sensors run this long before the first image and after the last one (s), so every node
 #: has DVL and heading samples on both sides.
 LEAD_S = 1.0
+#: Period of the no-fix NavSatFix messages under water (s), with `origin`.
+FIX_PERIOD_S = 1.0
 #: Seabed raster cap for simulate (cells, ~2.5 bytes each while building); beyond it the raster
 #: gets coarser (softer images) rather than memory growing.
 MAX_SEABED_CELLS = 80_000_000
@@ -51,6 +53,10 @@ class MissionConfig:
     yaw wander around the crab-corrected course; sigma_v: DVL noise per axis (m/s);
     sigma_h_deg: heading noise (deg); dvl_rate / heading_rate (Hz); altitude_sigma (m);
     jpeg_quality 1..100; seed: one seed for path noise, seabed and image noise.
+    origin: (lat, lon) degrees of the world's (0, 0), node 0: also write a NavSatFix, a valid fix
+    at the log start (the surface) and a no-fix NaN one every FIX_PERIOD_S under water.
+    drop_images: (first, last) index ranges of images that are not written (lost images: the
+    other sensors go on), e.g. to leave a coverage holiday.
     """
 
     nodes: int = 200
@@ -74,6 +80,8 @@ class MissionConfig:
     altitude_sigma: float = 0.005
     jpeg_quality: int = 80
     seed: int = 0
+    origin: tuple[float, float] | None = None
+    drop_images: tuple[tuple[int, int], ...] = ()
 
     def __post_init__(self) -> None:
         def bad(name: str, value: object, need: str) -> ConfigError:
@@ -108,6 +116,16 @@ class MissionConfig:
         if not (math.isfinite(cx) and math.isfinite(cy)) or math.hypot(cx, cy) >= 0.5 * self.speed:
             raise bad("current", f"{cx},{cy}",
                       f"need a current below half the speed ({0.5 * self.speed:g} m/s)")
+        if self.origin is not None:
+            from ..geo import OriginError, check_lat_lon
+
+            try:
+                check_lat_lon(*self.origin)
+            except (OriginError, TypeError) as exc:
+                raise bad("origin", self.origin, str(exc)) from None
+        for r in self.drop_images:
+            if not (len(r) == 2 and 0 <= r[0] <= r[1] and int(r[0]) == r[0] and int(r[1]) == r[1]):
+                raise bad("drop_images", r, "need FIRST:LAST image indices with 0 <= FIRST <= LAST")
         if self.speed / self.dvl_rate > self.d:
             raise bad("dvl_rate", self.dvl_rate,
                       "need at least one DVL sample per image interval (rate >= speed / d)")
@@ -146,6 +164,8 @@ class MissionPlan:
     imu_yaw_true: np.ndarray   # (j,) true yaw, rad (unwrapped)
     imu_yaw_rate: np.ndarray   # (j,) measured yaw rate, rad/s
     t_first: float = 0.0       # s, time of the first sensor sample (log start)
+    fix_t: np.ndarray = field(default_factory=lambda: np.zeros(0))      # (f,) s, NavSatFix times
+    fix_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (f, 2) true ENU m (NaN: no fix)
 
     def to_ns(self, t: np.ndarray) -> np.ndarray:
         """Absolute log time (int64 ns) of mission times t (s)."""
@@ -232,8 +252,15 @@ def plan_mission(cfg: MissionConfig) -> MissionPlan:
     imu_yaw_rate = yaw_rate_at(imu_t) + rng.normal(0.0, 0.002, len(imu_t))
 
     t_first = float(min(dvl_t[0], imu_t[0], img_t[0]))
-    return MissionPlan(cfg, nodes, img_t, img_pose, dvl_t, dvl_velocity, dvl_true, dvl_altitude,
+    plan = MissionPlan(cfg, nodes, img_t, img_pose, dvl_t, dvl_velocity, dvl_true, dvl_altitude,
                        imu_t, imu_yaw, imu_yaw_true, imu_yaw_rate, t_first)
+    if cfg.origin is None:
+        return plan
+    # A fix at the log start (the vehicle's true position then), then no fix under water.
+    fix_t = np.concatenate([[t_first], np.arange(t_first + FIX_PERIOD_S, plan.duration + t_first, FIX_PERIOD_S)])
+    fix_xy = np.full((len(fix_t), 2), np.nan)
+    fix_xy[0] = ground_state(fix_t[:1])[0, :2]
+    return replace(plan, fix_t=fix_t, fix_xy=fix_xy)
 
 
 def _states_at(wp: np.ndarray, s_sorted: np.ndarray) -> np.ndarray:

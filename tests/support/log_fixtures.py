@@ -54,11 +54,20 @@ VENDOR_DVL_MSGS = {
 }
 
 
+# geographic_msgs (a declared origin of the local frame), fields only: not in rosbags' stores.
+GEO_MSGS = {
+    "geographic_msgs/msg/GeoPoint": "float64 latitude\nfloat64 longitude\nfloat64 altitude\n",
+    "geographic_msgs/msg/GeoPointStamped": "std_msgs/Header header\ngeographic_msgs/GeoPoint position\n",
+    "geographic_msgs/msg/GeoPose": "geographic_msgs/GeoPoint position\ngeometry_msgs/Quaternion orientation\n",
+    "geographic_msgs/msg/GeoPoseStamped": "std_msgs/Header header\ngeographic_msgs/GeoPose pose\n",
+}
+
+
 def store(ros_version: int = 2, custom: bool = True):
     s = T.typestore(ros_version)
     if custom:
         s.register(get_types_from_msg(CUSTOM_DVL_MSG, CUSTOM_DVL))
-        for defs in (TEAM_DVL_MSGS, VENDOR_DVL_MSGS):
+        for defs in (TEAM_DVL_MSGS, VENDOR_DVL_MSGS, GEO_MSGS):
             for name, text in defs.items():
                 s.register(get_types_from_msg(text, name))
     return s

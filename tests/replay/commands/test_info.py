@@ -58,7 +58,8 @@ def test_json(logs, kind):
     assert j["schema"] == "survey-replay/info/1"
     assert j["format"] == {"mcap": "mcap", "ros1": "ros1", "ros2": "ros2"}[kind]
     assert j["roles"] == {"dvl": "/dvl", "heading": "/imu", "images": "/camera/image/compressed",
-                          "altitude": "/dvl", "ground_truth": None, "camera_info": None, "tf_static": None}
+                          "altitude": "/dvl", "ground_truth": None, "navsat": None, "camera_info": None,
+                          "tf_static": None}
     assert j["missing_roles"] == [] and j["missing_hints"] == {}
     topics = {t["name"]: t for t in j["topics"]}
     # counts as written: 5 s of DVL at 5 Hz, heading at 10 Hz, 5 images, 3 odometry
