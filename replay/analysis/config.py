@@ -104,9 +104,15 @@ class AnalysisConfig:
     mosaic_resolution_m: float | None = DEFAULT_MOSAIC_RESOLUTION_M
     node_period_s: float | None = None
     camera_frame: Literal["world", "body"] = "world"
+    # Geo-referencing (docs/geo.md): origin (lat, lon) degrees WGS 84 of node 0 (None: from the
+    # log's navsat topic, else none); origin_required: geographic outputs were asked for, so a
+    # log without a usable fix is an error rather than a warning.
+    origin: tuple[float, float] | None = None
+    origin_required: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log", Path(self.log))
+        _check_origin(self.origin)
         m = self.mosaic_resolution_m
         if m is not None and not (math.isfinite(m) and 0.001 <= m <= 1.0):
             raise ConfigError("mosaic_resolution_m", f"must be between 0.001 and 1 m per pixel, got {m}")
@@ -124,6 +130,24 @@ class AnalysisConfig:
     def navigation_only(self) -> bool:
         """No images: nodes every `node_period_s` seconds."""
         return self.node_period_s is not None
+
+
+def _check_origin(origin: tuple[float, float] | None) -> None:
+    """ConfigError on `origin` unless it is None or a valid (lat, lon) in degrees."""
+    if origin is None:
+        return
+    from ..geo import OriginError, check_lat_lon
+
+    try:
+        lat, lon = (float(v) for v in origin)
+        check_lat_lon(lat, lon)
+    except (OriginError, TypeError, ValueError) as exc:
+        raise ConfigError("origin", f"{origin!r}: {exc}") from None
+
+
+#: Vehicle and GIS exports (`--export`), and the altitude references of the waypoints.
+EXPORT_FORMATS = ("qgc", "wpl", "moos", "geojson", "kml")
+EXPORT_ALTITUDES = ("terrain", "depth")
 
 
 @dataclass(frozen=True)
@@ -146,8 +170,17 @@ class OutputConfig:
     png: bool = True
     quiet: bool = False
     rrd_images: int | None = 2000
+    # exports: the re-plan for vehicles and GIS (EXPORT_FORMATS); export_altitude: "terrain"
+    # (altitude above the seabed, MAVLink frame 10) or "depth" (frame 3, negative altitude).
+    exports: tuple[str, ...] = ()
+    export_altitude: str = "terrain"
 
     def __post_init__(self) -> None:
+        bad = [e for e in self.exports if e not in EXPORT_FORMATS]
+        if bad:
+            raise ConfigError("exports", f"{','.join(bad)}: not an export format; use {','.join(EXPORT_FORMATS)}")
+        if self.export_altitude not in EXPORT_ALTITUDES:
+            raise ConfigError("export_altitude", f"{self.export_altitude!r}: use {' or '.join(EXPORT_ALTITUDES)}")
         if self.rrd_images is not None and (int(self.rrd_images) != self.rrd_images or self.rrd_images < 0):
             raise ConfigError("rrd_images", f"{self.rrd_images!r}: use all, none or a count >= 0")
         if self.rrd is not None and not self.record:

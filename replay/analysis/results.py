@@ -18,6 +18,8 @@ from crlb.consistency import Consistency
 from crlb.design import PlanResult
 from crlb.slam import SlamSolution
 
+from ..coverage import Coverage
+from ..geo.reference import GeoReference
 from ..logs.samples import LogInfo, SurveyLog
 from ..mosaic import Mosaic
 from ..navigation import FlownTrajectory
@@ -115,6 +117,7 @@ class Replanned:
     pattern: SurveyPattern
     regions: tuple[Region, ...]
     replan: Replan
+    holiday_infill: dict | None = None      # the passes over the coverage holidays (replay.coverage.infill)
 
 
 @dataclass(frozen=True)
@@ -236,6 +239,9 @@ class Analysis:
     replanned_bounds: ReplannedBounds
     mosaic: SeabedMosaic | None
     suggestion: Suggestion | None
+    # Geo-referencing and coverage (replay.geo, replay.coverage), after the stages above.
+    geo: GeoReference | None = None
+    coverage: Coverage | None = None
 
     @property
     def navigation_only(self) -> bool:
@@ -255,4 +261,6 @@ class Analysis:
         """The run's warnings, reader first, then each stage's, in stage order."""
         return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
                 *self.camera.warnings, *self.links.warnings, *self.bounds.warnings, *self.slam.warnings,
-                *self.replanned.replan.warnings, *(self.mosaic.mosaic.warnings if self.mosaic is not None else ())]
+                *self.replanned.replan.warnings, *(self.mosaic.mosaic.warnings if self.mosaic is not None else ()),
+                *(self.geo.warnings if self.geo is not None else ()),
+                *(self.coverage.warnings if self.coverage is not None else ())]

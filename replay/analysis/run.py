@@ -19,6 +19,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from ..coverage.stage import coverage_of
+from ..geo.stage import geo_reference
 from ..logs.logfile import LogFile
 from . import stages as S
 from .config import AnalysisConfig
@@ -30,6 +32,9 @@ if TYPE_CHECKING:
     from ..vision import MeasuredLinks
 
 R = TypeVar("R")
+#: Stage names of the geo-reference and the coverage check (replay.geo, replay.coverage).
+GEO = "geo origin"
+COVERAGE = "coverage"
 
 
 def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None = None, *,
@@ -43,6 +48,7 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     stage = _Stages(observer or Observer())
     data = stage(S.READ, read_log, log, config, stage.observer)
     trajectory = stage("dead reckoning", S.dead_reckoning, data, config)
+    geo = stage(GEO, geo_reference, data.survey, float(trajectory.t[0]), config.origin, config.origin_required)
     cam = stage("camera", S.camera, data, trajectory, config)
     texture = stage("texture", S.node_texture, data, trajectory, config)
     links = stage(S.MATCH, match_images, texture, trajectory, cam, config, stage.observer)
@@ -51,7 +57,10 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     slam = stage(S.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
     truth = (stage(S.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
              if data.survey.ground_truth is not None else None)
-    replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam)
+    coverage = stage(COVERAGE, coverage_of, slam.states, trajectory.altitude, texture.readable, cam.model.fov,
+                     None if data.navigation_only else data.survey.image_shape, cam.mount_yaw_rad,
+                     cam.scene_depth_m, cam.c_thresh_m)
+    replanned = stage("featureless + re-plan", S.replan_survey, bounds, texture, cam, coverage)
     replanned_bounds = stage("crlb re-planned", S.bound_replanned, replanned, cam)
     mosaic = stage(S.MOSAIC, S.build_mosaic, log, config, data, trajectory, slam, texture, cam, stage.observer)
     suggestion = None
@@ -59,7 +68,7 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
         suggestion = stage(S.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                            trajectory.graph.n_nodes, replanned, stage.observer)
     return Analysis(config, data, trajectory, cam, texture, links, bounds, slam, truth, replanned,
-                    replanned_bounds, mosaic, suggestion)
+                    replanned_bounds, mosaic, suggestion, geo, coverage)
 
 
 class _Stages:

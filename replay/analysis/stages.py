@@ -21,6 +21,8 @@ from crlb.metrics import Evaluation
 from crlb.replan import cross_track
 from crlb.slam import expected_false_alarms, solve_dead_reckoned
 
+from ..coverage import Coverage
+from ..coverage.infill import with_holiday_infill
 from ..errors import ConfigError, MissingDataError
 from ..logs.logfile import LogFile
 from ..logs.samples import SurveyLog, log_time_ns
@@ -319,9 +321,11 @@ def visibility_scale(std_m: np.ndarray, spacing_m: float) -> float:
     return float(10 ** e)
 
 
-def replan_survey(bounds: FlownBounds, texture: NodeTexture, cam: Camera) -> Replanned:
+def replan_survey(bounds: FlownBounds, texture: NodeTexture, cam: Camera,
+                  coverage: Coverage | None = None) -> Replanned:
     """Featureless regions (outlined along the survey's tracklines) and the re-plan that
-    drops their camera nodes and spends the saved budget on the same pattern."""
+    drops their camera nodes and spends the saved budget on the same pattern; with
+    `coverage`, passes over its holidays are appended (replay.coverage.infill)."""
     flown = bounds.graph
     pos = flown.positions
     pattern = estimate_pattern(pos)
@@ -333,7 +337,11 @@ def replan_survey(bounds: FlownBounds, texture: NodeTexture, cam: Camera) -> Rep
     for r in regions:
         remove[np.asarray(r.nodes, dtype=np.int64)] = True
     rp = replan(flown, remove, cam.model, regions=[r.outline_m for r in regions], pattern=pattern)
-    return Replanned(pattern, regions, rp)
+    infill = None
+    if coverage is not None and coverage.area is not None:
+        spacing = min(pattern.spacing_h_m or cam.c_thresh_m, coverage.area.swath_m)
+        rp, infill = with_holiday_infill(rp, coverage, spacing, 0.5 * cam.c_thresh_m)
+    return Replanned(pattern, regions, rp, infill)
 
 
 def bound_replanned(replanned: Replanned, cam: Camera) -> ReplannedBounds:
