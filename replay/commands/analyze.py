@@ -43,6 +43,7 @@ from .argtypes import (
     positive,
     topic_field,
 )
+from .geo_options import GEO_FLAGS, add_geo_options, geo_fields
 
 #: Configuration field -> the flag that sets it (for error messages).
 FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images": "--images",
@@ -51,7 +52,7 @@ FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images":
          "mount_yaw_deg": "--camera-yaw", "featureless_threshold": "--featureless-threshold",
          "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "node_period_s": "--node-period",
          "rrd": "--rrd", "connect": "--connect", "camera_frame": "--camera-frame",
-         "mosaic_resolution_m": "--mosaic-resolution", "rrd_images": "--rrd-images", **MODEL_FLAGS}
+         "mosaic_resolution_m": "--mosaic-resolution", "rrd_images": "--rrd-images", **MODEL_FLAGS, **GEO_FLAGS}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -125,6 +126,7 @@ def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = Tru
     m.add_argument("--node-period", type=positive, metavar="S",
                    help="analyse the navigation alone (no images): a node every S seconds; the "
                    "dead-reckoning bound and the bound every predicted camera link would give")
+    add_geo_options(parser, single_log)
 
 
 def rrd_images(text: str) -> int | None:
@@ -141,10 +143,11 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
     """The analysis and output configurations of the command line (a bad value: UsageError
     naming its flag)."""
     dvl, dvl_field = args.dvl if args.dvl is not None else (None, None)
+    geo_analysis, geo_outputs = geo_fields(args)
     try:
         topics = TopicSelection(dvl=dvl, dvl_field=dvl_field, heading=args.heading, images=args.images,
                                 altitude=args.altitude, ground_truth=args.ground_truth, frame=args.frame,
-                                heading_units=args.heading_units)
+                                heading_units=args.heading_units, navsat=getattr(args, "navsat", None))
         camera = CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth, mount_yaw_deg=args.camera_yaw)
         model = ModelConfig(sigma_v_mps=args.sigma_v_mps, sigma_h_deg=args.sigma_h_deg,
                             camera_sigma0_deg=args.camera_sigma0_deg, gamma_exponent=args.gamma_exponent)
@@ -152,10 +155,11 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
                                 featureless_threshold=args.featureless_threshold,
                                 suggest_max_std_m=args.suggest_max_std, workers=getattr(args, "workers", 2),
                                 node_period_s=args.node_period, camera_frame=args.camera_frame,
-                                mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution)
+                                mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution,
+                                **geo_analysis)
         outputs = OutputConfig(out_dir=args.out, rrd=getattr(args, "rrd", None), record=not args.no_rrd,
                                spawn=getattr(args, "spawn", False), connect=getattr(args, "connect", None),
-                               png=not args.no_png, quiet=args.quiet, rrd_images=args.rrd_images)
+                               png=not args.no_png, quiet=args.quiet, rrd_images=args.rrd_images, **geo_outputs)
     except ConfigError as exc:
         raise for_command_line(exc) from None
     return config, outputs
@@ -223,6 +227,7 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
     every stage's timing, the recording's included). stages: other implementations of the read
     and matching stages (`run_analysis`'s keywords; a cluster's, replay.distributed.mission)."""
     from ..output.csvs import write_nodes_csv, write_waypoints_csv
+    from ..output.geo_outputs import GeoPaths, mosaic_picture, with_geo_outputs, write_geo_outputs
     from ..output.report import final_report, report_body, write_report
     from ..output.tables import report_markdown
     from ..record import Recorder
@@ -234,6 +239,7 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
     with log:
         # OutputError (exit 5) before any work
         paths = OutputPaths.plan(config.log, outputs, mosaic=config.mosaic_resolution_m is not None)
+        geo_paths = GeoPaths.plan(paths.report, config.log, outputs.exports)       # geo-referenced files
         try:
             images = log.info(config.topics).roles.images if not config.navigation_only else None
         except ConfigError as exc:          # a topic named for a role that the log lacks
@@ -257,8 +263,10 @@ def analyse_log(config: AnalysisConfig, outputs: OutputConfig | None = None,
                 with _output_step(timer, "write mosaic"):
                     if analysis.mosaic is None or write_mosaic(paths.mosaic_png, analysis.mosaic) is None:
                         paths = replace(paths, mosaic_png=None, mosaic_pgw=None)    # nothing was seen
+            with _output_step(timer, "write geo"):
+                geo_written = write_geo_outputs(analysis, geo_paths, outputs, mosaic_picture(analysis))
             with _output_step(timer, "report"):
-                body = report_body(analysis, paths)
+                body = with_geo_outputs(report_body(analysis, paths), geo_written)
             recorder.report(report_markdown(body))
             with _output_step(timer, "write csv"):
                 write_nodes_csv(paths.nodes_csv, analysis)

@@ -309,7 +309,19 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
         body["mosaic"] = mosaic
     if a.suggestion is not None:
         body["suggestion"] = a.suggestion.to_dict()
+    body.update(geo_blocks(a))
     return body
+
+
+def geo_blocks(a: Analysis) -> dict[str, Any]:
+    """The report's `geo` (origin, UTM zone) and `coverage` (planned area, holidays) blocks, and
+    the re-plan's passes over the holidays (docs/report.md)."""
+    out: dict[str, Any] = {}
+    if a.geo is not None:
+        out["geo"] = a.geo.as_dict()
+    if a.coverage is not None:
+        out["coverage"] = {**a.coverage.as_dict(), "holiday_infill": a.replanned.holiday_infill}
+    return out
 
 
 def final_report(body: Mapping[str, Any], timings: Mapping[str, float],
