@@ -47,7 +47,7 @@ class PlannedArea:
         out = []
         for u0, u1, v0, v1 in self.bands:
             ring = self.to_enu(np.array([u0, u1, u1, u0]), np.array([v0, v0, v1, v1]))
-            if np.cross(self.axis, self.cross) < 0:
+            if self.axis[0] * self.cross[1] - self.axis[1] * self.cross[0] < 0:
                 ring = ring[::-1]
             out.append(ring)
         return out

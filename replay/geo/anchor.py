@@ -57,24 +57,37 @@ def _refusal(f: Fixes, counts: dict[str, int]) -> str:
     return f"{f.topic}: none of its {len(f.t)} fixes is valid ({why})"
 
 
+#: A DVL velocity stands for the vehicle's within this many seconds of its sample (as dead
+#: reckoning holds it across short gaps); further away (the descent) the vehicle is taken as still.
+MAX_GAP_S = 2.0
+
+
 def dead_reckoned_offset(t_from: float, t_to: float, dvl_t: np.ndarray, dvl_v: np.ndarray, dvl_ok: np.ndarray,
                          head_t: np.ndarray, head_yaw: np.ndarray) -> tuple[np.ndarray, float]:
-    """((east, north) metres moved from t_from to t_to, seconds of it with valid DVL): the
-    valid body velocities (FLU, m/s) between the two times turned into ENU by the heading
-    (unwrapped, interpolated), integrated by the trapezoid rule over the valid samples."""
+    """((east, north) metres moved from t_from to t_to, seconds of it with DVL): the valid body
+    velocities (FLU, m/s), interpolated between samples and held up to MAX_GAP_S beyond them,
+    turned into ENU by the heading (unwrapped, interpolated), integrated by the trapezoid rule
+    on the samples' times and both ends."""
     t = np.asarray(dvl_t, float)
-    keep = np.asarray(dvl_ok, bool) & (t >= t_from) & (t <= t_to) & np.all(np.isfinite(dvl_v[:, :2]), axis=1)
+    v = np.asarray(dvl_v, float)
+    keep = np.asarray(dvl_ok, bool) & np.isfinite(t) & np.all(np.isfinite(v[:, :2]), axis=1)
     ht, hy = np.asarray(head_t, float), np.asarray(head_yaw, float)
     good = np.isfinite(ht) & np.isfinite(hy)
-    if keep.sum() < 2 or good.sum() < 1:
+    if not keep.any() or not good.any() or not t_to > t_from:
         return np.zeros(2), 0.0
-    order = np.argsort(ht[good])
-    yaw = np.interp(t[keep], ht[good][order], np.unwrap(hy[good][order]))
-    v = np.asarray(dvl_v, float)[keep]
-    world = np.column_stack([np.cos(yaw) * v[:, 0] - np.sin(yaw) * v[:, 1],
-                             np.sin(yaw) * v[:, 0] + np.cos(yaw) * v[:, 1]])
-    tk = t[keep]
-    return trapezoid(world, tk, axis=0), float(tk[-1] - tk[0])
+    order = np.argsort(t[keep])
+    tv, vv = t[keep][order], v[keep][order]
+    grid = np.unique(np.concatenate([[t_from, t_to], tv[(tv > t_from) & (tv < t_to)]]))
+    idx = np.clip(np.searchsorted(tv, grid), 1, len(tv)) if len(tv) > 1 else np.ones(len(grid), int)
+    lo, hi = tv[np.maximum(idx - 1, 0)], tv[np.minimum(idx, len(tv) - 1)]
+    near = np.minimum(np.abs(grid - lo), np.abs(grid - hi)) <= MAX_GAP_S
+    vel = np.column_stack([np.interp(grid, tv, vv[:, k]) for k in range(2)]) * near[:, None]
+    ho = np.argsort(ht[good])
+    yaw = np.interp(grid, ht[good][ho], np.unwrap(hy[good][ho]))
+    world = np.column_stack([np.cos(yaw) * vel[:, 0] - np.sin(yaw) * vel[:, 1],
+                             np.sin(yaw) * vel[:, 0] + np.cos(yaw) * vel[:, 1]])
+    covered = float(np.sum(np.diff(grid)[near[:-1] & near[1:]]))
+    return trapezoid(world, grid, axis=0), covered
 
 
 def origin_from_fixes(f: Fixes, dive_start_s: float, node0_s: float,

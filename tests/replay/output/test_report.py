@@ -69,9 +69,10 @@ def test_waypoints_csv() -> None:
     text = csvs.waypoints_csv_text(np.array([[0, 0], [10, 0.5]]), np.array([True, False]),
                                   ["flown", "extension"])
     rows = list(csv.DictReader(io.StringIO(text)))
-    assert rows == [{"waypoint": "0", "x": "0.0000", "y": "0.0000", "camera": "on", "segment": "flown"},
+    assert rows == [{"waypoint": "0", "x": "0.0000", "y": "0.0000", "camera": "on", "segment": "flown",
+                     "lat": "", "lon": ""},
                     {"waypoint": "1", "x": "10.0000", "y": "0.5000", "camera": "off",
-                     "segment": "extension"}]
+                     "segment": "extension", "lat": "", "lon": ""}]
 
 
 def test_measured_link_counts_brute_force() -> None:
