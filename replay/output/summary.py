@@ -98,6 +98,9 @@ def _draw_panel(ax: Any, panel: _Panel, a: Analysis, norm: Any, background: tupl
         ax.add_patch(Polygon(region.outline_m, closed=True, facecolor=(0.9, 0.2, 0.2, 0.12),
                              edgecolor=(0.85, 0.1, 0.1), lw=1.2, ls="--",
                              label="featureless region" if k == 0 else None))
+    for k, hol in enumerate(a.coverage.holidays if a.coverage is not None else ()):
+        ax.add_patch(Polygon(hol.outline_m, closed=True, facecolor=(1.0, 0.6, 0.0, 0.3), edgecolor=(0.9, 0.45, 0.0),
+                             lw=1.0, hatch="//", label="coverage holiday (no image)" if k == 0 else None))
     ax.plot(panel.xy[:, 0], panel.xy[:, 1], "-", color="0.6", lw=0.7, zorder=1, label="path")
     ax.add_collection(LineCollection(ellipse_strips(panel.xy, panel.cov, scale), colors="k", lw=0.35,
                                      alpha=0.55, zorder=2, label=f"1-sigma ellipse x{scale:g}"))
@@ -145,6 +148,10 @@ def _draw_replan_layers(ax: Any, a: Analysis, flown: _Panel, replanned: _Panel) 
     if added.any():
         ax.scatter(replanned.xy[added, 0], replanned.xy[added, 1], marker="^", s=22, facecolors="none",
                    edgecolors=(0.0, 0.6, 0.2), lw=0.8, zorder=4, label=f"added ({int(added.sum())})")
+    infill = np.array([s == "holiday" for s in rp.waypoint_segment], dtype=bool)
+    if infill.any():
+        ax.plot(rp.waypoints[infill, 0], rp.waypoints[infill, 1], "-", color=(0.9, 0.45, 0.0), lw=1.0, zorder=3,
+                label="passes over the holidays")
     if len(rp.removed):
         rm = flown.xy[rp.removed]
         ax.scatter(rm[:, 0], rm[:, 1], marker="x", s=10, color="0.45", lw=0.6, zorder=2,

@@ -34,6 +34,9 @@ REPLANNED_LINKS = f"{REPLANNED}/links/predicted"
 REPLANNED_ELLIPSES = f"{REPLANNED}/ellipses"
 FEATURELESS = "world/featureless"
 FEATURELESS_FOOTPRINTS = f"{FEATURELESS}/footprints"
+#: Coverage holidays (replay.coverage): seabed inside the planned area that no image covers.
+HOLIDAYS = "world/holidays"
+HOLIDAY_RGBA = (255, 150, 0, 255)
 MOSAIC = "world/mosaic"
 SLAM = "world/slam"
 SLAM_PATH = f"{SLAM}/path"
@@ -94,10 +97,11 @@ def blueprint() -> Any:
             rrb.Vertical(
                 rrb.Spatial2DView(origin="/", name="flown (ENU, m, north up)",
                                   contents=[f"+ /{MOSAIC}/**", f"+ /{FLOWN}/**", f"+ /{FEATURELESS}/**",
-                                            f"+ /{SLAM}/**", f"+ /{TRUTH}/**"],
+                                            f"+ /{SLAM}/**", f"+ /{TRUTH}/**", f"+ /{HOLIDAYS}"],
                                   overrides={FLOWN_PREDICTED_LINKS: rrb.EntityBehavior(visible=False)}),
                 rrb.Spatial2DView(origin="/", name="re-planned (ENU, m, north up)",
-                                  contents=[f"+ /{MOSAIC}/**", f"+ /{REPLANNED}/**", f"+ /{FEATURELESS}"]),
+                                  contents=[f"+ /{MOSAIC}/**", f"+ /{REPLANNED}/**", f"+ /{FEATURELESS}",
+                                            f"+ /{HOLIDAYS}"]),
             ),
             rrb.Vertical(
                 rrb.Spatial2DView(origin="camera", name="camera image"),

@@ -27,6 +27,7 @@ from ..analysis.results import (
     SeabedMosaic,
     SlamEstimate,
 )
+from ..coverage import Coverage
 from ..logs.samples import log_time_ns
 from ..navigation import FlownTrajectory
 from ..output.drawing import density_colors, ellipse_strips, std_colors
@@ -262,6 +263,14 @@ class Recorder(Observer):
         log_mosaic(self.rec, m.mosaic, entity=L.MOSAIC)
         log_footprints(self.rec, L.FEATURELESS_FOOTPRINTS, m.featureless_footprints, color=L.FOOTPRINT_RGBA)
 
+    def coverage(self, c: Coverage) -> None:
+        """`world/holidays`: each coverage holiday's outline, labelled with its area."""
+        if not c.holidays:
+            return
+        outlines = [np.vstack([h.outline_m, h.outline_m[:1]]) for h in c.holidays]
+        labels = [f"coverage holiday {k} ({h.area_m2:.2f} m^2)" for k, h in enumerate(c.holidays)]
+        self._static(L.HOLIDAYS, self.rr.LineStrips2D(outlines, colors=[L.HOLIDAY_RGBA], labels=labels, radii=0.02))
+
     def report(self, markdown: str) -> None:
         """`report`: the run's markdown summary."""
         if self.enabled:
@@ -270,7 +279,7 @@ class Recorder(Observer):
     _RECORDS: Sequence[tuple[type, Callable[[Any, Any], None]]] = (
         (LogData, log_data), (FlownTrajectory, trajectory), (NodeTexture, texture),
         (FlownBounds, flown_bounds), (SlamEstimate, slam), (GroundTruth, ground_truth), (Replanned, replanned),
-        (ReplannedBounds, replanned_bounds), (SeabedMosaic, mosaic))
+        (ReplannedBounds, replanned_bounds), (SeabedMosaic, mosaic), (Coverage, coverage))
 
     # ------------------------------------------------------------------ drawing
     def regions(self, regions: Sequence[Region]) -> None:
