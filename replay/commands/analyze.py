@@ -147,7 +147,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
     try:
         topics = TopicSelection(dvl=dvl, dvl_field=dvl_field, heading=args.heading, images=args.images,
                                 altitude=args.altitude, ground_truth=args.ground_truth, frame=args.frame,
-                                heading_units=args.heading_units, navsat=getattr(args, "navsat", None))
+                                heading_units=args.heading_units, navsat=getattr(args, "navsat", None),
+                                depth=getattr(args, "depth", None))
         camera = CameraConfig(fov_deg=args.fov, scene_depth_m=args.scene_depth, mount_yaw_deg=args.camera_yaw)
         model = ModelConfig(sigma_v_mps=args.sigma_v_mps, sigma_h_deg=args.sigma_h_deg,
                             camera_sigma0_deg=args.camera_sigma0_deg, gamma_exponent=args.gamma_exponent)

@@ -9,7 +9,8 @@ from ..geo.reference import GEOGRAPHIC_EXPORTS
 from .argtypes import accept_negative_values, lat_lon
 
 #: Configuration field -> flag, for error messages.
-GEO_FLAGS = {"origin": "--origin", "navsat": "--navsat", "exports": "--export", "export_altitude": "--export-altitude"}
+GEO_FLAGS = {"origin": "--origin", "navsat": "--navsat", "depth": "--depth", "exports": "--export",
+             "export_altitude": "--export-altitude"}
 
 
 def export_list(text: str) -> tuple[str, ...]:
@@ -30,12 +31,14 @@ def add_geo_options(parser: argparse.ArgumentParser, single_log: bool = True) ->
                        help="WGS 84 position of node 0 (the first image), decimal degrees, e.g. -33.86,151.21 "
                        "(default: from the log's NavSatFix before the dive, or its geographic_msgs origin)")
     g.add_argument("--navsat", metavar="TOPIC", help="topic with the fixes or the origin (default: detected)")
+    g.add_argument("--depth", metavar="TOPIC", help="std_msgs/Float64 topic with the vehicle's depth, m positive "
+                   "down, for --export-altitude depth (default: a Float64 topic named *depth*)")
     g.add_argument("--export", type=export_list, default=(), metavar="FORMATS",
                    help=f"also write the re-plan as {','.join(EXPORT_FORMATS)} (QGroundControl .plan, Mission "
                    "Planner QGC WPL 110, MOOS-IvP BHV_Waypoint, GeoJSON, KML) beside the other outputs")
     g.add_argument("--export-altitude", choices=EXPORT_ALTITUDES, default="terrain",
                    help="waypoint altitude of the qgc / wpl exports: terrain (above the seabed, MAVLink frame 10; "
-                   "default) or depth (frame 3, negative altitude)")
+                   "default) or depth (frame 3, negative altitude; the median depth of the log's depth topic)")
 
 
 def geo_fields(args: argparse.Namespace) -> tuple[dict, dict]:

@@ -48,7 +48,7 @@ def info_dict(info: LogInfo) -> dict:
                     "role": t.role, "fits": list(t.fits), "fits_when_named": list(t.named_fits)}
                    for t in info.topics],
         "roles": {"dvl": r.dvl, "heading": r.heading, "images": r.images,
-                  "altitude": r.altitude, "ground_truth": r.ground_truth, "navsat": r.navsat,
+                  "altitude": r.altitude, "ground_truth": r.ground_truth, "navsat": r.navsat, "depth": r.depth,
                   "camera_info": r.camera_info, "tf_static": r.tf_static},
         "dvl_velocity_field": r.dvl_layout.velocity_path if r.dvl_layout else None,
         "missing_roles": missing_roles(r),

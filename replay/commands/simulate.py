@@ -91,6 +91,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="WGS 84 position of node 0 (the world's 0,0), decimal degrees: also write a "
                    "sensor_msgs/NavSatFix on /gps/fix, a fix at the surface at the log start and no fix "
                    "(NaN) under water")
+    s.add_argument("--vehicle-depth", type=float, default=None, metavar="M",
+                   help="also write the vehicle's depth below the surface (m) on /depth (std_msgs/Float64)")
     s.add_argument("--drop-images", action="append", type=_index_range, default=[], metavar="FIRST:LAST",
                    help="lose images FIRST..LAST (indices, inclusive; repeatable): not written, the other "
                    "sensors go on (a coverage holiday)")
@@ -104,7 +106,8 @@ FLAGS = {"nodes": "--nodes", "d": "--d", "h": "--h", "line_length": "--line-leng
          "featureless": "--featureless", "current": "--current", "heading_wander_deg": "--heading-wander",
          "sigma_v": "--sigma-v", "sigma_h_deg": "--sigma-h", "dvl_rate": "--dvl-rate",
          "heading_rate": "--heading-rate", "jpeg_quality": "--jpeg-quality", "seed": "--seed",
-         "format": "--format", "origin": "--origin", "drop_images": "--drop-images"}
+         "format": "--format", "origin": "--origin", "drop_images": "--drop-images",
+         "vehicle_depth": "--vehicle-depth"}
 
 
 def _for_command_line(exc: ConfigError) -> Exception:
@@ -130,7 +133,7 @@ def _mission_config(args: argparse.Namespace) -> MissionConfig:
         current=_floats("--current", args.current, 2),  # type: ignore[arg-type]
         heading_wander_deg=args.heading_wander, sigma_v=args.sigma_v, sigma_h_deg=args.sigma_h,
         dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, jpeg_quality=args.jpeg_quality,
-        seed=args.seed, origin=args.origin, drop_images=tuple(args.drop_images))
+        seed=args.seed, origin=args.origin, drop_images=tuple(args.drop_images), vehicle_depth=args.vehicle_depth)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -20,7 +20,17 @@ from . import types as T
 from .camera_meta import Intrinsics, StaticTransform, transforms_from_message
 from .image_pipe import ImagePipe, image_payload
 from .plausibility import gate_survey
-from .samples import AltitudeSeries, DvlSeries, FixSeries, HeadingSeries, PoseSeries, Roles, SurveyLog, TopicInfo
+from .samples import (
+    AltitudeSeries,
+    DepthSeries,
+    DvlSeries,
+    FixSeries,
+    HeadingSeries,
+    PoseSeries,
+    Roles,
+    SurveyLog,
+    TopicInfo,
+)
 from .selection import TopicSelection
 from .source import LogSource
 
@@ -86,6 +96,7 @@ class _Collector:
         self.gt_t, self.gt_p = array("d"), array("d")     # gt_p: x, y, yaw per pose
         self.im_t = array("d")
         self.fixes = array("d")                # t, lat, lon, height, status per fix
+        self.dp_t, self.dp_v = array("d"), array("d")
         self.fix_type = by_name[roles.navsat].msgtype if roles.navsat else None
         self.image_frame: list[str] = []
         self.infos: dict[str, Intrinsics] = {}
@@ -112,6 +123,8 @@ class _Collector:
             out.setdefault(roles.ground_truth, []).append(self.on_gt)
         if roles.navsat:
             out.setdefault(roles.navsat, []).append(self.on_fix)
+        if roles.depth:
+            out.setdefault(roles.depth, []).append(self.on_depth)
         return out
 
     @property
@@ -161,6 +174,18 @@ class _Collector:
     def on_fix(self, msg: Any, t: float) -> None:
         lat, lon, h, status = C.fix_values(msg, self.fix_type or "")
         self.fixes.extend((t, lat, lon, h, float(status)))
+
+    def on_depth(self, msg: Any, t: float) -> None:
+        value = float(getattr(msg, "data", math.nan))
+        if math.isfinite(value):
+            self.dp_t.append(t)
+            self.dp_v.append(value)
+
+    def depth_series(self) -> DepthSeries | None:
+        """The depth role's samples (None without the role)."""
+        if not self.roles.depth:
+            return None
+        return DepthSeries(self.roles.depth, _floats(self.dp_t), _floats(self.dp_v))
 
     def fix_series(self) -> FixSeries | None:
         """The navsat role's fixes (None without the role)."""
@@ -344,7 +369,7 @@ def stream_survey(src: LogSource, topics: list[TopicInfo], roles: Roles, selecti
         warnings=warnings, image_shape=pipe.shape if pipe else None, image_reduce=image_reduce,
         images_decoded=pipe is not None, stats=c.stats, camera_infos=tuple(c.infos.values()),
         static_transforms=tuple(c.transforms), image_frame_id=c.image_frame[0] if c.image_frame else None,
-        navsat=c.fix_series()))
+        navsat=c.fix_series(), depth=c.depth_series()))
 
 
 def stream_images(src: LogSource, topics: list[TopicInfo], roles: Roles,

@@ -37,6 +37,7 @@ RANK_GROUPS: dict[str, tuple[tuple[str, ...], ...]] = {
     "ground_truth": ((T.POSE,), (T.ODOM,), (T.POSE_COV,)),
     # A declared origin of the local frame wins over fixes; a pose over a bare point.
     "navsat": ((T.GEOPOSE_STAMPED, T.GEOPOINT_STAMPED), (T.GEOPOINT,), (T.NAVSAT,)),
+    "depth": ((T.FLOAT64,),),
 }
 #: Words in a topic or type name that mark the output of a state estimator.
 FUSED_WORDS = ("filtered", "ekf", "ukf", "fused", "global")
@@ -47,7 +48,8 @@ ROLE_NEEDS = {"dvl": "a DVL type, or a header and a geometry_msgs/Vector3 'veloc
               "images": "sensor_msgs/Image or CompressedImage",
               "altitude": "sensor_msgs/Range or a DVL with an altitude field",
               "ground_truth": "PoseStamped, PoseWithCovarianceStamped or Odometry",
-              "navsat": "sensor_msgs/NavSatFix, or geographic_msgs GeoPoint, GeoPointStamped or GeoPoseStamped"}
+              "navsat": "sensor_msgs/NavSatFix, or geographic_msgs GeoPoint, GeoPointStamped or GeoPoseStamped",
+              "depth": "std_msgs/Float64 (metres, positive down)"}
 #: The command-line flag that names a topic for each role (hints in messages for the user).
 ROLE_FLAGS = {r: "--" + r.replace("_", "-") for r in ROLE_FIELDS}
 
@@ -146,7 +148,7 @@ def _warn_fused_dvl(t: TopicInfo, roles: Roles) -> None:
 def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str | None = None,
                  images: str | None = None, altitude: str | None = None,
                  ground_truth: str | None = None, dvl_field: str | None = None,
-                 navsat: str | None = None) -> Roles:
+                 navsat: str | None = None, depth: str | None = None) -> Roles:
     """Choose a topic for each role by message type and structure, or take the topics named.
 
     A named topic that the log lacks, or whose type cannot serve the role, is a ConfigError on
@@ -158,7 +160,7 @@ def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str |
     by_name = {t.name: t for t in topics}
     roles = Roles()
     named = {"dvl": dvl, "heading": heading, "images": images, "altitude": altitude,
-             "ground_truth": ground_truth, "navsat": navsat}
+             "ground_truth": ground_truth, "navsat": navsat, "depth": depth}
     for role, name in named.items():
         if name is None:
             continue
@@ -177,7 +179,7 @@ def detect_roles(topics: list[TopicInfo], dvl: str | None = None, heading: str |
         how = f", velocity at {roles.dvl_layout.describe()}" if role == "dvl" and roles.dvl_layout else ""
         roles.notes.append(f"{role}: {name} (named on the command line{how})")
 
-    for role in ("dvl", "heading", "images", "ground_truth", "navsat"):
+    for role in ("dvl", "heading", "images", "ground_truth", "navsat", "depth"):
         if getattr(roles, role) is not None:
             continue
         cands = [t for t in topics if role in _fits(t)[0]]

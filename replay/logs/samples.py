@@ -70,6 +70,16 @@ class PoseSeries:
 
 
 @dataclass(frozen=True)
+class DepthSeries:
+    """The vehicle's depth below the surface (m, positive down) from the depth role's topic;
+    t (k,) s. Non-finite samples are dropped."""
+
+    topic: str
+    t: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass(frozen=True)
 class FixSeries:
     """Geodetic positions of the navsat role's topic: t (k,) s, lat / lon (k,) degrees WGS 84
     (NaN where the message had none), height (k,) m above the ellipsoid, status (k,) int (the
@@ -121,6 +131,7 @@ class Roles:
     ground_truth: str | None = None
     notes: list[str] = field(default_factory=list)
     navsat: str | None = None
+    depth: str | None = None
     dvl_layout: DvlLayout | None = None
     camera_info: str | None = None
     tf_static: str | None = None
@@ -161,6 +172,7 @@ class SurveyLog:
     static_transforms: tuple[StaticTransform, ...] = ()
     image_frame_id: str | None = None
     navsat: FixSeries | None = None    # the navsat role's fixes, when the log has the role
+    depth: DepthSeries | None = None   # the depth role's samples, when the log has the role
 
     def to_ns(self, t_s: np.ndarray) -> np.ndarray:
         """(k,) int64 absolute log times (ns since the Unix epoch) of times t_s (s since t0_ns)."""

@@ -7,7 +7,7 @@ from typing import Literal
 from ..errors import ConfigError
 from .dvl_layout import FIELD_PATH
 
-ROLE_FIELDS = ("dvl", "heading", "images", "altitude", "ground_truth", "navsat")
+ROLE_FIELDS = ("dvl", "heading", "images", "altitude", "ground_truth", "navsat", "depth")
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,7 @@ class TopicSelection:
     altitude: str | None = None
     ground_truth: str | None = None
     navsat: str | None = None       # geodetic fixes or a declared origin (replay.geo.anchor)
+    depth: str | None = None        # the vehicle's depth, m positive down (std_msgs/Float64)
     frame: Literal["enu", "ned"] = "enu"
     heading_units: Literal["deg", "rad"] = "deg"
 

@@ -51,13 +51,16 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "altitude": (RANGE,),
     "ground_truth": (POSE, ODOM, POSE_COV),
     "navsat": (NAVSAT, *ORIGIN_TYPES),
+    "depth": (FLOAT64,),
 }
-ROLES = ("dvl", "heading", "images", "altitude", "ground_truth", "navsat")
+ROLES = ("dvl", "heading", "images", "altitude", "ground_truth", "navsat", "depth")
 
 # A std_msgs/Float64 is anything (depth, temperature...): it is a heading candidate by type only
 # when its topic name says so; otherwise it must be named with --heading.
 HEADING_NAME_HINTS = ("heading", "hdg", "compass", "yaw")
 GROUND_TRUTH_HINTS = ("ground_truth", "groundtruth", "ground-truth")
+# Likewise a vehicle depth (metres, positive down) is a std_msgs/Float64 whose name says depth.
+DEPTH_NAME_HINTS = ("depth",)
 
 # ---- definitions of the marine types, for logs that do not store them (old ROS 2 bags) ----
 # marine_acoustic_msgs/msg/Dvl verbatim (ROS 2; also what `simulate` stores in its logs),
@@ -255,6 +258,8 @@ def fits(topic: str, msgtype: str, typesdict: dict[str, Any] | None = None) -> t
             continue  # a ground-truth pose must not steer the dead reckoning
         if role == "heading" and msgtype == FLOAT64 and not any(
                 h in topic.lower() for h in HEADING_NAME_HINTS):
+            continue
+        if role == "depth" and not any(h in topic.lower() for h in DEPTH_NAME_HINTS):
             continue
         out.append(role)
     return tuple(out)

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..analysis.config import OutputConfig
 from ..analysis.results import Analysis
 from ..errors import MissingDataError
@@ -52,16 +54,30 @@ def with_geo_outputs(body: dict, written: dict) -> dict:
     return body
 
 
+def flown_depth(a: Analysis) -> tuple[float, str]:
+    """(m, source) the median of the log's depth samples over the nodes' time span; MissingDataError
+    (exit 4) without a depth topic or samples."""
+    d = a.log.survey.depth
+    if d is None or not len(d.t):
+        raise MissingDataError("--export-altitude depth: the log has no vehicle depth (a std_msgs/Float64 topic "
+                               "named *depth*, or name one with --depth TOPIC); or use --export-altitude terrain")
+    t = np.asarray(a.trajectory.t, float)
+    on = (d.t >= t.min()) & (d.t <= t.max())
+    values = d.depth[on] if on.any() else d.depth
+    return float(np.median(values)), f"median of {d.topic} over the nodes ({int(len(values))} samples)"
+
+
 def route_for(a: Analysis, kind: str) -> Route:
     """The re-plan with its altitude from the log: the scene depth (median altitude above the
-    seabed of the nodes, or its stated source) for terrain; depth needs a vehicle depth."""
+    seabed of the nodes, or its stated source) for terrain, the median flown depth for depth."""
     rp = a.replanned.replan
-    if kind == "depth":
-        raise MissingDataError("--export-altitude depth: the log gives no vehicle depth that this version reads; "
-                               "use --export-altitude terrain (altitude above the seabed, frame 10)")
     cam = a.camera
+    if kind == "depth":
+        value, source = flown_depth(a)
+    else:
+        value, source = cam.scene_depth_m, f"scene depth: {cam.scene_depth_source}"
     return route_of(rp.waypoints, rp.waypoint_camera, rp.waypoint_segment, rp.pattern.spacing_d_m or cam.c_thresh_m,
-                    kind, cam.scene_depth_m, f"scene depth: {cam.scene_depth_source}", cam.model.speed)
+                    kind, value, source, cam.model.speed)
 
 
 def write_geo_outputs(a: Analysis, paths: GeoPaths, outputs: OutputConfig, picture: object | None) -> dict:

@@ -31,6 +31,7 @@ POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 NAVSAT_TYPE = "sensor_msgs/msg/NavSatFix"
+DEPTH_TYPE = "std_msgs/msg/Float64"
 
 TOPICS: dict[str, tuple[str, str]] = {   # kind -> (topic, ROS 2 type)
     "dvl": ("/dvl/data", DVL_TYPE),
@@ -42,9 +43,10 @@ OPTIONAL_TOPICS: dict[str, tuple[str, str]] = {
     "camera_info": ("/camera/camera_info", CAMERA_INFO_TYPE),
     "tf_static": ("/tf_static", TF_TYPE),
     "navsat": ("/gps/fix", NAVSAT_TYPE),
+    "depth": ("/depth", DEPTH_TYPE),
 }
 FRAME_IDS = {"dvl": "dvl_link", "imu": "imu_link", "image": "camera_link", "truth": "map",
-             "camera_info": "camera_link", "tf_static": "base_link", "navsat": "gps_link"}
+             "camera_info": "camera_link", "tf_static": "base_link", "navsat": "gps_link", "depth": "base_link"}
 OPTICAL_FRAME = "camera_optical_frame"
 #: Where the camera sits on the vehicle (base_link -> camera_link translation, m).
 CAMERA_LEVER_M = (0.25, 0.0, -0.15)
@@ -61,6 +63,8 @@ def topics_for(plan: MissionPlan) -> dict[str, tuple[str, str]]:
         out["tf_static"] = OPTIONAL_TOPICS["tf_static"]
     if cfg.origin is not None:
         out["navsat"] = OPTIONAL_TOPICS["navsat"]
+    if cfg.vehicle_depth is not None:
+        out["depth"] = OPTIONAL_TOPICS["depth"]
     return out
 
 
@@ -99,6 +103,8 @@ def iter_events(plan: MissionPlan) -> Iterator[Event]:
         streams.append(("tf_static", np.array([plan.t_first])))
     if plan.config.origin is not None:
         streams.append(("navsat", plan.fix_t))
+    if plan.config.vehicle_depth is not None:
+        streams.append(("depth", plan.dvl_t))
     return heapq.merge(*(stream(rank, kind, t) for rank, (kind, t) in enumerate(streams)))
 
 
@@ -181,6 +187,8 @@ class MessageFactory:
             return self.tf_static(ev.t_ns)
         if ev.kind == "navsat":
             return self.navsat(hdr, i)
+        if ev.kind == "depth":
+            return T["std_msgs/msg/Float64"](data=float(cfg.vehicle_depth))
         raise ValueError(ev.kind)  # pragma: no cover
 
     def camera_info(self, hdr: Any) -> Any:

@@ -56,7 +56,8 @@ class MissionConfig:
     origin: (lat, lon) degrees of the world's (0, 0), node 0: also write a NavSatFix, a valid fix
     at the log start (the surface) and a no-fix NaN one every FIX_PERIOD_S under water.
     drop_images: (first, last) index ranges of images that are not written (lost images: the
-    other sensors go on), e.g. to leave a coverage holiday.
+    other sensors go on), e.g. to leave a coverage holiday. vehicle_depth: the vehicle's depth
+    below the surface (m): also write it on /depth (std_msgs/Float64) at every DVL sample.
     """
 
     nodes: int = 200
@@ -82,6 +83,7 @@ class MissionConfig:
     seed: int = 0
     origin: tuple[float, float] | None = None
     drop_images: tuple[tuple[int, int], ...] = ()
+    vehicle_depth: float | None = None
 
     def __post_init__(self) -> None:
         def bad(name: str, value: object, need: str) -> ConfigError:
@@ -126,6 +128,8 @@ class MissionConfig:
         for r in self.drop_images:
             if not (len(r) == 2 and 0 <= r[0] <= r[1] and int(r[0]) == r[0] and int(r[1]) == r[1]):
                 raise bad("drop_images", r, "need FIRST:LAST image indices with 0 <= FIRST <= LAST")
+        if self.vehicle_depth is not None and not (math.isfinite(self.vehicle_depth) and self.vehicle_depth > 0):
+            raise bad("vehicle_depth", self.vehicle_depth, "need a positive depth in metres")
         if self.speed / self.dvl_rate > self.d:
             raise bad("dvl_rate", self.dvl_rate,
                       "need at least one DVL sample per image interval (rate >= speed / d)")

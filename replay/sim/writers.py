@@ -159,7 +159,7 @@ def write_mission(cfg: MissionConfig, out: str | os.PathLike, fmt: str | None = 
         sink = _SINKS[fmt](path, ts, topics)
         factory = MessageFactory(ts, plan)
         total = (len(plan.dvl_t) + len(plan.imu_t) + (2 + int(cfg.camera_info)) * len(plan.img_t)
-                 + int(cfg.tf_static) + len(plan.fix_t))
+                 + int(cfg.tf_static) + len(plan.fix_t) + (len(plan.dvl_t) if cfg.vehicle_depth is not None else 0))
         try:
             for n, ev in enumerate(iter_events(plan)):
                 jpeg = None

@@ -167,3 +167,20 @@ def test_the_replan_passes_over_the_holiday(run) -> None:
     xs = [float(r["x"]) for r in passes]
     assert min(xs) < x0 and max(xs) > x1                      # and beyond it along
     assert [r["camera"] for r in passes][-1] == "off" and passes[0]["camera"] == "on"
+
+
+def test_depth_exports_take_the_logged_depth(tmp_path: Path) -> None:
+    log = tmp_path / "d.mcap"
+    assert main(["simulate", str(log), "--nodes", "30", "--line-length", "2", "--image-size", "160x120",
+                 "--vehicle-depth", "12.5", "--quiet"]) == 0
+    assert main([str(log), "--out", str(tmp_path / "o"), "--no-rrd", "--no-png", "--no-mosaic", "--quiet",
+                 "--origin", "-33.86,151.21", "--export", "qgc,wpl", "--export-altitude", "depth"]) == 0
+    rep = json.loads((tmp_path / "o" / "d.report.json").read_text())
+    assert rep["input"]["topics"] is not None
+    route = rep["geo"]["outputs"]["route"]
+    assert route["altitude"] == "depth" and route["altitude_m"] == 12.5 and route["frame"] == 3
+    assert "/depth" in route["altitude_source"]
+    items = json.loads((tmp_path / "o" / "d.plan").read_text())["mission"]["items"]
+    assert all(it["frame"] == 3 and it["params"][6] == -12.5 for it in items if it["command"] == 16)
+    rows = [ln.split("\t") for ln in (tmp_path / "o" / "d.waypoints").read_text().splitlines()[2:]]
+    assert all(float(r[10]) == -12.5 for r in rows if r[3] == "16")

@@ -58,7 +58,7 @@ def test_json(logs, kind):
     assert j["schema"] == "survey-replay/info/1"
     assert j["format"] == {"mcap": "mcap", "ros1": "ros1", "ros2": "ros2"}[kind]
     assert j["roles"] == {"dvl": "/dvl", "heading": "/imu", "images": "/camera/image/compressed",
-                          "altitude": "/dvl", "ground_truth": None, "navsat": None, "camera_info": None,
+                          "altitude": "/dvl", "ground_truth": None, "navsat": None, "depth": None, "camera_info": None,
                           "tf_static": None}
     assert j["missing_roles"] == [] and j["missing_hints"] == {}
     topics = {t["name"]: t for t in j["topics"]}

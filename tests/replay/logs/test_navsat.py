@@ -101,3 +101,17 @@ def test_info_table_shows_the_navsat_role(tmp_path: Path, capsys) -> None:
     assert main(["info", str(log)]) == 0
     row = next(line for line in capsys.readouterr().out.splitlines() if "/gps/fix" in line)
     assert "sensor_msgs/msg/NavSatFix" in row and "navsat" in row
+
+
+def test_a_depth_topic_by_name(tmp_path: Path) -> None:
+    log = basic_log(4)
+    log.append(("/vehicle/depth", T.FLOAT64, [(T0 + k * 200_000_000, {"data": 10.0 + 0.1 * k}) for k in range(5)]))
+    log.append(("/battery/voltage", T.FLOAT64, [(T0, {"data": 16.0})]))
+    path = write_log(tmp_path / "d.mcap", "mcap", log)
+    info = inspect_log(path)
+    assert info.roles.depth == "/vehicle/depth"
+    assert info_dict(info)["roles"]["depth"] == "/vehicle/depth"
+    d = read_survey(path).depth
+    assert d.topic == "/vehicle/depth" and np.allclose(d.depth, 10.0 + 0.1 * np.arange(5))
+    with open_log(path) as lf:
+        assert lf.info(TopicSelection(depth="/battery/voltage")).roles.depth == "/battery/voltage"
