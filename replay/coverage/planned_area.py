@@ -16,7 +16,8 @@ import numpy as np
 
 from crlb import SurveyPattern
 
-DEFINITION = ("union of one band per detected trackline (crlb.estimate_pattern: axis, tracklines, spacing h, "
+DEFINITION = ("union of one band per detected trackline (crlb.estimate_pattern of the SLAM positions: axis, "
+              "tracklines, spacing h, "
               "extent [u_lo, u_hi] = the median line ends): across, the line's median position +- min(h, w) / 2 "
               "with w the median across-track width of the image footprints; along, [u_lo, u_hi], the first "
               "and last lines only over their own flown extent; turns excluded")
