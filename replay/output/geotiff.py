@@ -59,17 +59,36 @@ def grid_raster(picture: MosaicPicture, geo: GeoReference) -> tuple[np.ndarray, 
     to_px = np.array([[1 / m, 0.0, -wf.x_top_left_m / m], [0.0, -1 / m, wf.y_top_left_m / m]])
     full = to_px[:, :2] @ to_enu
     full[:, 2] += to_px[:, 2]
-    size = (out_w, out_h)
-    flags = cv2.WARP_INVERSE_MAP
-    gray = cv2.warpAffine(picture.gray, full, size, flags=cv2.INTER_LINEAR | flags, borderValue=0)
-    alpha = cv2.warpAffine(picture.alpha, full, size, flags=cv2.INTER_NEAREST | flags, borderValue=0)
-    gray[alpha == 0] = 0
+    gray, alpha = warp_blocks(picture, full, out_w, out_h)
     info = {"epsg": geo.grid.epsg, "crs": geo.grid.name, "pixel_size_m": s, "width": out_w, "height": out_h,
             "top_left_easting_m": e0, "top_left_northing_m": n1, "rotation_deg": aff.rotation_deg,
             "scale_factor": aff.scale, "affine_residual_m": aff.max_residual_m,
             "resampling": "grey bilinear, alpha nearest, from the local ENU mosaic rotated by the meridian "
                           "convergence into grid north"}
     return np.dstack([gray, alpha]), info
+
+
+#: Output block side for the resampling (OpenCV's remap takes at most 32767 pixels a side).
+BLOCK = 4096
+
+
+def warp_blocks(picture: MosaicPicture, full: np.ndarray, out_w: int, out_h: int) -> tuple[np.ndarray, np.ndarray]:
+    """Grey (bilinear) and alpha (nearest) of the output raster, whose pixel (u, v) reads the
+    mosaic at full @ [u, v, 1], block by block."""
+    gray = np.zeros((out_h, out_w), np.uint8)
+    alpha = np.zeros((out_h, out_w), np.uint8)
+    flags = cv2.WARP_INVERSE_MAP
+    for v0 in range(0, out_h, BLOCK):
+        for u0 in range(0, out_w, BLOCK):
+            m = full.copy()
+            m[:, 2] += full[:, 0] * u0 + full[:, 1] * v0        # the block's own origin
+            size = (min(BLOCK, out_w - u0), min(BLOCK, out_h - v0))
+            g = cv2.warpAffine(picture.gray, m, size, flags=cv2.INTER_LINEAR | flags, borderValue=0)
+            a = cv2.warpAffine(picture.alpha, m, size, flags=cv2.INTER_NEAREST | flags, borderValue=0)
+            g[a == 0] = 0
+            gray[v0:v0 + size[1], u0:u0 + size[0]] = g
+            alpha[v0:v0 + size[1], u0:u0 + size[0]] = a
+    return gray, alpha
 
 
 def write_geotiff(path: str | Path, picture: MosaicPicture, geo: GeoReference) -> dict:

@@ -91,3 +91,16 @@ def test_unseen_pixels_are_transparent(written) -> None:
     # 1900 x 1500 seen pixels of 2 cm (the left 100 columns are unseen), to a pixel at the edges
     assert seen.sum() == pytest.approx(1900 * 1500, rel=0.005)
     assert alpha[0, 0] == 0          # the unseen strip on the left
+
+
+def test_blocks_resample_as_one_warp(monkeypatch) -> None:
+    import replay.output.geotiff as G
+
+    rng = np.random.default_rng(0)
+    gray = rng.integers(0, 255, (700, 900), dtype=np.uint8)
+    pic = MosaicPicture(gray, np.full_like(gray, 255), WorldFile(0.01, -3.0, 2.0), 1)
+    geo = GeoReference.at(GeoOrigin(60.0, 25.0))
+    whole, _ = G.grid_raster(pic, geo)
+    monkeypatch.setattr(G, "BLOCK", 128)
+    blocks, _ = G.grid_raster(pic, geo)
+    assert whole.shape[0] > 128 and np.array_equal(whole, blocks)
