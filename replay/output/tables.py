@@ -133,6 +133,20 @@ def report_markdown(report: Report) -> str:
     return "\n".join(lines) + "\n"
 
 
+def geo_lines(report: Report) -> list[str]:
+    """The origin (or why there is none) and the coverage holidays, for the terminal."""
+    geo, cov = report.get("geo"), report.get("coverage")
+    out = []
+    if geo is not None:
+        o = geo.get("origin")
+        out.append(f"origin: {o['lat_deg']:.7f}, {o['lon_deg']:.7f} ({o['source']}), {geo['utm']['name']}" if o
+                   else f"origin: none ({geo.get('reason')})")
+    if cov is not None and cov.get("checked"):
+        out.append(f"coverage: {cov['holiday_count']} holiday(s), {cov['holiday_area_m2']:.3g} m^2 of the planned "
+                   f"{cov['planned_area_m2']:.3g} m^2 not imaged")
+    return out
+
+
 def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
     """The terminal's closing lines of `survey-replay LOG`: the table, camera, suggestion,
     timings, warnings and output paths (a rich Console)."""
@@ -166,7 +180,7 @@ def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
             if sug.get("best_at_grid_edge"):
                 console.print(f"  (at the edge of the sweep grid in {', '.join(sug['best_at_grid_edge'])}: "
                               "a wider sweep with `survey-replay design` may do better)")
-    for line in slam_lines(report):
+    for line in [*slam_lines(report), *geo_lines(report)]:
         console.print(line, markup=False, highlight=False)
     timings = ", ".join(f"{k} {v:.2f}s" for k, v in report.get("timings_s", {}).items())
     console.print(f"stage timings: {timings}")
@@ -178,5 +192,7 @@ def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
     for key, path in report["outputs"].items():
         if path:
             console.print(f"  {key:14s} {path}", markup=False, highlight=False)
+    for key, path in report.get("geo", {}).get("outputs", {}).get("files", {}).items():
+        console.print(f"  {key:14s} {path}", markup=False, highlight=False)
     if rrd is not None:
         console.print(f"open the recording with: rerun {rrd}", markup=False, highlight=False)

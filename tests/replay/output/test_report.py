@@ -144,3 +144,15 @@ def test_footprint_area_of_a_lawnmower_matches_rasterisation() -> None:
     p = np.array(pts) + rng.normal(0, 0.02, (len(pts), 2))
     c = 1.0919
     assert footprint_union_area(p, c) == pytest.approx(raster_union_area(p, c, cells=150), rel=5e-3)
+
+
+def test_geo_lines_of_the_terminal_summary() -> None:
+    from replay.output.tables import geo_lines
+
+    rep = {"geo": {"origin": {"lat_deg": -33.86, "lon_deg": 151.21, "source": "option"},
+                   "utm": {"name": "WGS 84 / UTM zone 56S"}},
+           "coverage": {"checked": True, "holiday_count": 2, "holiday_area_m2": 0.5, "planned_area_m2": 30.0}}
+    assert geo_lines(rep) == ["origin: -33.8600000, 151.2100000 (option), WGS 84 / UTM zone 56S",
+                              "coverage: 2 holiday(s), 0.5 m^2 of the planned 30 m^2 not imaged"]
+    assert geo_lines({"geo": {"reason": "no fix"}, "coverage": {"checked": False}}) == ["origin: none (no fix)"]
+    assert geo_lines({}) == []
