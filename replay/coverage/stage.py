@@ -38,7 +38,7 @@ def coverage_of(states: np.ndarray, altitude: np.ndarray, readable: np.ndarray, 
                if pattern.kind != "boustrophedon" else "no image footprint to measure the swath")
         return Coverage(fps, None, (), cell, min_area, why)
     holidays = tuple(find_holidays(area, fps, cell, min_area))
-    warn = ()
+    warn: tuple[str, ...] = ()
     if holidays:
         total = sum(h.area_m2 for h in holidays)
         warn = (f"coverage: {len(holidays)} holiday(s), {total:.2f} m^2 of the planned {area.area_m2:.1f} m^2 not "

@@ -116,6 +116,8 @@ class UtmGrid:
 def _central_meridian(code: str) -> float:
     """Longitude of natural origin (EPSG parameter 8802) of a UTM CRS, degrees."""
     op = CRS.from_epsg(int(code)).coordinate_operation
+    if op is None:
+        raise ValueError(f"EPSG:{code} is not a projected CRS")
     return float(next(p.value for p in op.params if p.code == "8802"))
 
 

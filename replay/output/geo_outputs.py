@@ -15,6 +15,7 @@ from ..analysis.config import OutputConfig
 from ..analysis.results import Analysis
 from ..errors import MissingDataError
 from ..geo.reference import GEOGRAPHIC_EXPORTS, GeoReference
+from ..mosaic.export import MosaicPicture
 from .files import probe_writable, refuse_inputs, write_atomic
 from .geo_json import geojson_document, write_geojson
 from .geo_kml import write_kml
@@ -40,7 +41,7 @@ class GeoPaths:
         return GeoPaths(files)
 
 
-def mosaic_picture(a: Analysis) -> object | None:
+def mosaic_picture(a: Analysis) -> MosaicPicture | None:
     """The mosaic's picture for the GeoTIFF, when the run has a mosaic and an origin."""
     if a.mosaic is None or a.geo is None or not a.geo.available:
         return None
@@ -80,7 +81,7 @@ def route_for(a: Analysis, kind: str) -> Route:
                     kind, value, source, cam.model.speed)
 
 
-def write_geo_outputs(a: Analysis, paths: GeoPaths, outputs: OutputConfig, picture: object | None) -> dict:
+def write_geo_outputs(a: Analysis, paths: GeoPaths, outputs: OutputConfig, picture: MosaicPicture | None) -> dict:
     """Write what the run's origin and --export allow; returns the report's `geo.outputs` block
     and its `warnings` (one naming --origin when geographic outputs were skipped)."""
     geo = a.geo or GeoReference(None, None, "no geo stage")
