@@ -23,6 +23,7 @@ from .analysis.memory import release_freed_memory
 from .analysis.observers import ObservedImage, Observer
 from .analysis.stage_names import Stage
 from .logs.logfile import LogFile, open_log
+from .output.geo_outputs import GeoPaths
 from .output.paths import OutputPaths
 from .output.progress import ProgressBars
 from .record.budget import ImageBudget
@@ -36,6 +37,7 @@ class OutputStep(StrEnum):
 
     INSPECT = "inspect"
     MOSAIC = "write mosaic"
+    GEO = "write geo"
     REPORT = "report"
     CSV = "write csv"
     SUMMARY = "summary png"
@@ -116,6 +118,7 @@ def analyse(config: AnalysisConfig | str | os.PathLike[str], outputs: OutputConf
     with log:
         # OutputError (exit 5) before any work
         paths = OutputPaths.plan(config.log, outputs, mosaic=config.mosaic_resolution_m is not None)
+        geo_paths = GeoPaths.plan(paths.report, config.log, outputs.exports)    # geo-referenced files
         total_images = _image_count(log, config)
         recorder = Recorder.open(paths.rrd, spawn=outputs.spawn, connect=outputs.connect,
                                  recording_name=config.log.name, images=ImageBudget(outputs.rrd_images),
@@ -126,7 +129,7 @@ def analyse(config: AnalysisConfig | str | os.PathLike[str], outputs: OutputConf
             with ProgressBars(outputs.quiet) as bars:
                 watchers = Observers([timer, StageProgress(bars), recorder, *observers])
                 analysis = run_analysis(log, config, watchers, stages=stages or LOCAL)
-            paths, body = _write_outputs(analysis, paths, timer, recorder)
+            paths, body = _write_outputs(analysis, paths, geo_paths, outputs, timer, recorder)
             ok = True
         finally:
             with timer.timed(OutputStep.RECORDING):
@@ -145,12 +148,13 @@ def _image_count(log: LogFile, config: AnalysisConfig) -> int:
     return next((t.count for t in log.topics() if t.name == images), 0) if images else 0
 
 
-def _write_outputs(analysis: Analysis, paths: OutputPaths, timer: StageTimer,
-                   recorder: Recorder) -> tuple[OutputPaths, dict]:
+def _write_outputs(analysis: Analysis, paths: OutputPaths, geo_paths: GeoPaths, outputs: OutputConfig,
+                   timer: StageTimer, recorder: Recorder) -> tuple[OutputPaths, dict]:
     """Every output but the report JSON: the mosaic (its paths dropped when nothing was seen),
-    the recording's report text, the CSVs and the summary PNG. Returns the paths as written and
-    the report's body."""
+    the geo-referenced files and vehicle exports, the recording's report text, the CSVs and the
+    summary PNG. Returns the paths as written and the report's body."""
     from .output.csvs import write_nodes_csv, write_waypoints_csv
+    from .output.geo_outputs import mosaic_picture, with_geo_outputs, write_geo_outputs
     from .output.report import report_body
     from .output.tables import report_markdown
 
@@ -160,8 +164,10 @@ def _write_outputs(analysis: Analysis, paths: OutputPaths, timer: StageTimer,
         with _output_step(timer, OutputStep.MOSAIC):
             if analysis.mosaic is None or write_mosaic(paths.mosaic_png, analysis.mosaic) is None:
                 paths = replace(paths, mosaic_png=None, mosaic_pgw=None)
+    with _output_step(timer, OutputStep.GEO):
+        geo_written = write_geo_outputs(analysis, geo_paths, outputs, mosaic_picture(analysis))
     with _output_step(timer, OutputStep.REPORT):
-        body = report_body(analysis, paths)
+        body = with_geo_outputs(report_body(analysis, paths), geo_written)
     recorder.report(report_markdown(body))
     with _output_step(timer, OutputStep.CSV):
         write_nodes_csv(paths.nodes_csv, analysis)

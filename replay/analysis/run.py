@@ -19,6 +19,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+from ..coverage.stage import coverage_of
+from ..geo.stage import geo_reference
 from ..logs.logfile import LogFile
 from . import stages as S
 from .config import AnalysisConfig
@@ -40,6 +42,8 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     stage = _Stages(observer or Observer())
     data = stage(Stage.READ, stages.read_log, log, config, stage.observer)
     trajectory = stage(Stage.DEAD_RECKONING, S.dead_reckoning, data, config)
+    geo = stage(Stage.GEO, geo_reference, data.survey, float(trajectory.t[0]), config.origin,
+                config.origin_required)
     cam = stage(Stage.CAMERA, S.camera, data, trajectory, config)
     texture = stage(Stage.TEXTURE, S.node_texture, data, trajectory, config)
     links = stage(Stage.MATCH, stages.match_images, texture, trajectory, cam, config, stage.observer)
@@ -48,7 +52,10 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     slam = stage(Stage.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
     truth = (stage(Stage.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
              if data.survey.ground_truth is not None else None)
-    replanned = stage(Stage.REPLAN, S.replan_survey, bounds, texture, cam)
+    coverage = stage(Stage.COVERAGE, coverage_of, slam.states, trajectory.altitude, texture.readable,
+                     cam.model.fov, None if data.navigation_only else data.survey.image_shape,
+                     cam.mount_yaw_rad, cam.scene_depth_m, cam.c_thresh_m)
+    replanned = stage(Stage.REPLAN, S.replan_survey, bounds, texture, cam, coverage)
     replanned_bounds = stage(Stage.BOUND_REPLANNED, S.bound_replanned, replanned, cam)
     mosaic = stage(Stage.MOSAIC, S.build_mosaic, log, config, data, trajectory, slam, texture, cam,
                    stage.observer)
@@ -57,7 +64,7 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
         suggestion = stage(Stage.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                            trajectory.graph.n_nodes, replanned, stage.observer)
     return Analysis(config, data, trajectory, cam, texture, links, bounds, slam, truth, replanned,
-                    replanned_bounds, mosaic, suggestion)
+                    replanned_bounds, mosaic, suggestion, geo, coverage)
 
 
 class _Stages:
