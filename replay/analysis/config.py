@@ -207,6 +207,9 @@ class OutputConfig:
     export_altitude: str = "terrain"
 
     def __post_init__(self) -> None:
+        if isinstance(self.exports, str):
+            raise ConfigError("exports", f"{self.exports!r}: give a sequence of formats, e.g. ('qgc', 'kml')")
+        object.__setattr__(self, "exports", tuple(self.exports))        # a list read back from JSON
         bad = [e for e in self.exports if e not in EXPORT_FORMATS]
         if bad:
             raise ConfigError("exports", f"{','.join(bad)}: not an export format; use {','.join(EXPORT_FORMATS)}")

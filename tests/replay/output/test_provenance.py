@@ -3,6 +3,7 @@ importlib.metadata and the loaded OpenCV report) and the configuration, which re
 the same configuration."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 from importlib import metadata
@@ -55,7 +56,8 @@ def test_configuration_reads_back_as_the_one_that_ran(run):
     assert doc["analysis"]["log"] == str(config.log) and doc["outputs"]["out_dir"] == str(outputs.out_dir)
     assert doc["analysis"]["camera"] == {"fov_deg": 50.0, "scene_depth_m": 2.5, "mount_yaw_deg": None}
     assert doc["analysis"]["topics"]["heading_units"] == "rad" and doc["analysis"]["camera_frame"] == "body"
-    assert set(doc["outputs"]) == {"out_dir", "rrd", "record", "spawn", "connect", "png", "quiet", "rrd_images"}
+    assert set(doc["outputs"]) == {f.name for f in dataclasses.fields(OutputConfig)}
+    assert set(doc["analysis"]) == {f.name for f in dataclasses.fields(AnalysisConfig)}
     assert outcome.report["provenance"] == report["provenance"]
     # The report's other keys are the ones it always had.
     assert list(report)[-2:] == ["timings_s", "provenance"]
