@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 # before anything here imports cv2: 64 Mpx, far above any survey camera's frame.
 os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(1 << 26))
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 if TYPE_CHECKING:
     from .analysis.config import AnalysisConfig, CameraConfig, ModelConfig, OutputConfig
