@@ -188,6 +188,7 @@ class MessageFactory:
         if ev.kind == "navsat":
             return self.navsat(hdr, i)
         if ev.kind == "depth":
+            assert cfg.vehicle_depth is not None       # depth events only with a vehicle depth
             return T["std_msgs/msg/Float64"](data=float(cfg.vehicle_depth))
         raise ValueError(ev.kind)  # pragma: no cover
 
@@ -229,11 +230,13 @@ class MessageFactory:
         from ..geo import GeoOrigin, enu_to_geodetic
 
         T = self.ts.types
+        origin = self.plan.config.origin
+        assert origin is not None                       # navsat events only with an origin
         x, y = self.plan.fix_xy[i]
         fixed = bool(np.isfinite(x))
         lat = lon = alt = math.nan
         if fixed:
-            la, lo, _ = enu_to_geodetic(GeoOrigin(*self.plan.config.origin), x, y, 0.0)
+            la, lo, _ = enu_to_geodetic(GeoOrigin(*origin), x, y, 0.0)
             lat, lon, alt = float(la), float(lo), 0.0
         status = T["sensor_msgs/msg/NavSatStatus"](status=0 if fixed else -1, service=1)
         cov = np.diag([2.5 ** 2, 2.5 ** 2, 5.0 ** 2]).ravel() if fixed else np.zeros(9)

@@ -125,9 +125,10 @@ class MissionConfig:
                 check_lat_lon(*self.origin)
             except (OriginError, TypeError) as exc:
                 raise bad("origin", self.origin, str(exc)) from None
-        for r in self.drop_images:
-            if not (len(r) == 2 and 0 <= r[0] <= r[1] and int(r[0]) == r[0] and int(r[1]) == r[1]):
-                raise bad("drop_images", r, "need FIRST:LAST image indices with 0 <= FIRST <= LAST")
+        for span in self.drop_images:
+            if not (len(span) == 2 and 0 <= span[0] <= span[1]
+                    and int(span[0]) == span[0] and int(span[1]) == span[1]):
+                raise bad("drop_images", span, "need FIRST:LAST image indices with 0 <= FIRST <= LAST")
         if self.vehicle_depth is not None and not (math.isfinite(self.vehicle_depth) and self.vehicle_depth > 0):
             raise bad("vehicle_depth", self.vehicle_depth, "need a positive depth in metres")
         if self.speed / self.dvl_rate > self.d:

@@ -119,7 +119,9 @@ def test_kml_has_the_same_features(run) -> None:
     ns = {"k": "http://www.opengis.net/kml/2.2"}
     marks = root.findall(".//k:Placemark", ns)
     assert len(marks) == len(doc["features"])
-    first = marks[0].find(".//k:coordinates", ns).text.split()[0].split(",")
+    coords = marks[0].find(".//k:coordinates", ns)
+    assert coords is not None and coords.text is not None
+    first = coords.text.split()[0].split(",")
     assert float(first[0]) == pytest.approx(doc["features"][0]["geometry"]["coordinates"][0][0])
 
 

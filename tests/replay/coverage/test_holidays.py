@@ -3,6 +3,8 @@ tracklines with known gaps; the areas and places against the rectangles' arithme
 planned area of a pattern; the infill passes."""
 from __future__ import annotations
 
+from collections.abc import Set
+
 import numpy as np
 import pytest
 
@@ -14,17 +16,17 @@ from replay.coverage.planned_area import across_swath
 D, H, L, A, B = 0.25, 0.8, 6.0, 1.0, 0.9       # spacing along, across, line length, footprint along / across
 
 
-def survey(drop: set[int] = frozenset()) -> tuple[np.ndarray, np.ndarray]:
+def survey(drop: Set[int] = frozenset()) -> tuple[np.ndarray, np.ndarray]:
     """Positions (n, 2) of a 3-line boustrophedon (nodes D apart along each line, turns of H) and
     footprints (n, 4, 2) A x B centred on them (NaN where dropped)."""
     xs = np.arange(0.0, L + 1e-9, D)
-    pos = []
+    points: list[tuple[float, float]] = []
     for k in range(3):
         line = xs if k % 2 == 0 else xs[::-1]
-        pos += [(x, k * H) for x in line]
+        points += [(x, k * H) for x in line]
         if k < 2:
-            pos += [(line[-1], k * H + H / 3), (line[-1], k * H + 2 * H / 3)]
-    pos = np.array(pos)
+            points += [(line[-1], k * H + H / 3), (line[-1], k * H + 2 * H / 3)]
+    pos = np.array(points)
     off = np.array([[-A / 2, -B / 2], [A / 2, -B / 2], [A / 2, B / 2], [-A / 2, B / 2]])
     fps = pos[:, None, :] + off[None]
     for i in drop:
@@ -44,6 +46,7 @@ def test_planned_area_of_three_lines() -> None:
     swath = across_swath(fps, pattern.cross)
     assert swath == pytest.approx(B)
     area = planned_area(pattern, pos, swath)
+    assert area is not None
     # three bands of L x min(H, B), meeting
     assert area.area_m2 == pytest.approx(3 * L * min(H, B), rel=1e-6)
 
@@ -51,6 +54,7 @@ def test_planned_area_of_three_lines() -> None:
 def test_full_coverage_has_no_holiday() -> None:
     pos, fps = survey()
     area = planned_area(estimate_pattern(pos), pos, B)
+    assert area is not None
     assert find_holidays(area, fps, 0.01, 0.005) == []
 
 
@@ -58,6 +62,7 @@ def test_a_gap_mid_line_has_the_rectangles_area() -> None:
     drop = middle_line(2.0, 3.0)                   # 5 images lost: x = 2.0 .. 3.0 on y = H
     pos, fps = survey(drop)
     area = planned_area(estimate_pattern(pos), pos, B)
+    assert area is not None
     hs = find_holidays(area, fps, 0.01, 0.005)
     assert len(hs) == 1
     along = (3.25 - A / 2) - (1.75 + A / 2)                    # between the neighbours' footprints
@@ -72,6 +77,7 @@ def test_two_gaps_largest_first() -> None:
     drop = middle_line(1.0, 1.75) | middle_line(4.0, 5.0)     # gaps of 0.25 m and 0.5 m along
     pos, fps = survey(drop)
     area = planned_area(estimate_pattern(pos), pos, B)
+    assert area is not None
     hs = find_holidays(area, fps, 0.01, 0.005)
     assert len(hs) == 2 and hs[0].area_m2 > hs[1].area_m2      # largest first
     assert hs[0].centroid_m[0] == pytest.approx(4.5, abs=0.01)

@@ -80,12 +80,14 @@ def test_a_declared_origin_ranks_over_fixes(tmp_path: Path, fmt: str) -> None:
     assert {t["name"]: t["role"] for t in d["topics"]}["/datum"] == "navsat"
     assert any(n.startswith("navsat: chose /datum") for n in d["notes"])
     f = read_survey(path).navsat
+    assert f is not None
     assert f.kind == "origin_topic" and (f.lat[0], f.lon[0], f.height[0]) == (60.1, 10.5, 1.0)
 
 
 def test_fixes_alone_and_the_topic_named(tmp_path: Path) -> None:
     path = write_log(tmp_path / "g.mcap", "mcap", _geo_log(False))
     f = read_survey(path).navsat
+    assert f is not None
     assert f.kind == "navsat" and f.topic == "/gps/fix"
     assert np.allclose(f.lat, [59.9, 59.90001, 59.90002]) and np.all(f.height == 3.0)
     both = write_log(tmp_path / "b.mcap", "mcap", _geo_log(True))
@@ -112,6 +114,7 @@ def test_a_depth_topic_by_name(tmp_path: Path) -> None:
     assert info.roles.depth == "/vehicle/depth"
     assert info_dict(info)["roles"]["depth"] == "/vehicle/depth"
     d = read_survey(path).depth
+    assert d is not None
     assert d.topic == "/vehicle/depth" and np.allclose(d.depth, 10.0 + 0.1 * np.arange(5))
     with open_log(path) as lf:
         assert lf.info(TopicSelection(depth="/battery/voltage")).roles.depth == "/battery/voltage"

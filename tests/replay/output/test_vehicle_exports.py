@@ -38,7 +38,8 @@ def lat_lon(x: float, y: float) -> tuple[float, float]:
 
 # The mission expected: each waypoint (16), the camera trigger (206) after the waypoint where the
 # camera state changes: on at 0, off at 2, on at 3, off at the last waypoint.
-EXPECTED = [(16, 0), (206, "on"), (16, 1), (16, 2), (206, "off"), (16, 3), (206, "on"), (16, 4), (16, 5), (206, "off")]
+EXPECTED: list[tuple[int, int | str]] = [(16, 0), (206, "on"), (16, 1), (16, 2), (206, "off"), (16, 3),
+                                         (206, "on"), (16, 4), (16, 5), (206, "off")]
 
 
 def test_plan_has_qgcs_schema_fields() -> None:
@@ -59,7 +60,7 @@ def test_plan_has_qgcs_schema_fields() -> None:
 def test_plan_loads_as_the_mission() -> None:
     items = json.loads(qgc_plan(route(), geo()))["mission"]["items"]
     assert [it["doJumpId"] for it in items] == list(range(1, len(EXPECTED) + 1))
-    got = []
+    got: list[tuple[int, int | str]] = []
     for it in items:
         if it["command"] == 16:
             k = sum(1 for c, _ in got if c == 16)
