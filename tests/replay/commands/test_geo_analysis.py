@@ -15,6 +15,8 @@ from pyproj import Transformer
 
 from replay.cli import main
 
+pytestmark = pytest.mark.e2e      # whole analyses of simulated missions
+
 ORIGIN = (-33.86, 151.21)
 # 80 images 0.3 m apart on 5 m lines 0.8 m apart, no current nor heading wander (footprints
 # along the lines) and quiet sensors (the estimate within a few mm of the truth, so the truth's

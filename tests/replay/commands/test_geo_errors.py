@@ -13,6 +13,8 @@ from replay.logs import types as T
 
 from log_fixtures import T0, basic_log, header, write_log
 
+pytestmark = pytest.mark.e2e      # whole analyses of simulated missions
+
 
 def parse(*argv: str):
     return build_parser().parse_args(normalise_argv(list(argv)))
