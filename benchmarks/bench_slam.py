@@ -53,8 +53,8 @@ def flown_like(n: int, model: SensorModel, links: str, rng: np.random.Generator)
     compass = wrap_angle(truth[:, 2] + model.sigma_h * rng.standard_normal(n))
     states = np.column_stack([np.vstack([np.zeros(2), np.cumsum(odo, axis=0)]), compass])
     d = truth[c[:, 1], :2] - truth[c[:, 0], :2]
-    bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - truth[c[:, 0], 2] + sig * rng.standard_normal(len(c)))
-    rel = wrap_angle(truth[c[:, 1], 2] - truth[c[:, 0], 2] + sig * rng.standard_normal(len(c)))
+    bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - truth[c[:, 0], 2] + sig[:, 0] * rng.standard_normal(len(c)))
+    rel = wrap_angle(truth[c[:, 1], 2] - truth[c[:, 0], 2] + sig[:, 1] * rng.standard_normal(len(c)))
     graph = PoseGraph(states, e, g.odometry_cov, g.compass_sigma, c, sig)
     return graph, bearing, rel, truth
 

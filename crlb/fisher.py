@@ -1,7 +1,9 @@
 """Sparse Fisher information of a PoseGraph (paper §II.B, eqs. 5-7).
 
 J = L_o + L_h + L_c + anchor. Every measurement is linearised at the true
-states: its information is G^T W G with Jacobian G and weight W = Sigma^-1.
+states: its information is G^T W G with Jacobian G and weight W = Sigma^-1. A camera
+link's two rows (azimuth, relative heading) are independent, each with its own sigma
+(`PoseGraph.camera_sigma`, (k, 2)).
 All factors of one kind are assembled at once (no Python loop over links).
 """
 from __future__ import annotations
@@ -109,13 +111,13 @@ def _pairwise_factors(graph: PoseGraph, model: SensorModel, links: np.ndarray, r
     c = graph.camera_links[links]
     if len(c):
         G = camera_jacobians(graph.states, c, model.camera_frame)
-        w = (1.0 / graph.camera_sigma[links] ** 2)[:, None, None]
-        # The two components have independent noise (diagonal W), so each row is its own
-        # factor: the azimuth touches xy (and theta_i in the body frame), the relative
-        # heading only the thetas. 20 entries per link instead of 36 in the world frame.
+        w = (1.0 / graph.camera_sigma[links] ** 2)[:, :, None, None]     # (k, 2, 1, 1): per component
+        # The two components have independent noise (diagonal W), each with its own sigma, so
+        # each row is its own factor: the azimuth touches xy (and theta_i in the body frame),
+        # the relative heading only the thetas. 20 entries per link instead of 36 in the world frame.
         pair = len(graph.odometry_edges) + np.asarray(links, dtype=np.int64)
-        kinds.append((c[:, 0], c[:, 1], G[:, :1], w, pair, model.camera_frame != "body"))
-        kinds.append((c[:, 0], c[:, 1], G[:, 1:], w, pair, True))
+        kinds.append((c[:, 0], c[:, 1], G[:, :1], w[:, 0], pair, model.camera_frame != "body"))
+        kinds.append((c[:, 0], c[:, 1], G[:, 1:], w[:, 1], pair, True))
     return kinds
 
 

@@ -25,7 +25,9 @@ class PoseGraph:
         heading measurement.
     camera_links : (k, 2) int node pairs (i, j) with a camera measurement
         [azimuth, relative heading].
-    camera_sigma : (k,) camera noise of each link (both components), rad.
+    camera_sigma : (k, 2) camera noise of each link, rad: [bearing (azimuth) sigma, relative-
+        heading sigma]. Given as (k,) or a scalar, the one sigma serves both components (the
+        paper's law); it is always stored as (k, 2).
     """
 
     states: np.ndarray
@@ -42,8 +44,7 @@ class PoseGraph:
         self.odometry_cov = np.asarray(self.odometry_cov, dtype=float).reshape(-1, 2, 2)
         self.compass_sigma = np.broadcast_to(np.asarray(self.compass_sigma, dtype=float), (n,)).copy()
         self.camera_links = np.asarray(self.camera_links, dtype=np.int64).reshape(-1, 2)
-        self.camera_sigma = np.broadcast_to(
-            np.asarray(self.camera_sigma, dtype=float), (len(self.camera_links),)).copy()
+        self.camera_sigma = camera_sigma_pairs(self.camera_sigma, len(self.camera_links))
         if len(self.odometry_edges) != len(self.odometry_cov):
             raise ValueError("odometry_edges and odometry_cov differ in length")
         for name, idx in (("odometry_edges", self.odometry_edges), ("camera_links", self.camera_links)):
@@ -61,8 +62,19 @@ class PoseGraph:
         """(n, 2) node positions, metres."""
         return self.states[:, :2]
 
+    @property
+    def bearing_sigma(self) -> np.ndarray:
+        """(k,) bearing (azimuth) noise of each camera link, rad."""
+        return self.camera_sigma[:, 0]
+
+    @property
+    def heading_sigma(self) -> np.ndarray:
+        """(k,) relative-heading noise of each camera link, rad."""
+        return self.camera_sigma[:, 1]
+
     def with_camera_links(self, links: np.ndarray, sigma: np.ndarray) -> PoseGraph:
-        """A copy of this graph with its camera links replaced."""
+        """A copy of this graph with its camera links replaced; sigma (k, 2), (k,) or a scalar
+        (rad, see `camera_sigma`)."""
         return PoseGraph(self.states, self.odometry_edges, self.odometry_cov,
                          self.compass_sigma, links, sigma)
 
@@ -80,6 +92,19 @@ class PoseGraph:
         keep = np.asarray(keep, dtype=bool)
         ok = keep[self.camera_links[:, 0]] & keep[self.camera_links[:, 1]]
         return self.with_camera_links(self.camera_links[ok], self.camera_sigma[ok])
+
+
+def camera_sigma_pairs(sigma: np.ndarray | float, k: int) -> np.ndarray:
+    """(k, 2) [bearing, relative heading] camera sigmas (rad) of `sigma` given as (k, 2), as (k,)
+    or a scalar (one sigma for both components, the paper's law); ValueError for other shapes."""
+    s = np.asarray(sigma, dtype=float)
+    if s.ndim == 2:
+        if s.shape != (k, 2) and not (s.shape[0] in (1, k) and s.shape[1] == 2):
+            raise ValueError(f"camera_sigma has shape {s.shape}, the graph's {k} links need ({k}, 2) or ({k},)")
+        return np.broadcast_to(s, (k, 2)).copy()
+    if s.ndim > 2 or (s.ndim == 1 and s.shape[0] not in (1, k)):
+        raise ValueError(f"camera_sigma has shape {s.shape}, the graph's {k} links need ({k}, 2) or ({k},)")
+    return np.repeat(np.broadcast_to(s, (k,))[:, None], 2, axis=1)
 
 
 #: Camera links between nodes closer than this (metres) are left out of a graph: the

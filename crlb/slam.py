@@ -13,7 +13,8 @@ over the factors f of the graph, each with measured value z_f and information W_
 - odometry (edge i -> j): h = [x_j - x_i, y_j - y_i] (world frame, m), W = Sigma_ij^-1;
   r = U (h - z) with U the upper Cholesky factor of Sigma_ij^-1 (U^T U = Sigma_ij^-1);
 - compass (node i, where sigma_h,i is finite): h = theta_i, r = wrap(h - z) / sigma_h,i;
-- camera link (i, j), two independent rows with the link's sigma (rad):
+- camera link (i, j), two independent rows, each with the link's sigma of that component
+  (`PoseGraph.camera_sigma` [bearing, relative heading], rad):
   azimuth h = atan2(y_j - y_i, x_j - x_i) (model.camera_frame "world", the paper's) or that
   minus theta_i ("body"), relative heading h = theta_j - theta_i; r = wrap(h - z) / sigma;
 - anchor (node 0): h = X_0, r = sqrt(model.anchor_information) (X_0 - a) (theta wrapped), the
@@ -182,14 +183,15 @@ def heading_reference(graph: PoseGraph, compass_rad: np.ndarray, relative_headin
     headings of the graph's camera links alone: min sum ((theta_i - c_i) / sigma_h,i)^2 +
     sum ((theta_j - theta_i - dtheta_ij) / sigma_ij)^2, a linear problem on the unwrapped
     differences, solved by one sparse factorisation. No anchor: the compass observes the
-    absolute heading. sigma_rad: (k,) link noise (default the graph's camera_sigma).
+    absolute heading. sigma_rad: (k,) relative-heading noise of the links (default the graph's
+    heading_sigma).
 
     Nodes without a finite compass sigma take their heading through the links; a node with
     neither keeps its compass value (or 0); ValueError if linked nodes have no compass at all."""
     n = graph.n_nodes
     c = np.asarray(compass_rad, dtype=float).reshape(n)
     links = graph.camera_links
-    sig = graph.camera_sigma if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
+    sig = graph.heading_sigma if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
     has = np.isfinite(graph.compass_sigma) & np.isfinite(c)
     w_c = np.where(has, 1.0 / np.where(has, graph.compass_sigma, 1.0) ** 2, 0.0)
     # Linearise about the compass: theta = c + delta, so every residual is a wrapped constant
@@ -322,7 +324,7 @@ class SlamProblem:
         self.w_compass = 1.0 / graph.compass_sigma[has]
         self.links = graph.camera_links[use]
         self.z_cam = z.camera_rad[use]
-        self.w_cam = 1.0 / graph.camera_sigma[use]
+        self.w_cam = 1.0 / graph.camera_sigma[use]                 # (k, 2): [azimuth, relative heading]
         self.anchor = z.anchor
         self.w_anchor = float(np.sqrt(model.anchor_information))
         self.m = 2 * len(e) + len(has) + 2 * len(self.links) + 3
@@ -338,8 +340,8 @@ class SlamProblem:
         az = np.arctan2(X[c[:, 1], 1] - X[c[:, 0], 1], X[c[:, 1], 0] - X[c[:, 0], 0])
         if self.frame == "body":
             az = az - X[c[:, 0], 2]
-        r_az = wrap_angle(az - self.z_cam[:, 0]) * self.w_cam
-        r_rel = wrap_angle(X[c[:, 1], 2] - X[c[:, 0], 2] - self.z_cam[:, 1]) * self.w_cam
+        r_az = wrap_angle(az - self.z_cam[:, 0]) * self.w_cam[:, 0]
+        r_rel = wrap_angle(X[c[:, 1], 2] - X[c[:, 0], 2] - self.z_cam[:, 1]) * self.w_cam[:, 1]
         r_cam = np.column_stack([r_az, r_rel]).ravel()
         a = X[0] - self.anchor
         a[2] = wrap_angle(a[2])
@@ -400,7 +402,7 @@ class SlamProblem:
         o_az, o_rel = n_odo + n_cmp, n_odo + n_cmp + n_az
         for a in range(0, len(c), JACOBIAN_CHUNK_LINKS):       # bounded transient (k, 2, 6) blocks
             b = min(a + JACOBIAN_CHUNK_LINKS, len(c))
-            G = camera_jacobians(X, c[a:b], self.frame) * self.w_cam[a:b, None, None]
+            G = camera_jacobians(X, c[a:b], self.frame) * self.w_cam[a:b, :, None]
             data[at[o_az + a * len(az_cols):o_az + b * len(az_cols)]] = G[:, 0, az_cols].ravel()
             data[at[o_rel + 2 * a:o_rel + 2 * b]] = G[:, 1, [2, 5]].ravel()
         data[at[-3:]] = self.w_anchor
@@ -650,4 +652,4 @@ def camera_residuals(graph: PoseGraph, z: GraphMeasurements, model: SensorModel,
         az = az - X[c[:, 0], 2]
     rel = X[c[:, 1], 2] - X[c[:, 0], 2]
     h = np.column_stack([az, rel])
-    return np.asarray(wrap_angle(h - z.camera_rad)) / graph.camera_sigma[:, None]
+    return np.asarray(wrap_angle(h - z.camera_rad)) / graph.camera_sigma

@@ -68,7 +68,7 @@ def noise_cov(g: PoseGraph) -> np.ndarray:
     """Block-diagonal R matching `measurements`' order."""
     blocks = [c for c in g.odometry_cov]
     blocks += [np.array([[s * s]]) for s in g.compass_sigma[np.isfinite(g.compass_sigma)]]
-    blocks += [s * s * np.eye(2) for s in g.camera_sigma]
+    blocks += [np.diag([sb * sb, sh * sh]) for sb, sh in g.camera_sigma]     # [bearing, heading] rows
     m = sum(b.shape[0] for b in blocks)
     R = np.zeros((m, m))
     o = 0
@@ -113,7 +113,7 @@ def random_graph(rng: np.random.Generator, n: int) -> PoseGraph:
     compass[rng.random(n) < 0.2] = np.inf                      # some nodes without heading
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 2, n)])
     links = pairs[rng.random(len(pairs)) < 0.3]
-    sigma = rng.uniform(0.5, 2.0, len(links)) * DEG
+    sigma = rng.uniform(0.5, 2.0, (len(links), 2)) * DEG      # a sigma per link and component
     return PoseGraph(states, edges, odo_cov, compass, links, sigma)
 
 
@@ -229,7 +229,7 @@ def test_monte_carlo_ml_covariance_matches_crlb(frame):
     # Noise colouring / whitening, block by block (sparse: tiny BLAS calls are slow here).
     odo_chol = np.linalg.cholesky(g.odometry_cov)                       # (m, 2, 2)
     ang_sd = np.concatenate([g.compass_sigma[np.isfinite(g.compass_sigma)],
-                             np.repeat(g.camera_sigma, 2)])
+                             np.column_stack([g.camera_sigma[:, 0], g.camera_sigma[:, 1]]).ravel()])
     chol = sp.block_diag(list(odo_chol) + [sp.diags(ang_sd)], format="csr")
     Winv = sp.block_diag(list(np.linalg.inv(odo_chol)) + [sp.diags(1.0 / ang_sd)], format="csr")
     np.testing.assert_allclose((chol @ chol.T).toarray(), noise_cov(g), atol=1e-18)

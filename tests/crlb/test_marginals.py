@@ -420,7 +420,7 @@ def test_node_joined_only_by_camera_links(frame, ordering):
     allstates = np.vstack([states, lone])
     r = np.linalg.norm(allstates[links[:, 0], :2] - lone[0, :2], axis=1)
     g2 = PoseGraph(allstates, g.odometry_edges, g.odometry_cov, np.full(81, model.sigma_h),
-                   np.vstack([g.camera_links, links]), np.r_[g.camera_sigma, model.camera_sigma(r)])
+                   np.vstack([g.camera_links, links]), np.r_[g.bearing_sigma, model.camera_sigma(r)])
     J = fisher_information(g2, model)
     assert rel_err(node_covariances(J, ordering=ordering), dense_blocks(J)) < 1e-8
 

@@ -116,7 +116,8 @@ def random_graph(rng: np.random.Generator, n: int = 8) -> tuple[PoseGraph, np.nd
     compass = rng.uniform(0.01, 0.03, n)
     compass[3] = np.inf                                          # a node without compass
     links = np.array([(0, 2), (1, 4), (2, 5), (3, 7), (0, 6), (5, 6)])
-    return PoseGraph(states, edges, cov, compass, links, rng.uniform(1e-3, 1e-2, len(links))), states
+    sigma = rng.uniform(1e-3, 1e-2, (len(links), 2))             # [bearing, heading] per link
+    return PoseGraph(states, edges, cov, compass, links, sigma), states
 
 
 @pytest.mark.parametrize("chunk", [65_536, 4])
@@ -148,17 +149,21 @@ def test_jacobian_matches_central_differences(frame: str, chunk: int, monkeypatc
     np.testing.assert_allclose(J, fd, rtol=1e-6, atol=1e-6 * np.abs(J).max())
 
 
-def test_two_nodes_solved_by_hand() -> None:
+@pytest.mark.parametrize("sr", [None, 0.015])
+def test_two_nodes_solved_by_hand(sr: float | None) -> None:
     # Node 0 held by a 1e12 anchor at the origin; node 1 measured by odometry z = (1, 0) with
-    # sigma_o, a world azimuth phi with sigma_c, compass c and relative heading dtheta.
+    # sigma_o, a world azimuth phi with sigma_c, compass c and relative heading dtheta with
+    # sigma_r (sigma_c too when the link has one sigma for both components).
     # Positions: with node 1 at r (cos a, sin a), the cost |p - z|^2 / so^2 + (a - phi)^2 / sc^2
     # has r = cos a and then sin^2 a / so^2 + (a - phi)^2 / sc^2, stationary where
     # (sc^2 / so^2) sin(2a) / 2 + a - phi = 0. Headings: theta_0 = 0 and theta_1 the weighted
     # mean of c_1 and theta_0 + dtheta.
     so, sc, sh, phi, dtheta, c1 = 0.05, 0.01, 0.02, 0.1, 0.25, 0.3
+    link_sigma = np.array([sc]) if sr is None else np.array([[sc, sr]])
+    sr = sc if sr is None else sr
     model = MODEL.with_(anchor_information=1e12)
     graph = PoseGraph(np.zeros((2, 3)) + [[0, 0, 0], [1, 0, 0]], np.array([[0, 1]]),
-                      np.array([so ** 2 * np.eye(2)]), np.array([sh, sh]), np.array([[0, 1]]), np.array([sc]))
+                      np.array([so ** 2 * np.eye(2)]), np.array([sh, sh]), np.array([[0, 1]]), link_sigma)
     z = GraphMeasurements(np.array([[1.0, 0.0]]), np.array([0.0, c1]), np.array([[phi, dtheta]]),
                           np.array([0.0, 0.0, 0.0]))
     sol = solve(graph, z, model, gate_sigma=math.inf)
@@ -167,13 +172,14 @@ def test_two_nodes_solved_by_hand() -> None:
     np.testing.assert_allclose(sol.states[0], [0, 0, 0], atol=1e-9)
     np.testing.assert_allclose(sol.states[1, :2], math.cos(a) * np.array([math.cos(a), math.sin(a)]),
                                atol=1e-8)
-    theta1 = (c1 / sh ** 2 + dtheta / sc ** 2) / (1 / sh ** 2 + 1 / sc ** 2)
+    theta1 = (c1 / sh ** 2 + dtheta / sr ** 2) / (1 / sh ** 2 + 1 / sr ** 2)
     assert sol.states[1, 2] == pytest.approx(theta1, abs=1e-9)
     # The cost is the minimum of the hand-reduced cost plus the heading terms.
     cost = 0.5 * (math.sin(a) ** 2 / so ** 2 + (a - phi) ** 2 / sc ** 2
-                  + (theta1 - c1) ** 2 / sh ** 2 + (theta1 - dtheta) ** 2 / sc ** 2)
+                  + (theta1 - c1) ** 2 / sh ** 2 + (theta1 - dtheta) ** 2 / sr ** 2)
     assert sol.cost == pytest.approx(cost, rel=1e-6)
     assert sol.dof == 2 + 2 + 2 + 3 - 6
+    np.testing.assert_allclose(sol.camera_residual, [[(a - phi) / sc, (theta1 - dtheta) / sr]], rtol=1e-5)
 
 
 def test_false_link_is_flagged_and_left_out() -> None:
@@ -188,7 +194,7 @@ def test_false_link_is_flagged_and_left_out() -> None:
     false_meas = [math.atan2(dxy[1], dxy[0]) + 0.4, truth[j, 2] - truth[i, 2] + 0.1]
     links = np.vstack([graph.camera_links, [i, j]])
     bad = len(links) - 1
-    g2 = graph.with_camera_links(links, np.r_[graph.camera_sigma, math.radians(0.02)])
+    g2 = graph.with_camera_links(links, np.vstack([graph.camera_sigma, [math.radians(0.02)] * 2]))
     z2 = GraphMeasurements(d.odometry, d.compass, np.vstack([d.camera, false_meas]), d.anchor)
     gated = solve(g2, z2, MODEL, start=d.start)
     assert bad in gated.outliers and len(gated.outliers) <= 3

@@ -41,7 +41,7 @@ def draw(truth: np.ndarray, graph, anchor_information: float, rng: np.random.Gen
     if frame == "body":
         az = az - X[c[:, 0], 2]
     rel = X[c[:, 1], 2] - X[c[:, 0], 2]
-    cam = wrap(np.column_stack([az, rel]) + graph.camera_sigma[:, None] * rng.standard_normal((len(c), 2)))
+    cam = wrap(np.column_stack([az, rel]) + graph.camera_sigma * rng.standard_normal((len(c), 2)))
     anchor = X[0] + rng.standard_normal(3) / np.sqrt(anchor_information)
     # Dead reckoning along the odometry chain (consecutive edges 0-1, 1-2, ...).
     assert np.array_equal(e, np.column_stack([np.arange(len(X) - 1), np.arange(1, len(X))]))

@@ -225,7 +225,8 @@ def test_measure_links_on_a_mission(noise_world, ext: FeatureExtractor) -> None:
     g = PoseGraph(states, np.column_stack([np.arange(n - 1), np.arange(1, n)]),
                   np.tile(np.eye(2) * 1e-4, (n - 1, 1, 1)), np.full(n, MODEL.sigma_h))
     flown = res.apply(g)
-    assert np.array_equal(flown.camera_links, res.links) and np.array_equal(flown.camera_sigma, res.sigma)
+    assert np.array_equal(flown.camera_links, res.links)
+    assert np.array_equal(flown.bearing_sigma, res.sigma) and np.array_equal(flown.heading_sigma, res.sigma)
 
 
 @pytest.mark.e2e
