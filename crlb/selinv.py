@@ -324,10 +324,19 @@ def diagonal_inverse_blocks(A: BlockMatrix, tree: SupernodeTree, maps: FrontMaps
 
 def diagonal_inverse_entries(values: np.ndarray, k: int, tree: SupernodeTree, maps: FrontMaps,
                              workers: int = 1, budget: float = float("inf"),
-                             stats: dict | None = None) -> np.ndarray:
+                             stats: dict | None = None,
+                             on_select: Callable[[int, np.ndarray, np.ndarray | None], None] | None = None
+                             ) -> np.ndarray:
     """As `diagonal_inverse_blocks`, from the front entries' values alone
-    (`entry_values`: the blocks that land in fronts, in the maps' order, flattened)."""
-    engine = _Engine(tree, maps, k, workers)
+    (`entry_values`: the blocks that land in fronts, in the maps' order, flattened).
+
+    on_select(s, S_PP, S_UP), if given, is called as each supernode s is inverted, with its
+    block of S on its pivots (p x p, lower triangle valid) and on its update rows by its
+    pivots (u x p, or None without update rows), dofs node-major, rows of S_UP in the order
+    of tree.rows[s]; both are read-only to it. Every node pair of the matrix's pattern meets
+    there (`crlb.linked_covariances`). It runs in this process (workers is then 1)."""
+    engine = _Engine(tree, maps, k, 1 if on_select is not None else workers)
+    engine.on_select = on_select
     cov = engine.run(values, budget)
     if stats is not None:
         stats["recomputed"] = stats.get("recomputed", False) or engine.recomputed
@@ -483,6 +492,7 @@ class _Engine:
         self.par = tree.parent.tolist()
         self.ulen = [len(r) * k for r in tree.rows]
         self.diag_idx: dict = {}
+        self.on_select: Callable[[int, np.ndarray, np.ndarray | None], None] | None = None
 
     def run(self, values: np.ndarray, budget: float = float("inf")) -> np.ndarray:
         """Factorise, then invert from the root down. If the factor does not fit
@@ -633,6 +643,8 @@ class _Engine:
             Y = blas.dsymm(-1.0, G, X, side=0, lower=1)                        # S_UP = -S_UU X
             SPP = blas.dgemm(-1.0, X, Y, trans_a=1, beta=1.0, c=SPP, overwrite_c=1)  # + X^T S_UU X
             del X
+        if self.on_select is not None:
+            self.on_select(s, SPP, Y)
         if maps.has_children[s]:
             self.fronts[s] = (SPP, Y, G)
         idx = self.diag_idx.get(p)
