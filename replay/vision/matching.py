@@ -75,6 +75,9 @@ class MatchParams:
         above this is not a link: its inliers are too few or too bunched (one rock) to fix
         the relative heading. 0.25 deg keeps 1 deg errors 4 sigma out.
     keypoint_sigma_px : floor of the keypoint position noise in that estimate, px.
+    refit_rounds : after RANSAC, the similarity is refitted by least squares to the points
+        within ransac_px of it, up to this many times (`refit_similarity`; 0: RANSAC's model as
+        OpenCV refines it). The link sigmas of `registration_sigmas` are those of that fit.
     max_pair_keypoints, cap_max_gamma : measure_links policy for guided pairs whose
         dead-reckoned gamma is below cap_max_gamma (high overlap): match at most this many
         keypoints per image, the strongest by ORB response among those that can lie in the
@@ -100,6 +103,7 @@ class MatchParams:
     keypoint_sigma_px: float = 0.7
     max_pair_keypoints: int | None = 500
     cap_max_gamma: float = 0.5
+    refit_rounds: int = 3
 
 
 @dataclass(frozen=True)
@@ -114,8 +118,12 @@ class PairMatch:
         footprint diameters (multiply by C_thresh for metres).
     gamma : |offset| (centre distance over footprint diameter).
     overlap : crlb.overlap_ratio(gamma), circular footprints.
-    rotation_sigma : standard error of the fitted rotation from the inliers' residuals and
-        spread, rad (an a-posteriori check; the link noise follows the paper's law).
+    rotation_sigma : standard error of the fitted rotation from the inliers' 2-D residual RMS
+        (floored at keypoint_sigma_px) and spread, rad: the acceptance test (`is_link`).
+    bearing_sigma, heading_sigma : the registration's own noise of the link's two measurements,
+        rad: the standard errors of the bearing of b's image centre and of the relative heading
+        from the Fisher information of the fitted similarity (`registration_sigmas`); NaN where
+        it has none (a homography fit, a centre on top of a's).
     """
 
     matches: int
@@ -127,6 +135,8 @@ class PairMatch:
     gamma: float
     overlap: float
     rotation_sigma: float = 0.0
+    bearing_sigma: float = math.nan
+    heading_sigma: float = math.nan
 
     @property
     def bearing_body(self) -> float:
@@ -212,6 +222,7 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
                                               refineIters=10)
         if A is None or mask is None or not np.all(np.isfinite(A)):
             return None
+        A, mask = refit_similarity(pb, pa, A, mask, params.ransac_px, params.refit_rounds)
         phi = math.atan2(A[1, 0], A[0, 0])
         scale = math.hypot(A[0, 0], A[1, 0])
         centre_b_in_a = A[:, :2] @ cb + A[:, 2]
@@ -231,9 +242,74 @@ def fit_pair(fa: ImageFeatures, fb: ImageFeatures, params: MatchParams = MatchPa
     du, dv = centre_b_in_a - ca
     offset = _mount(camera_yaw) @ np.array([du, -dv]) / diameter
     gamma = float(np.hypot(*offset))
+    b_sigma, h_sigma = (registration_sigmas(pb[inl], mapped[inl] - pin, cb, float(np.hypot(du, dv)), scale,
+                                            params.keypoint_sigma_px)
+                        if params.estimator == "similarity" else (math.nan, math.nan))
     return PairMatch(matches=int(len(q)), inliers=int(np.count_nonzero(inl)), transform=transform,
                      scale=float(scale), rel_heading=float(wrap_angle(-phi)), offset=offset, gamma=gamma,
-                     overlap=float(overlap_ratio(gamma)), rotation_sigma=float(rot_sigma))
+                     overlap=float(overlap_ratio(gamma)), rotation_sigma=float(rot_sigma),
+                     bearing_sigma=b_sigma, heading_sigma=h_sigma)
+
+
+def refit_similarity(pb: np.ndarray, pa: np.ndarray, A: np.ndarray, mask: np.ndarray, threshold_px: float,
+                     rounds: int) -> tuple[np.ndarray, np.ndarray]:
+    """The similarity A (2, 3) (b px -> a px) refitted by least squares to the correspondences
+    (pb, pa) (n, 2) within threshold_px of it, `rounds` times at most (until the inliers stop
+    changing); returns (A, inlier mask (n, 1) uint8). RANSAC's inliers are those of a model
+    fitted to two noisy points, and OpenCV refines the model on them alone: a subset cut by
+    a wrong model, which on keypoint noise alone left the rotation 1.6 times more scattered than
+    the least-squares fit of the same points (a Monte Carlo, tests/replay/vision). Classified
+    again against the refined model, the inliers are the points within the threshold of the
+    fit, and the fit is the least-squares one whose Fisher information `registration_sigmas`
+    gives. rounds = 0: A and mask unchanged."""
+    keep = mask.ravel().astype(bool)
+    for _ in range(rounds):
+        inside = np.linalg.norm(pb @ A[:, :2].T + A[:, 2] - pa, axis=1) < threshold_px
+        if inside.sum() < 3 or (np.array_equal(inside, keep) and _ > 0):
+            break
+        keep = inside
+        mb, ma = pb[keep].mean(axis=0), pa[keep].mean(axis=0)
+        qb, qa = pb[keep] - mb, pa[keep] - ma
+        S = float(np.sum(qb * qb))
+        if not S > 0:
+            break
+        a = float(np.sum(qb * qa)) / S                                    # s cos(phi)
+        b = float(np.sum(qb[:, 0] * qa[:, 1] - qb[:, 1] * qa[:, 0])) / S  # s sin(phi)
+        M = np.array([[a, -b], [b, a]])
+        A = np.column_stack([M, ma - M @ mb])
+    return A, keep.astype(np.uint8).reshape(-1, 1)
+
+
+def registration_sigmas(points_b: np.ndarray, residuals: np.ndarray, centre_b: np.ndarray, offset_px: float,
+                        scale: float, floor_px: float) -> tuple[float, float]:
+    """(bearing sigma, relative-heading sigma), rad, of a similarity fitted by least squares to
+    the inliers: points_b (n, 2) their pixels in b, residuals (n, 2) of the fit in a's pixels,
+    centre_b b's image centre (px), offset_px |A c_b - c_a| (a's px), scale the fit's scale.
+
+    The fit p_a = M (p_b - m_b) + t', M = [[a, -b], [b, a]] (m_b the inliers' centroid in b), is
+    linear in (a, b, t'); with independent keypoint noise sigma per coordinate its normal matrix
+    is diag(S, S, n, n) / sigma^2, S = sum |p_b - m_b|^2, so Cov(a, b) = sigma^2 / S I and
+    Cov(t') = sigma^2 / n I, independent. Then
+    - the rotation phi = atan2(b, a) has Var = sigma^2 / (s^2 S) (s^2 = a^2 + b^2);
+    - b's centre lands at c = M d + t', d = c_b - m_b, and M d = [[d_u, -d_v], [d_v, d_u]] (a, b)^T,
+      so Cov(c) = sigma^2 (1/n + |d|^2 / S) I: isotropic, in a's pixels. The bearing is the
+      direction of c - c_a, so its std is the lateral std over the distance, sqrt(that) / |c - c_a|
+      (the mount rotation and the reflection keep it; the scale's uncertainty is the along-range
+      part of the same covariance and leaves the bearing).
+    sigma is estimated from the residuals, sqrt(sum |r|^2 / (2n - 4)) (4 parameters), floored at
+    floor_px. The two are correlated (both move with (a, b)) where the inliers' centroid is far
+    from b's centre; the pose graph takes them as independent. NaN where undefined (fewer than 3
+    inliers, no spread, c on top of c_a)."""
+    n = len(points_b)
+    if n < 3 or not offset_px > 0:
+        return math.nan, math.nan
+    centred = points_b - points_b.mean(axis=0)
+    S = float(np.sum(centred * centred))
+    if not S > 0:
+        return math.nan, math.nan
+    sigma = max(math.sqrt(float(np.sum(residuals * residuals)) / (2 * n - 4)), floor_px)
+    d2 = float(np.sum((np.asarray(centre_b, dtype=float) - points_b.mean(axis=0)) ** 2))
+    return sigma * math.sqrt(1.0 / n + d2 / S) / offset_px, sigma / (scale * math.sqrt(S))
 
 
 def is_link(m: PairMatch | None, params: MatchParams = MatchParams()) -> TypeGuard[PairMatch]:
@@ -322,8 +398,11 @@ class MeasuredLinks:
         (offset in diameters times the footprint width used).
     scale : (k,) fitted scale b -> a.
     rotation_sigma : (k,) standard error of the fitted rotation, rad (PairMatch).
-    sigma : (k,) camera noise, rad: model.camera_sigma_from_gamma(gamma_from_overlap(overlap)),
-        floored by the model.
+    sigma : (k,) camera noise, rad, of the paper's law: model.camera_sigma_from_gamma(
+        gamma_from_overlap(overlap)), floored by the model.
+    registration_sigma : (k, 2) [bearing, relative heading] noise of each registration, rad
+        (PairMatch.bearing_sigma, heading_sigma; NaN where it has none). `own_sigma` chooses
+        between the two per link.
     candidates : (c, 2) pairs tried; candidate_inliers : (c,) inliers of their best fit
         (0 if none, or if too few keypoints or ratio-test matches for a link: not fitted).
     n_candidates : c; margin_m, radius_m : the search margin and radius used.
@@ -346,10 +425,30 @@ class MeasuredLinks:
     margin_m: float
     radius_m: float
     warnings: tuple[str, ...] = ()
+    registration_sigma: np.ndarray | None = None
     n_candidates: int = field(init=False)
 
     def __post_init__(self) -> None:
         self.n_candidates = int(len(self.candidates))
+        if self.registration_sigma is None:
+            self.registration_sigma = np.full((len(self.links), 2), np.nan)
+
+    def own_sigma(self, model: SensorModel) -> tuple[np.ndarray, np.ndarray]:
+        """(sigma (k, 2) [bearing, relative heading] rad, registered (k,) bool): each link's own
+        noise, its registration's (`registration_sigma`) where that is usable, else the paper's
+        law (`sigma`, both components) as prior and fallback. The rule: a link uses its
+        registration's two sigmas when both are finite and neither is implausibly small, that is
+        below what the model says no registration does better than: the camera floor
+        model.sigma_floor, and for the bearing also the lateral floor model.lateral_floor / r
+        (r = |offset_m|, the link's length); otherwise the law for both."""
+        reg = np.asarray(self.registration_sigma, dtype=float).reshape(-1, 2)
+        r = np.linalg.norm(self.offset_m, axis=1) if len(reg) else np.zeros(0)
+        with np.errstate(divide="ignore"):
+            lateral = np.where(r > 0, model.lateral_floor / np.where(r > 0, r, 1.0), np.inf)
+        floor = np.column_stack([np.maximum(model.sigma_floor, lateral), np.full(len(reg), model.sigma_floor)])
+        ok = np.all(np.isfinite(reg) & (reg >= floor), axis=1)
+        law = np.repeat(np.asarray(self.sigma, dtype=float).reshape(-1, 1), 2, axis=1)
+        return np.where(ok[:, None], reg, law), ok
 
     @property
     def n_links(self) -> int:
@@ -588,7 +687,8 @@ def match_candidates(features_of: Callable[[int], ImageFeatures], pairs: np.ndar
 #: One link's numbers as FoundLinks keeps them (80 bytes, where a PairMatch object is about 1 kB).
 LINK_ROW = np.dtype([("row", np.int64), ("matches", np.int32), ("inliers", np.int32), ("overlap", np.float64),
                      ("gamma", np.float64), ("rel_heading", np.float64), ("bearing_body", np.float64),
-                     ("offset", np.float64, (2,)), ("scale", np.float64), ("rotation_sigma", np.float64)])
+                     ("offset", np.float64, (2,)), ("scale", np.float64), ("rotation_sigma", np.float64),
+                     ("bearing_sigma", np.float64), ("heading_sigma", np.float64)])
 
 
 class FoundLinks:
@@ -605,7 +705,7 @@ class FoundLinks:
         rows = np.empty(len(found), LINK_ROW)
         for k, (r, m) in enumerate(found):
             rows[k] = (first_row + r, m.matches, m.inliers, m.overlap, m.gamma, m.rel_heading, m.bearing_body,
-                       m.offset, m.scale, m.rotation_sigma)
+                       m.offset, m.scale, m.rotation_sigma, m.bearing_sigma, m.heading_sigma)
         if len(rows):
             self._chunks.append(rows)
         return rows["row"]
@@ -632,6 +732,7 @@ def assemble_links(search: CandidateSearch, candidate_inliers: np.ndarray, found
         scale=rows["scale"].copy(),
         sigma=np.asarray(sigma, dtype=float),
         rotation_sigma=rows["rotation_sigma"].copy(),
+        registration_sigma=np.column_stack([rows["bearing_sigma"], rows["heading_sigma"]]),
         candidates=np.asarray(cand, np.int64).reshape(-1, 2),
         candidate_inliers=np.asarray(candidate_inliers, np.int64),
         margin_m=search.margin_m, radius_m=search.radius_m, warnings=warnings)

@@ -330,7 +330,8 @@ def test_found_links_keep_every_number_of_each_pair_match() -> None:
         off = rng.normal(size=2)
         return PairMatch(matches=100 + k, inliers=50 + k, transform=np.eye(2, 3), scale=1.0 + k / 100,
                          rel_heading=rng.normal(), offset=off, gamma=float(np.hypot(*off)),
-                         overlap=rng.random(), rotation_sigma=rng.random() * 1e-3)
+                         overlap=rng.random(), rotation_sigma=rng.random() * 1e-3,
+                         bearing_sigma=rng.random() * 1e-3, heading_sigma=rng.random() * 1e-3)
 
     chunks = [(0, [(1, match(0)), (5, match(1))]), (32, []), (64, [(0, match(2))])]
     found = FoundLinks()
@@ -339,7 +340,80 @@ def test_found_links_keep_every_number_of_each_pair_match() -> None:
     got = found.rows()
     want = [m for _, part in chunks for _, m in part]
     assert got["row"].tolist() == [1, 5, 64]
-    for name in ("matches", "inliers", "overlap", "gamma", "rel_heading", "bearing_body", "scale", "rotation_sigma"):
+    for name in ("matches", "inliers", "overlap", "gamma", "rel_heading", "bearing_body", "scale", "rotation_sigma",
+                 "bearing_sigma", "heading_sigma"):
         assert got[name].tolist() == [getattr(m, name) for m in want], name
     np.testing.assert_array_equal(got["offset"], np.array([m.offset for m in want]))
     assert len(FoundLinks().rows()) == 0
+
+
+def test_registration_sigmas_against_a_monte_carlo_of_keypoint_noise() -> None:
+    """The bearing and relative-heading sigmas a registration claims (from its own residuals and
+    inliers) against the spread of those two measurements over repeated keypoint noise: a
+    similarity b -> a known here, 150 exact correspondences (unique descriptors) whose a-side
+    pixels get N(0, 0.9 px) per coordinate, bunched off b's centre (so that the centre's
+    uncertainty has its rotation part as well as its translation part)."""
+    import math
+
+    from replay.vision.features import ImageFeatures
+    from replay.vision.matching import MatchParams, fit_pair
+
+    rng = np.random.default_rng(21)
+    w, h, n, noise = 640, 480, 150, 0.9
+    pb = np.column_stack([rng.uniform(10, 0.45 * w, n), rng.uniform(0.25 * h, 0.9 * h, n)])
+    phi, s = 0.12, 1.03
+    R = s * np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    cb = np.array([(w - 1) / 2, (h - 1) / 2])
+    t = cb + np.array([-0.38 * w, 0.06 * h]) - R @ cb           # b's centre lands left of a's
+    desc = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+    zeros, ones = np.zeros(n, np.int8), np.ones(n, np.float32)
+    fb = ImageFeatures(pb.astype(np.float32), desc, (w, h), (w, h), 1.0, True, zeros, ones)
+    params = MatchParams(min_inliers=20)
+    heading, bearing, claimed = [], [], []
+    for _ in range(800):
+        pa = pb @ R.T + t + rng.normal(0.0, noise, (n, 2))
+        fa = ImageFeatures(pa.astype(np.float32), desc, (w, h), (w, h), 1.0, True, zeros, ones)
+        m = fit_pair(fa, fb, params)
+        assert m is not None
+        heading.append(m.rel_heading)
+        bearing.append(m.bearing_body)
+        claimed.append((m.bearing_sigma, m.heading_sigma))
+    claimed_rms = np.sqrt(np.mean(np.square(claimed), axis=0))
+    # the spread over 800 draws is known to 2.5 % (1 / sqrt(2 * 800))
+    assert np.std(bearing) / claimed_rms[0] == pytest.approx(1.0, abs=0.1)
+    assert np.std(heading) / claimed_rms[1] == pytest.approx(1.0, abs=0.1)
+    # and the claim is the least-squares fit's, computed here from the true noise
+    S = np.sum((pb - pb.mean(axis=0)) ** 2)
+    offset = np.hypot(*(R @ cb + t - cb))
+    d2 = np.sum((cb - pb.mean(axis=0)) ** 2)
+    np.testing.assert_allclose(claimed_rms, [noise * np.sqrt(1 / n + d2 / S) / offset, noise / (s * np.sqrt(S))],
+                               rtol=0.05)
+    assert np.mean(heading) == pytest.approx(-phi, abs=3 * np.std(heading) / 20)
+
+
+def test_own_sigma_is_the_registration_s_where_usable_else_the_law() -> None:
+    import math
+
+    from crlb.sensors import SensorModel
+    from replay.vision.matching import MeasuredLinks
+
+    model = SensorModel()
+    links = MeasuredLinks.empty()
+    z = np.array([0.5, 0.3, 0.2, 0.4, 1e-4])
+    reg = np.array([[1e-3, 2e-3],                     # usable
+                    [np.nan, 1e-3],                   # no bearing sigma: the law
+                    [1e-3, 1e-5 * math.pi / 180],     # heading below the 0.01 deg floor: the law
+                    [3e-4, 3e-4],                     # usable (0.017 deg)
+                    [1e-3, 1e-3]])                    # 0.1 mm link: bearing below lateral_floor / r
+    offset = np.column_stack([z * model.c_thresh, np.zeros(5)])
+    law = np.array([1.0, 2.0, 3.0, 4.0, 5.0]) * 1e-3
+    links = MeasuredLinks(links=np.array([[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]), inliers=np.full(5, 50),
+                          matches=np.full(5, 60), overlap=np.full(5, 0.5), gamma=z, rel_heading=np.zeros(5),
+                          bearing_body=np.zeros(5), offset_m=offset, scale=np.ones(5), sigma=law,
+                          rotation_sigma=np.full(5, 1e-4), candidates=np.zeros((0, 2), np.int64),
+                          candidate_inliers=np.zeros(0, np.int64), margin_m=0.1, radius_m=1.0,
+                          registration_sigma=reg)
+    sigma, registered = links.own_sigma(model)
+    assert registered.tolist() == [True, False, False, True, False]
+    np.testing.assert_array_equal(sigma[registered], reg[registered])
+    np.testing.assert_array_equal(sigma[~registered], np.repeat(law[~registered, None], 2, axis=1))
