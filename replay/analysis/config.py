@@ -105,9 +105,12 @@ class AnalysisConfig:
     analyse the navigation alone, with a node every this many seconds and no images (None: a
     node per image).
     mosaic_resolution_m: metres per pixel of the seabed photomosaic (None: no mosaic).
-    camera_frame: the model's camera azimuth, "world" (the paper's: the ENU direction
-    between the two images) or "body" (the bearing in the first image's body frame, what a
-    registration measures); docs/model.md.
+    camera_frame: the model's camera azimuth, "body" (the default: the bearing in the first
+    image's body frame, what a registration measures, whose bound the estimate meets) or
+    "world" (the paper's: the ENU direction between the two images); docs/model.md.
+    noise: "calibrated" (the default: each link's own registration noise, then the noise of
+    every group measured from the mission, `crlb.calibration`) or "paper" (the paper's law
+    and the configured or logged noise as they are); docs/model.md.
     """
 
     log: Path
@@ -119,7 +122,8 @@ class AnalysisConfig:
     workers: int = DEFAULT_WORKERS
     mosaic_resolution_m: float | None = DEFAULT_MOSAIC_RESOLUTION_M
     node_period_s: float | None = None
-    camera_frame: Literal["world", "body"] = "world"
+    camera_frame: Literal["world", "body"] = "body"
+    noise: Literal["calibrated", "paper"] = "calibrated"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log", Path(self.log))
@@ -128,6 +132,8 @@ class AnalysisConfig:
             raise ConfigError("mosaic_resolution_m", f"must be between 0.001 and 1 m per pixel, got {m}")
         if self.camera_frame not in ("world", "body"):
             raise ConfigError("camera_frame", f"{self.camera_frame!r}: use 'world' or 'body'")
+        if self.noise not in ("calibrated", "paper"):
+            raise ConfigError("noise", f"{self.noise!r}: use 'calibrated' or 'paper'")
         t = self.featureless_threshold
         if t is not None and not (math.isfinite(t) and t >= 0):
             raise ConfigError("featureless_threshold", f"must be zero or positive, got {t}")

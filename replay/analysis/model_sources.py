@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from crlb.calibration import Calibration, CameraLaw
 from crlb.sensors import DEG, SensorModel
 
 from ..logs.camera_meta import MAX_TILT_DEG, Intrinsics, camera_info_for, mount_from_transforms
@@ -150,3 +151,34 @@ def model_from_config(config: ModelConfig, fov_deg: float | None = None) -> Sens
                    sigma_h=d.sigma_h if config.sigma_h_deg is None else config.sigma_h_deg * DEG,
                    sigma_c0=d.sigma_c0 if config.camera_sigma0_deg is None else config.camera_sigma0_deg * DEG,
                    gamma_exponent=pick(config.gamma_exponent, d.gamma_exponent))
+
+
+def calibrated_sources(sources: dict[str, str], paper: SensorModel, model: SensorModel, cal: Calibration,
+                       law: CameraLaw | None, registered: int, links: int) -> dict[str, str]:
+    """`sources` (of the model before calibration, `paper`) with the calibrated values' sources:
+    each group's factor with its uncertainty (crlb.calibration), the camera law's fit."""
+    def factor(group: str) -> str:
+        if group not in cal.estimated:
+            return f"not calibrated ({cal.skipped.get(group, '')}): the prior kept"
+        f, s = cal.factors[group], cal.factor_std[group]
+        return (f"sigma x {math.sqrt(f):.4g} (variance factor {f:.4g} +- {s:.2g}, redundancy "
+                f"{cal.redundancy[group]:.0f})")
+
+    out = dict(sources)
+    out["sigma_v"] = (f"calibrated from the mission, {factor('odometry')} on the flown odometry "
+                      f"({sources.get('sigma_v', '')}); {model.sigma_v:.4g} m/s gives a planned leg that variance")
+    out["sigma_h"] = f"calibrated from the mission, {factor('compass')} on {paper.sigma_h / DEG:.4g} deg"
+    fitted = law is not None and math.isclose(model.sigma_c0, law.sigma0) and math.isclose(model.gamma_exponent,
+                                                                                          law.exponent)
+    if law is not None and fitted:
+        fit = (f"fitted to the calibrated sigmas of {law.links} registered links: sigma0 {law.sigma0 / DEG:.4g} deg, "
+               f"exponent {law.exponent:.3g} +- {law.exponent_std:.2g} (log scatter {law.log_scatter:.2g}; the "
+               f"paper's {paper.sigma_c0 / DEG:g} deg, {paper.gamma_exponent:g})")
+        out["sigma_c0"] = out["gamma_exponent"] = fit
+    else:
+        out["sigma_c0"] = (f"the paper's law scaled by the calibrated camera groups ({model.sigma_c0 / DEG:.4g} deg): "
+                           "too few registered links to fit a law")
+        out["gamma_exponent"] = f"the paper's {paper.gamma_exponent:g} (no fit)"
+    out["camera_links"] = (f"{registered} of {links} measured links with their registration's own sigma, the others "
+                           f"the paper's law; bearing {factor('bearing')}, relative heading {factor('heading')}")
+    return out

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from crlb import Evaluation, PoseGraph, Replan, SensorModel, SurveyPattern
+from crlb.calibration import Calibration, CameraLaw
 from crlb.consistency import Consistency
 from crlb.design import PlanResult
 from crlb.slam import SlamSolution
@@ -86,6 +87,46 @@ class NodeTexture:
 
 
 @dataclass(frozen=True)
+class NoiseCalibration:
+    """The measurement noise of the analysis and where it came from (`replay.analysis.noise`).
+
+    mode : what was asked, "calibrated" or "paper". status : "calibrated" (measured from the
+        mission), "paper" (asked for) or "fallback" (asked to calibrate; the paper's law was used
+        instead, for `reason`).
+    camera : the Camera of the stages after it: its model holds the calibrated noise (sigma_v,
+        sigma_h, the camera law fitted to the links) when calibrated, else the camera's model.
+    paper_model : the model before calibration: the paper's camera law, the configured or
+        logged odometry and compass noise.
+    link_sigma : (k, 2) [bearing, relative heading] sigma of every measured link (MeasuredLinks
+        order), rad: the calibrated ones, or the paper's law on both components.
+    registered : (k,) bool, the links whose prior was their registration's own sigma (the
+        others: the paper's law).
+    calibration : the variance components (crlb.calibration.Calibration: factors, their
+        uncertainties, the last SLAM solution), None unless calibrated.
+    law : the camera law fitted to the registered links' calibrated sigmas (None: not fitted).
+    heading_reference : (n,) rad, of the calibration's last solve (None unless calibrated).
+    odometry_rate : median flown odometry variance per second per axis, m^2/s (before calibration).
+    """
+
+    mode: str
+    status: str
+    reason: str | None
+    camera: Camera
+    paper_model: SensorModel
+    link_sigma: np.ndarray
+    registered: np.ndarray
+    calibration: Calibration | None = None
+    law: CameraLaw | None = None
+    heading_reference: np.ndarray | None = None
+    odometry_rate: float = math.nan
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def calibrated(self) -> bool:
+        return self.status == "calibrated"
+
+
+@dataclass(frozen=True)
 class FlownBounds:
     """CRLB of the flown trajectory: with the measured camera links (`graph`, `measured`)
     and with every link the model predicts (`predicted_graph`, `predicted`).
@@ -94,6 +135,9 @@ class FlownBounds:
     2 C_thresh apart along the path (across tracklines), measured and predicted.
     ellipse_scale: the factor 1-sigma ellipses are drawn at for visibility.
     coincident_links: measured links dropped because their nodes coincide.
+    paper: the flown bound with the paper's noise (its camera law on the measured links, the
+        configured or logged odometry and compass noise), when the first is calibrated (None:
+        the first is the paper's).
     """
 
     graph: PoseGraph
@@ -105,6 +149,7 @@ class FlownBounds:
     ellipse_scale: float
     coincident_links: int
     warnings: tuple[str, ...] = ()
+    paper: Evaluation | None = None
 
 
 @dataclass(frozen=True)
@@ -236,6 +281,7 @@ class Analysis:
     replanned_bounds: ReplannedBounds
     mosaic: SeabedMosaic | None
     suggestion: Suggestion | None
+    noise: NoiseCalibration | None = None
 
     @property
     def navigation_only(self) -> bool:
@@ -254,5 +300,6 @@ class Analysis:
     def warnings(self) -> list[str]:
         """The run's warnings, reader first, then each stage's, in stage order."""
         return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
-                *self.camera.warnings, *self.links.warnings, *self.bounds.warnings, *self.slam.warnings,
+                *self.camera.warnings, *self.links.warnings,
+                *(self.noise.warnings if self.noise is not None else ()), *self.bounds.warnings, *self.slam.warnings,
                 *self.replanned.replan.warnings, *(self.mosaic.mosaic.warnings if self.mosaic is not None else ())]

@@ -1,7 +1,7 @@
 """`survey-replay LOG` as data flow: stage after stage, each once (docs/architecture.md).
 
     read log + features -> dead reckoning -> camera -> texture -> vision links
-      -> crlb flown -> slam [-> ground truth] -> featureless + re-plan -> crlb re-planned
+      -> noise calibration -> crlb flown -> slam [-> ground truth] -> featureless + re-plan -> crlb re-planned
       -> mosaic (on the SLAM poses) [-> design sweep]
       -> Analysis
 
@@ -43,9 +43,13 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     cam = stage(Stage.CAMERA, S.camera, data, trajectory, config)
     texture = stage(Stage.TEXTURE, S.node_texture, data, trajectory, config)
     links = stage(Stage.MATCH, stages.match_images, texture, trajectory, cam, config, stage.observer)
+    # the noise of the bounds and the estimate: measured from the mission, or the paper's; the
+    # stages after it use its camera (the calibrated model)
+    noise = stage(Stage.CALIBRATION, S.calibrate_noise, trajectory, links, cam, config)
+    cam = noise.camera
     bounds = stage(Stage.BOUND_FLOWN, S.bound_flown, trajectory, links, cam, data.survey.image_shape,
-                   data.navigation_only)
-    slam = stage(Stage.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
+                   data.navigation_only, noise)
+    slam = stage(Stage.SLAM, S.estimate_slam, trajectory, links, bounds, cam, noise)
     truth = (stage(Stage.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
              if data.survey.ground_truth is not None else None)
     replanned = stage(Stage.REPLAN, S.replan_survey, bounds, texture, cam)
@@ -57,7 +61,7 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
         suggestion = stage(Stage.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                            trajectory.graph.n_nodes, replanned, stage.observer)
     return Analysis(config, data, trajectory, cam, texture, links, bounds, slam, truth, replanned,
-                    replanned_bounds, mosaic, suggestion)
+                    replanned_bounds, mosaic, suggestion, noise)
 
 
 class _Stages:

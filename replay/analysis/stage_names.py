@@ -14,6 +14,7 @@ class Stage(StrEnum):
     CAMERA = "camera"
     TEXTURE = "texture"
     MATCH = "vision links"
+    CALIBRATION = "noise calibration"
     BOUND_FLOWN = "crlb flown"
     SLAM = "slam"
     GROUND_TRUTH = "ground truth"

@@ -15,7 +15,7 @@ from crlb import SensorModel, estimate_pattern, evaluate, replan
 from crlb.consistency import consistency
 from crlb.design import best_plan, sweep
 from crlb.geometry import wrap_angle
-from crlb.graph import separated
+from crlb.graph import PoseGraph, separated
 from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.metrics import Evaluation
 from crlb.replan import cross_track
@@ -36,9 +36,11 @@ from ..vision import (
     featureless_regions,
     measure_links,
 )
+from ..vision.matching import MatchParams
 from ..vision.store import FeatureStore, FeatureView
 from .config import MAX_NAVIGATION_NODES, AnalysisConfig
 from .model_sources import camera_info, field_of_view, model_from_config, mount_yaw, noise_sources, scene_depth
+from .noise import calibrate_noise  # noqa: F401  (the noise stage, `run_analysis` calls it from here)
 from .observers import Observer
 from .results import (
     Camera,
@@ -46,6 +48,7 @@ from .results import (
     GroundTruth,
     LogData,
     NodeTexture,
+    NoiseCalibration,
     Replanned,
     ReplannedBounds,
     SeabedMosaic,
@@ -195,19 +198,28 @@ def match_images(texture: NodeTexture, trajectory: FlownTrajectory, cam: Camera,
     # registering a pair is mostly Python and small numpy calls that hold the GIL, so a second
     # thread made the stage slower (1,000 images: 11.4 s against 7.5 s), and idle pool threads
     # spin. Small missions stay in this thread (`replay.vision.process_matching`).
+    # --noise paper registers as the paper-law analyses always did (RANSAC's model as OpenCV
+    # refines it), so that it reproduces them; the calibrated noise needs the least-squares
+    # refit, whose Fisher information gives each link's own sigma (replay.vision.matching)
+    params = MatchParams(refit_rounds=0) if config.noise == "paper" else MatchParams()
     with threadpool_limits(1):
-        return measure_links(texture.features, graph.states, cam.model, workers=1, processes=config.workers,
+        return measure_links(texture.features, graph.states, cam.model, params=params, workers=1,
+                             processes=config.workers,
                              progress=lambda done, total: observer.stage_progress(Stage.MATCH, done, total),
                              drift_var=drift, on_links=observer.links_matched, camera_yaw=cam.mount_yaw_rad)
 
 
 def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
-                image_shape: tuple[int, int] | None = None, navigation_only: bool = False) -> FlownBounds:
+                image_shape: tuple[int, int] | None = None, navigation_only: bool = False,
+                noise: NoiseCalibration | None = None) -> FlownBounds:
     """CRLB of the flown trajectory with its measured links and with every predicted link,
     and the cross-track diagnostic (are the links across tracklines really measured?).
     image_shape: (height, width) of the decoded images, px, for the diagnostic's note.
     navigation_only: no images were measured, so the first bound is the dead-reckoning one
-    (odometry and compass alone) and the diagnostic does not apply."""
+    (odometry and compass alone) and the diagnostic does not apply.
+    noise: the noise stage's result; when calibrated, the bounds use its noise (each link's
+    calibrated sigmas, the calibrated odometry and compass, `cam` its calibrated camera) and
+    the paper-law bound is computed beside them (`FlownBounds.paper`)."""
     base = trajectory.graph
     pos = base.positions
     ok = separated(pos, links.links)
@@ -215,7 +227,14 @@ def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
     if not ok.all():
         warnings.append(f"{int(np.count_nonzero(~ok))} measured link(s) join nodes at the same "
                         "dead-reckoned position (vehicle stationary): left out of the CRLB")
-    flown = base.with_camera_links(links.links[ok], links.sigma[ok])
+    paper_flown = base.with_camera_links(links.links[ok], links.sigma[ok])
+    calibration = noise.calibration if noise is not None and noise.calibrated else None
+    if calibration is not None and noise is not None:
+        cg = calibration.graph
+        base = PoseGraph(base.states, base.odometry_edges, cg.odometry_cov, cg.compass_sigma)
+        flown = base.with_camera_links(links.links[ok], noise.link_sigma[ok])
+    else:
+        flown = paper_flown
     measured = _evaluate(flown, cam.model, "the flown pose graph")
     predicted_graph = base.with_predicted_links(cam.model)
     predicted = _evaluate(predicted_graph, cam.model, "the flown pose graph")
@@ -228,19 +247,27 @@ def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
                         "predicted one")
     spacing = float(np.median(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     scale = visibility_scale(np.concatenate([measured.std_m, predicted.std_m]), spacing)
+    paper = (_evaluate(paper_flown, noise.paper_model, "the flown pose graph (paper's noise)")
+             if calibration is not None and noise is not None else None)
     return FlownBounds(flown, measured, predicted_graph, predicted, x_meas, x_pred, scale,
-                       int(np.count_nonzero(~ok)), tuple(warnings))
+                       int(np.count_nonzero(~ok)), tuple(warnings), paper)
 
 
 def estimate_slam(trajectory: FlownTrajectory, links: MeasuredLinks, bounds: FlownBounds,
-                  cam: Camera) -> SlamEstimate:
+                  cam: Camera, noise: NoiseCalibration | None = None) -> SlamEstimate:
     """The maximum-likelihood estimate of the flown graph of the bound (odometry, compass and
     the measured links with their sigma; crlb.slam), started from dead reckoning, with the
-    3-sigma outlier gate. MissingDataError (exit 4) if the graph does not determine it."""
+    3-sigma outlier gate. With a calibrated noise it is the calibration's last solve (the same
+    graph, its weights those of the calibrated noise to within the calibration's tolerance).
+    MissingDataError (exit 4) if the graph does not determine it."""
     graph = bounds.graph
     ok = separated(trajectory.graph.positions, links.links)     # the links of the bound's graph
+    calibration = noise.calibration if noise is not None and noise.calibrated else None
     try:
-        sol, ref = solve_dead_reckoned(graph, links.bearing_body[ok], links.rel_heading[ok], cam.model)
+        if calibration is not None and noise is not None and noise.heading_reference is not None:
+            sol, ref = calibration.solution, noise.heading_reference
+        else:
+            sol, ref = solve_dead_reckoned(graph, links.bearing_body[ok], links.rel_heading[ok], cam.model)
     except ValueError as exc:
         raise MissingDataError(f"cannot solve the flown pose graph: {exc}") from None
     expected = expected_false_alarms(len(graph.camera_links), sol.gate_sigma)

@@ -34,7 +34,7 @@ FLAGS = {"dvl": "--dvl", "dvl_field": "--dvl", "heading": "--heading", "images":
          "heading_units": "--heading-units", "fov_deg": "--fov", "scene_depth_m": "--scene-depth",
          "mount_yaw_deg": "--camera-yaw", "featureless_threshold": "--featureless-threshold",
          "suggest_max_std_m": "--suggest-max-std", "workers": "--workers", "node_period_s": "--node-period",
-         "rrd": "--rrd", "connect": "--connect", "camera_frame": "--camera-frame",
+         "rrd": "--rrd", "connect": "--connect", "camera_frame": "--camera-frame", "noise": "--noise",
          "mosaic_resolution_m": "--mosaic-resolution", "rrd_images": "--rrd-images", **MODEL_FLAGS}
 
 
@@ -107,9 +107,15 @@ def add_analysis_options(parser: argparse.ArgumentParser, single_log: bool = Tru
         from .cluster_options import add_cluster_options
 
         add_cluster_options(m, workers=False)     # --scheduler: one huge mission on a dask cluster
-    m.add_argument("--camera-frame", choices=("world", "body"), default="world",
-                   help="camera azimuth of the model: world (the paper's, default) or body (the bearing "
-                   "a registration measures, relative to the heading); see docs/model.md")
+    m.add_argument("--camera-frame", choices=("world", "body"), default="body",
+                   help="camera azimuth of the model: body (the default: the bearing a registration measures, "
+                   "relative to the heading, whose bound the estimate meets) or world (the paper's); see "
+                   "docs/model.md")
+    m.add_argument("--noise", choices=("calibrated", "paper"), default="calibrated",
+                   help="measurement noise of the bounds and the estimate: calibrated (the default: each link's "
+                   "own registration noise, then every sensor's noise scaled to what the mission's residuals "
+                   "say) or paper (the paper's camera law, the configured or logged odometry and compass "
+                   "noise); see docs/model.md")
     m.add_argument("--node-period", type=positive, metavar="S",
                    help="analyse the navigation alone (no images): a node every S seconds; the "
                    "dead-reckoning bound and the bound every predicted camera link would give")
@@ -139,7 +145,7 @@ def configs_from_args(args: argparse.Namespace) -> tuple[AnalysisConfig, OutputC
         config = AnalysisConfig(log=Path(args.log), topics=topics, camera=camera, model=model,
                                 featureless_threshold=args.featureless_threshold,
                                 suggest_max_std_m=args.suggest_max_std, workers=getattr(args, "workers", 2),
-                                node_period_s=args.node_period, camera_frame=args.camera_frame,
+                                node_period_s=args.node_period, camera_frame=args.camera_frame, noise=args.noise,
                                 mosaic_resolution_m=None if args.no_mosaic else args.mosaic_resolution)
         outputs = OutputConfig(out_dir=args.out, rrd=getattr(args, "rrd", None), record=not args.no_rrd,
                                spawn=getattr(args, "spawn", False), connect=getattr(args, "connect", None),

@@ -58,6 +58,13 @@ OUTLIER_DEFINITION = ("a link's normalised residual is the larger |residual| / s
 ALIGNMENT = ("ground truth translated so that it shares node 0 (the anchor) with the estimate: e_i = (x_i - x_0) "
              "- (g_i - g_0); no rotation (the compass and the world-frame odometry observe it, the CRLB counts "
              "it); node 0, zero by construction, is left out of the statistics")
+NOISE_METHOD = ("variance-component estimation (Helmert, Foerstner) at the SLAM solution: each group's noise "
+                "scaled by its whitened residuals' sum of squares over its redundancy (rows minus leverages, from "
+                "the selected inversion of J), iterated with a SLAM solve per iteration; the camera groups from the "
+                "links inside the 3-sigma gate, their redundancy truncated there (crlb.calibration)")
+OWN_SIGMA_RULE = ("a link uses its registration's bearing and relative-heading sigma (the least-squares similarity's "
+                  "Fisher information) when both are finite and neither is below the model's floors (sigma_floor, "
+                  "and lateral_floor / r for the bearing); otherwise the paper's law on both")
 NEES_DEFINITION = ("NEES_i = e_i^T S_i^-1 e_i with S_i the node's xy block of the flown CRLB (measured links); "
                    "chi-square with 2 degrees of freedom for an efficient estimator (mean 2)")
 
@@ -135,6 +142,41 @@ def _analysis(a: Analysis) -> dict:
             "note": "a node per image; `flown` uses the camera links measured between the images"}
 
 
+def _noise(a: Analysis) -> dict:
+    """The noise block: which noise the bounds and the estimate used, the calibrated sigmas beside
+    the paper's, each group's factor with its uncertainty, and each link's source."""
+    nz = a.noise
+    if nz is None:
+        return {"mode": "paper", "status": "paper", "reason": None}
+    paper, model = nz.paper_model, nz.camera.model
+    pair = lambda p, c: {"paper": json_float(p), "calibrated": json_float(c) if nz.calibrated else None}
+    block: dict[str, Any] = {
+        "mode": nz.mode, "status": nz.status, "reason": nz.reason,
+        "sigmas": {"sigma_v_mps": pair(paper.sigma_v, model.sigma_v),
+                   "sigma_h_deg": pair(_degrees(paper.sigma_h), _degrees(model.sigma_h)),
+                   "camera_sigma0_deg": pair(_degrees(paper.sigma_c0), _degrees(model.sigma_c0)),
+                   "gamma_exponent": pair(paper.gamma_exponent, model.gamma_exponent)},
+        "links": {"measured": int(len(nz.registered)), "registration_sigma": int(np.count_nonzero(nz.registered)),
+                  "paper_law": int(len(nz.registered) - np.count_nonzero(nz.registered)), "rule": OWN_SIGMA_RULE},
+        "odometry_variance_rate_m2_per_s": json_float(nz.odometry_rate)}
+    if len(nz.link_sigma):
+        med = np.degrees(np.median(nz.link_sigma, axis=0))
+        block["links"]["median_sigma_deg"] = {"bearing": json_float(med[0]), "relative_heading": json_float(med[1])}
+    cal = nz.calibration
+    if cal is not None and nz.calibrated:
+        block.update({"method": NOISE_METHOD, "iterations": cal.iterations, "converged": cal.converged,
+                      "groups": {g: {"estimated": g in cal.estimated, "variance_factor": json_float(cal.factors[g]),
+                                     "variance_factor_std": json_float(cal.factor_std[g]),
+                                     "sigma_factor": json_float(cal.sigma_scale(g)),
+                                     "redundancy": json_float(cal.redundancy[g]), "rows": int(cal.rows[g]),
+                                     "note": cal.skipped.get(g)} for g in cal.factors}})
+        law = nz.law
+        block["camera_law_fit"] = None if law is None else {
+            "sigma0_deg": _degrees(law.sigma0), "exponent": law.exponent, "exponent_std": law.exponent_std,
+            "log_sigma0_std": law.log_sigma0_std, "links": law.links, "log_scatter": law.log_scatter}
+    return block
+
+
 def _flown(a: Analysis) -> tuple[dict, dict]:
     b, n = a.bounds, a.trajectory.graph.n_nodes
     length = path_length(b.graph.positions)
@@ -153,6 +195,18 @@ def _flown(a: Analysis) -> tuple[dict, dict]:
         b.predicted, nodes=n, links_predicted=n_pred, links_measured=None, path_length_m=length,
         camera_links="predicted (every pair closer than C_thresh)")
     return flown, predicted
+
+
+def _flown_paper(a: Analysis) -> dict | None:
+    """The flown bound with the paper's noise, beside the calibrated one (None: `flown` is it)."""
+    b = a.bounds
+    if b.paper is None:
+        return None
+    return _evaluation_block(b.paper, nodes=a.trajectory.graph.n_nodes,
+                             links_predicted=len(b.predicted_graph.camera_links),
+                             links_measured=len(b.graph.camera_links), path_length_m=path_length(b.graph.positions),
+                             camera_links="measured, with the paper's camera law; the configured or logged odometry "
+                                          "and compass noise")
 
 
 def _replanned(a: Analysis) -> dict:
@@ -294,6 +348,8 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
                   "ellipse_scale": a.bounds.ellipse_scale},
         "flown": flown,
         "flown_predicted": predicted,
+        "flown_paper": _flown_paper(a),
+        "noise": _noise(a),
         "replanned": _replanned(a),
         "featureless": _featureless(a),
         "outputs": paths.as_dict(),

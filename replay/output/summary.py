@@ -2,8 +2,9 @@
 on the same axes limits, nodes coloured by their CRLB std, 1-sigma ellipses scaled for
 visibility (the factor is in the title), featureless regions (outlined along the tracklines),
 removed and added nodes and measured links; the SLAM track (and the ground truth) on the flown
-panel. With ground truth, a strip below: the position error of dead reckoning and of SLAM
-along the mission against the CRLB's sqrt(trace S). Local ENU metres."""
+panel, whose title gives the paper-law bound beside the calibrated one. With ground truth, a
+strip below: the position error of dead reckoning and of SLAM along the mission against the
+CRLB's sqrt(trace S). Local ENU metres."""
 from __future__ import annotations
 
 import textwrap
@@ -174,8 +175,11 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     b, rp = a.bounds, a.replanned.replan
     ev_rp = a.replanned_bounds.evaluation
     nav = a.navigation_only
-    flown = _Panel("flown, dead reckoning (no images)" if nav else "flown (measured links)",
-                   b.graph.positions, b.measured.cov, b.measured.std_m)
+    label = "flown, dead reckoning (no images)" if nav else "flown (measured links)"
+    if b.paper is not None:         # the calibrated bound, and the paper-law one beside it
+        label = (f"flown (measured links, calibrated noise)\nthe paper's noise: max std "
+                 f"{np.nanmax(b.paper.std_m):.4f} m, mean {np.nanmean(b.paper.std_m):.4f} m; calibrated:")
+    flown = _Panel(label, b.graph.positions, b.measured.cov, b.measured.std_m)
     replanned = _Panel("flown with every predicted link (a camera's bound)" if nav else
                        "re-planned (predicted links)", rp.graph.positions, ev_rp.cov, ev_rp.std_m)
     allxy = np.vstack([flown.xy, replanned.xy])

@@ -38,7 +38,40 @@ def summary_rows(report: Report) -> list[tuple[str, str, str]]:
     fp = report.get("flown_predicted")
     if fp and not nav:
         rows.insert(6, ("  max std if all predicted links", _fmt(fp["max_std_m"]), ""))
+    paper = report.get("flown_paper")
+    if paper:               # under the max and mean std of the flown (calibrated) bound
+        at = [r[0] for r in rows].index("mean std (m)")
+        rows.insert(at + 1, ("  mean std with the paper's noise", _fmt(paper["mean_std_m"]), ""))
+        rows.insert(6, ("  max std with the paper's noise", _fmt(paper["max_std_m"]), ""))
     return rows
+
+
+def noise_lines(report: Report) -> list[str]:
+    """Which noise the bounds used, in a line or two (terminal and markdown): the calibrated
+    factors with their uncertainty and the links' sources, or why the paper's law was used."""
+    nz = report.get("noise")
+    if not nz:
+        return []
+    if nz.get("status") == "paper":
+        return ["noise: the paper's (--noise paper): its camera law on every link, the configured or logged "
+                "odometry and compass noise"]
+    if nz.get("status") != "calibrated":
+        return [f"noise: the paper's law, not calibrated: {nz.get('reason')}"]
+    groups = nz.get("groups", {})
+    # the std of sqrt(f) is half the relative std of f, times sqrt(f)
+    sd = lambda v: 0.5 * v["variance_factor_std"] / v["variance_factor"] * v["sigma_factor"]
+    parts = [f"{g} x{v['sigma_factor']:.3g} +- {sd(v):.2g}" if v.get("estimated") else f"{g} not calibrated"
+             for g, v in groups.items()]
+    links, sig = nz["links"], nz["sigmas"]
+    law = nz.get("camera_law_fit")
+    fit = (f"; camera law fitted: sigma0 {law['sigma0_deg']:.3g} deg, exponent {law['exponent']:.3g} (paper "
+           f"{sig['camera_sigma0_deg']['paper']:g} deg, {sig['gamma_exponent']['paper']:g})") if law else ""
+    paper = report.get("flown_paper") or {}
+    return [f"noise calibrated from the mission ({nz['iterations']} iterations): sigma factors " + ", ".join(parts)
+            + f"; {links['registration_sigma']} of {links['measured']} links with their registration's own sigma{fit}",
+            f"flown bound with the paper's noise: max std {_fmt(paper.get('max_std_m'))} m, mean "
+            f"{_fmt(paper.get('mean_std_m'))} m (calibrated: {_fmt(report['flown']['max_std_m'])} m, "
+            f"{_fmt(report['flown']['mean_std_m'])} m)"]
 
 
 def _columns(report: Report) -> tuple[str, str, str]:
@@ -127,6 +160,7 @@ def report_markdown(report: Report) -> str:
     line = _suggestion_line(report.get("suggestion", {}))
     if line:
         lines.append(f"- {line}")
+    lines += [f"- {x}" for x in noise_lines(report)]
     lines += [f"- {x}" for x in slam_lines(report)]
     if report["warnings"]:
         lines += ["", "## warnings", *[f"- {w}" for w in report["warnings"][:30]]]
@@ -166,7 +200,7 @@ def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
             if sug.get("best_at_grid_edge"):
                 console.print(f"  (at the edge of the sweep grid in {', '.join(sug['best_at_grid_edge'])}: "
                               "a wider sweep with `survey-replay design` may do better)")
-    for line in slam_lines(report):
+    for line in noise_lines(report) + slam_lines(report):
         console.print(line, markup=False, highlight=False)
     timings = ", ".join(f"{k} {v:.2f}s" for k, v in report.get("timings_s", {}).items())
     console.print(f"stage timings: {timings}")

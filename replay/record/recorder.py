@@ -198,7 +198,8 @@ class Recorder(Observer):
         self.scalars(L.DENSITY_PLOT, texture.density, "feature density", L.DENSITY_RGB, self._node_t_ns)
 
     def flown_bounds(self, b: FlownBounds) -> None:
-        """Measured and predicted links, the flown CRLB ellipses and the std plots."""
+        """Measured and predicted links, the flown CRLB ellipses and the std plots (the paper-law
+        bound's too, when the flown one is calibrated)."""
         pos = b.graph.positions
         self._ellipse_scale = b.ellipse_scale
         self._live = None
@@ -209,6 +210,9 @@ class Recorder(Observer):
                      self._node_t_ns)
         self.scalars(L.STD_FLOWN_PREDICTED, b.predicted.std_m, "flown (predicted links)",
                      L.STD_PREDICTED_RGB, self._node_t_ns)
+        if b.paper is not None:         # the paper-law bound beside the calibrated one
+            self.scalars(L.STD_FLOWN_PAPER, b.paper.std_m, "flown (measured links, paper's noise)",
+                         L.STD_FLOWN_PAPER_RGB, self._node_t_ns)
 
     def slam(self, e: SlamEstimate) -> None:
         """`world/slam/path`: the maximum-likelihood track; `world/slam/outliers`: the links

@@ -64,7 +64,8 @@ def test_recording_verifies_and_has_the_layout(tmp_path: Path, small_log: Path) 
                    "/world/flown/vehicle", "/world/flown/links/measured", "/world/flown/links/predicted",
                    "/world/flown/ellipses", "/world/replanned/path", "/world/replanned/nodes",
                    "/world/replanned/ellipses", "/world/featureless", "/plots/std/flown",
-                   "/plots/std/flown_predicted", "/plots/std/replanned", "/plots/feature_density", "/report",
+                   "/plots/std/flown_predicted", "/plots/std/flown_paper", "/plots/std/replanned",
+                   "/plots/feature_density", "/report",
                    "/world/featureless/footprints"):
         assert f"- {entity} -" in out, entity
     assert "- /world/mosaic/tile_" in out
