@@ -44,7 +44,8 @@ def calibrate_noise(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Came
     model and the paper's law for every link; "calibrated" measures it, or falls back to the
     paper's law with a warning."""
     law = np.repeat(np.asarray(links.sigma, dtype=float).reshape(-1, 1), 2, axis=1)
-    paper = NoiseCalibration(config.noise, "paper", None, cam, cam.model, law, np.zeros(links.n_links, bool))
+    paper = NoiseCalibration(config.noise, "paper", None, cam, cam.model, law, np.zeros(links.n_links, bool),
+                             odometry_rate=odometry_variance_rate(trajectory))
     if config.noise == "paper":
         return paper
     if config.navigation_only:

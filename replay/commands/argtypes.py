@@ -113,11 +113,13 @@ MODEL_OPTIONS = _model_options()
 MODEL_FLAGS = {o.field: o.flag for o in MODEL_OPTIONS}
 
 
-def add_model_options(group: argparse._ArgumentGroup, *, from_log: bool) -> None:
+def add_model_options(group: argparse._ArgumentGroup, *, from_log: bool, from_report: bool = False) -> None:
     """Add --sigma-v, --sigma-h, --camera-sigma0 and --gamma-exponent to a parser group.
 
     from_log: an analysis of a log (the default None means: from the log where it says, else
-    the model's default); otherwise (design) the default is the model's value.
+    the model's default); otherwise (design) the default is the model's value. from_report
+    (design): the parsed default is None, so that a value not given can come from a report
+    (`--noise-from`), else the model's value (`MODEL_OPTIONS` default).
     """
     for o in MODEL_OPTIONS:
         if from_log:
@@ -125,5 +127,7 @@ def add_model_options(group: argparse._ArgumentGroup, *, from_log: bool) -> None
             group.add_argument(o.flag, *o.aliases, dest=o.field, type=o.parse, default=None, metavar=o.metavar,
                                help=f"{o.help} (default: {where})")
         else:
-            group.add_argument(o.flag, *o.aliases, dest=o.field, type=o.parse, default=o.default,
-                               metavar=o.metavar, help=f"{o.help} (default {o.default:g})")
+            tail = ", or the report's with --noise-from)" if from_report else ")"
+            group.add_argument(o.flag, *o.aliases, dest=o.field, type=o.parse,
+                               default=None if from_report else o.default, metavar=o.metavar,
+                               help=f"{o.help} (default {o.default:g}{tail}")

@@ -41,13 +41,16 @@ def design_document(result: SweepResult, model: SensorModel, *, fov_deg: float,
                     line_length_m: float | None, width_m: float | None, normalised: bool,
                     budget_m: float | None, margin: int, best: PlanResult | None,
                     front: list[PlanResult], marks: Mapping[str, PlanResult],
-                    configuration: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                    configuration: Mapping[str, Any] | None = None, sources: Mapping[str, str] | None = None,
+                    paper_law: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The JSON document of a sweep: camera, model, survey, grid, arrays (rows h, columns d;
     null where a plan cannot be flown), best plan, Pareto front and marks. Under an endurance
     budget `survey.nodes` is the grid of node counts (rows h, columns d) and `survey.budget`
     says what set them; with a fixed count it is that count and `budget` is null. Last the
     `provenance` (`replay.output.provenance`), with `configuration`: the options the sweep ran
-    with."""
+    with. `sources`: where each model and camera value came from (an option, a report's noise
+    with --noise-from, the default); `paper_law`: with --noise-from, the same sweep under the
+    report's paper-law noise (its values, best plan, marks, range of max std)."""
     b = result.budget
     nodes: Any = result.node_counts.tolist() if b is not None else result.nodes
     return {
@@ -70,6 +73,8 @@ def design_document(result: SweepResult, model: SensorModel, *, fov_deg: float,
         "best": best.to_dict() if best else None,
         "pareto_front": [p.to_dict() for p in front],
         "marks": {name: mark_dict(p, model) for name, p in marks.items()},
+        "sources": dict(sources or {}),
+        "paper_law": None if paper_law is None else dict(paper_law),
         "provenance": provenance(configuration, DESIGN_LIBRARIES),
     }
 

@@ -150,9 +150,13 @@ def _noise(a: Analysis) -> dict:
         return {"mode": "paper", "status": "paper", "reason": None}
     paper, model = nz.paper_model, nz.camera.model
     pair = lambda p, c: {"paper": json_float(p), "calibrated": json_float(c) if nz.calibrated else None}
+    # the flown odometry's own noise before calibration (the logged covariances), as the model's
+    # sigma_v at its ping period: what the paper-law bound used
+    rate = nz.odometry_rate
+    sigma_v = math.sqrt(rate / paper.dvl_period) if math.isfinite(rate) and rate > 0 else paper.sigma_v
     block: dict[str, Any] = {
         "mode": nz.mode, "status": nz.status, "reason": nz.reason,
-        "sigmas": {"sigma_v_mps": pair(paper.sigma_v, model.sigma_v),
+        "sigmas": {"sigma_v_mps": pair(sigma_v, model.sigma_v),
                    "sigma_h_deg": pair(_degrees(paper.sigma_h), _degrees(model.sigma_h)),
                    "camera_sigma0_deg": pair(_degrees(paper.sigma_c0), _degrees(model.sigma_c0)),
                    "gamma_exponent": pair(paper.gamma_exponent, model.gamma_exponent)},

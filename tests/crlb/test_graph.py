@@ -31,9 +31,9 @@ def test_camera_sigma_is_per_link_and_component() -> None:
     links = np.array([[0, 1], [0, 2], [1, 2]])
     one = PoseGraph(states, *odo, links, np.array([1e-3, 2e-3, 3e-3]))      # (k,): both components
     np.testing.assert_array_equal(one.camera_sigma, [[1e-3, 1e-3], [2e-3, 2e-3], [3e-3, 3e-3]])
-    scalar = PoseGraph(states, *odo, links, 5e-4)
+    scalar = PoseGraph(states, *odo, links, np.array(5e-4))
     np.testing.assert_array_equal(scalar.camera_sigma, np.full((3, 2), 5e-4))
-    both = PoseGraph(states, *odo, links, [[1e-3, 4e-3], [2e-3, 5e-3], [3e-3, 6e-3]])
+    both = PoseGraph(states, *odo, links, np.array([[1e-3, 4e-3], [2e-3, 5e-3], [3e-3, 6e-3]]))
     np.testing.assert_array_equal(both.bearing_sigma, [1e-3, 2e-3, 3e-3])
     np.testing.assert_array_equal(both.heading_sigma, [4e-3, 5e-3, 6e-3])
     kept = both.subgraph(np.array([True, False, True]))           # the link (0, 2) alone keeps its pair

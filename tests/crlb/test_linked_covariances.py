@@ -2,6 +2,8 @@
 with supernodes of one node and of many (so that pairs meet in S_PP and in S_UP)."""
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ from crlb.linked_covariances import NotInPatternError, linked_covariances
 from crlb.marginals import SingularInformationError
 
 
-def graph_and_model(frame: str) -> tuple[PoseGraph, SensorModel]:
+def graph_and_model(frame: Literal["world", "body"]) -> tuple[PoseGraph, SensorModel]:
     model = SensorModel(camera_frame=frame)
     rng = np.random.default_rng(7)
     g = planned_graph(boustrophedon(0.3, 0.5, 60, line_length=3.0), model)
@@ -22,7 +24,7 @@ def graph_and_model(frame: str) -> tuple[PoseGraph, SensorModel]:
 
 @pytest.mark.parametrize("min_dofs", [1, 48])
 @pytest.mark.parametrize("frame", ["world", "body"])
-def test_pair_blocks_equal_dense_inverse(frame: str, min_dofs: int, monkeypatch) -> None:
+def test_pair_blocks_equal_dense_inverse(frame: Literal["world", "body"], min_dofs: int, monkeypatch) -> None:
     monkeypatch.setattr(cholesky, "MIN_SUPERNODE_DOFS", min_dofs)
     g, model = graph_and_model(frame)
     S = np.linalg.inv(fisher_information(g, model).toarray())
