@@ -34,7 +34,8 @@ def cli(*args) -> subprocess.CompletedProcess:
 def run(tmp_path_factory):
     d = tmp_path_factory.mktemp("nav")
     log = write_log(d / "nav.mcap", "mcap", navigation_log())
-    p = cli(log, "--node-period", "1", "--sigma-v", SIGMA_V, "--out", d / "out")
+    # the world frame: the predicted bound's hand derivation below is the paper's azimuth's
+    p = cli(log, "--node-period", "1", "--sigma-v", SIGMA_V, "--camera-frame", "world", "--out", d / "out")
     assert p.returncode == 0, p.stderr
     return d / "out", p, json.loads((d / "out" / "nav.report.json").read_text())
 
