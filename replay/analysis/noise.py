@@ -24,7 +24,6 @@ import numpy as np
 
 from crlb.calibration import Calibration, CameraLaw, calibrate, fit_camera_law
 from crlb.graph import PoseGraph, separated
-from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.sensors import SensorModel
 from crlb.slam import camera_measurements_from_registration, dead_reckoning_measurements, heading_reference
 
@@ -72,8 +71,8 @@ def calibrate_noise(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Came
     try:
         cal = calibrate(prior, measurements, cam.model, start)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-        kind = "not positive definite" if isinstance(exc, (SingularInformationError, UnboundedNodesError)) else ""
-        return _fallback(paper, f"the calibration's SLAM solve failed ({exc}){'; ' + kind if kind else ''}")
+        # (ValueError includes crlb.marginals' SingularInformationError: a graph the leverages cannot invert)
+        return _fallback(paper, f"the calibration's SLAM solve failed ({' '.join(str(exc).split())})")
     missing = [g for g in ("bearing", "heading") if g not in cal.estimated]
     if missing:
         return _fallback(paper, "; ".join(f"the camera {g} group cannot be calibrated: {cal.skipped[g]}"

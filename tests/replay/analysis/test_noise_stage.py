@@ -126,3 +126,23 @@ def test_the_defaults_are_the_body_frame_and_the_calibrated_noise() -> None:
 
     values, sources, _ = design_values(parsers["design"].parse_args([]), None)
     assert values["camera_frame"] == "world" and sources["camera_frame"] == "default"
+
+
+def test_a_failing_calibration_falls_back_to_the_paper_law(monkeypatch) -> None:
+    import replay.analysis.noise as noise_stage
+
+    def broken(*args, **kwargs):
+        raise ValueError("the pose graph's information is not positive definite: some direction of the graph "
+                         "is not observed")
+
+    monkeypatch.setattr(noise_stage, "calibrate", broken)
+    traj, links, cam = mission(n=60)
+    noise = calibrate_noise(traj, links, cam, AnalysisConfig(log=LOG))
+    assert noise.status == "fallback" and noise.camera is cam and noise.calibration is None
+    assert "the calibration's SLAM solve failed (the pose graph's information is not positive definite" in \
+        str(noise.reason)
+    assert len(noise.warnings) == 1 and "the paper's law is used" in noise.warnings[0]
+    # the bounds are then the paper's, and the estimate is solved as before
+    b = bound_flown(traj, links, noise.camera, noise=noise)
+    assert b.paper is None
+    assert estimate_slam(traj, links, b, noise.camera, noise).solution.success
