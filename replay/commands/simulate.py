@@ -85,6 +85,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="DVL velocity noise per axis, m/s (default 0.012)")
     s.add_argument("--heading-rate", type=float, default=10.0, metavar="HZ", help="heading (IMU) rate, Hz (default 10)")
     s.add_argument("--sigma-h", type=float, default=1.0, metavar="DEG", help="heading noise, deg (default 1)")
+    s.add_argument("--dvl-invalid", type=float, default=0.0, metavar="FRACTION",
+                   help="share of the DVL pings written invalid (no bottom lock, garbage velocity), "
+                        "as real drivers do (default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -94,8 +97,8 @@ FLAGS = {"nodes": "--nodes", "d": "--d", "h": "--h", "line_length": "--line-leng
          "image_size": "--image-size",
          "featureless": "--featureless", "current": "--current", "heading_wander_deg": "--heading-wander",
          "sigma_v": "--sigma-v", "sigma_h_deg": "--sigma-h", "dvl_rate": "--dvl-rate",
-         "heading_rate": "--heading-rate", "jpeg_quality": "--jpeg-quality", "seed": "--seed",
-         "format": "--format"}
+         "heading_rate": "--heading-rate", "dvl_invalid_fraction": "--dvl-invalid",
+         "jpeg_quality": "--jpeg-quality", "seed": "--seed", "format": "--format"}
 
 
 def _for_command_line(exc: ConfigError) -> Exception:
@@ -120,7 +123,8 @@ def _mission_config(args: argparse.Namespace) -> MissionConfig:
         featureless=tuple(_floats("--featureless", f, 4) for f in args.featureless),  # type: ignore[misc]
         current=_floats("--current", args.current, 2),  # type: ignore[arg-type]
         heading_wander_deg=args.heading_wander, sigma_v=args.sigma_v, sigma_h_deg=args.sigma_h,
-        dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, jpeg_quality=args.jpeg_quality,
+        dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, dvl_invalid_fraction=args.dvl_invalid,
+        jpeg_quality=args.jpeg_quality,
         seed=args.seed)
 
 

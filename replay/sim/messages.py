@@ -133,13 +133,14 @@ class MessageFactory:
             alt = float(p.dvl_altitude[i])
             var = cfg.sigma_v ** 2
             rng_m = alt / self.beams[0, 2]
+            ok = p.dvl_valid is None or bool(p.dvl_valid[i])
             return T[DVL_TYPE](
                 header=hdr, velocity_mode=1, dvl_type=0,
                 velocity=self.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2])),
                 velocity_covar=np.diag([var, var, var]).ravel().astype(np.float64),
                 altitude=alt, course_gnd=float(math.atan2(v[1], v[0])),
-                speed_gnd=float(math.hypot(v[0], v[1])), num_good_beams=4, sound_speed=np.float32(1500.0),
-                beam_ranges_valid=True, beam_velocities_valid=True,
+                speed_gnd=float(math.hypot(v[0], v[1])), num_good_beams=4 if ok else 2,
+                sound_speed=np.float32(1500.0), beam_ranges_valid=True, beam_velocities_valid=ok,
                 beam_unit_vec=[self.Vector3(x=float(b[0]), y=float(b[1]), z=float(b[2])) for b in self.beams],
                 range=np.full(4, rng_m, np.float64), range_covar=np.full(4, 0.01 ** 2, np.float32),
                 beam_quality=np.ones(4, np.float32), beam_velocity=(self.beams @ v).astype(np.float32),

@@ -50,6 +50,9 @@ class MissionConfig:
     current: water current (east, north) m/s; heading_wander_deg: amplitude of the slow
     yaw wander around the crab-corrected course; sigma_v: DVL noise per axis (m/s);
     sigma_h_deg: heading noise (deg); dvl_rate / heading_rate (Hz); altitude_sigma (m);
+    dvl_invalid_fraction: share of the DVL pings written as a real driver writes a lost bottom
+    lock (invalid flag, fewer than 3 good beams, a garbage velocity), drawn from their own
+    seeded stream so that the other samples do not change with it;
     jpeg_quality 1..100; seed: one seed for path noise, seabed and image noise.
     """
 
@@ -72,6 +75,7 @@ class MissionConfig:
     dvl_rate: float = 5.0
     heading_rate: float = 10.0
     altitude_sigma: float = 0.005
+    dvl_invalid_fraction: float = 0.0
     jpeg_quality: int = 80
     seed: int = 0
 
@@ -89,6 +93,8 @@ class MissionConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise bad(name, value, "need a number >= 0")
+        if not (math.isfinite(self.dvl_invalid_fraction) and 0 <= self.dvl_invalid_fraction < 1):
+            raise bad("dvl_invalid_fraction", self.dvl_invalid_fraction, "need a fraction in [0, 1)")
         if not 0 < self.fov_deg < 180:
             raise bad("fov_deg", self.fov_deg, "need degrees in (0, 180)")
         if not math.isfinite(self.camera_yaw_deg):
@@ -138,7 +144,7 @@ class MissionPlan:
     img_t: np.ndarray          # (n,) s
     img_pose: np.ndarray       # (n, 3) true [x, y, yaw] at the image times
     dvl_t: np.ndarray          # (k,) s
-    dvl_velocity: np.ndarray   # (k, 3) measured body-frame (FLU) ground velocity, m/s
+    dvl_velocity: np.ndarray   # (k, 3) measured body-frame (FLU) ground velocity, m/s (garbage where invalid)
     dvl_true: np.ndarray       # (k, 3) true body-frame velocity, m/s
     dvl_altitude: np.ndarray   # (k,) measured altitude, m
     imu_t: np.ndarray          # (j,) s
@@ -146,6 +152,7 @@ class MissionPlan:
     imu_yaw_true: np.ndarray   # (j,) true yaw, rad (unwrapped)
     imu_yaw_rate: np.ndarray   # (j,) measured yaw rate, rad/s
     t_first: float = 0.0       # s, time of the first sensor sample (log start)
+    dvl_valid: np.ndarray | None = None   # (k,) bool, the ping has bottom lock (None: every ping)
 
     def to_ns(self, t: np.ndarray) -> np.ndarray:
         """Absolute log time (int64 ns) of mission times t (s)."""
@@ -225,6 +232,7 @@ def plan_mission(cfg: MissionConfig) -> MissionPlan:
     dvl_true = np.column_stack([c * vgx + s * vgy, -s * vgx + c * vgy, np.zeros_like(vgx)])
     dvl_velocity = dvl_true + rng.normal(0.0, cfg.sigma_v, dvl_true.shape)
     dvl_altitude = cfg.scene_depth + rng.normal(0.0, cfg.altitude_sigma, len(dvl_t))
+    dvl_valid = _invalid_pings(cfg, dvl_velocity)
 
     imu_t = np.arange(-LEAD_S + 0.037, t_end + LEAD_S, 1.0 / cfg.heading_rate)
     imu_yaw_true = yaw_at(imu_t)
@@ -233,7 +241,24 @@ def plan_mission(cfg: MissionConfig) -> MissionPlan:
 
     t_first = float(min(dvl_t[0], imu_t[0], img_t[0]))
     return MissionPlan(cfg, nodes, img_t, img_pose, dvl_t, dvl_velocity, dvl_true, dvl_altitude,
-                       imu_t, imu_yaw, imu_yaw_true, imu_yaw_rate, t_first)
+                       imu_t, imu_yaw, imu_yaw_true, imu_yaw_rate, t_first, dvl_valid)
+
+
+def _invalid_pings(cfg: MissionConfig, velocity: np.ndarray) -> np.ndarray | None:
+    """Mark cfg.dvl_invalid_fraction of the pings invalid and overwrite their velocity with
+    garbage, as drivers do on a lost bottom lock (uniform in +-5 m/s per axis, or a vendor's
+    'bad' value -32.768 m/s); in place. Its own random stream ([seed, 11]): the other samples
+    of a seed are the same with or without invalid pings. None when there are none."""
+    if cfg.dvl_invalid_fraction <= 0:
+        return None
+    rng = np.random.default_rng([cfg.seed, 11])
+    k = len(velocity)
+    bad = np.zeros(k, dtype=bool)
+    bad[rng.choice(k, size=int(round(cfg.dvl_invalid_fraction * k)), replace=False)] = True
+    garbage = rng.uniform(-5.0, 5.0, (int(bad.sum()), 3))
+    garbage[rng.random(len(garbage)) < 0.3] = -32.768
+    velocity[bad] = garbage
+    return ~bad
 
 
 def _states_at(wp: np.ndarray, s_sorted: np.ndarray) -> np.ndarray:
