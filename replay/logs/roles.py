@@ -260,11 +260,18 @@ MISSING_HINT = {"dvl": "--dvl TOPIC (or --dvl TOPIC:FIELD.PATH for a vector insi
 
 def require_roles(roles: Roles, topics: list[TopicInfo], images: bool = True,
                   damage: list[str] | None = None) -> None:
-    """MissingDataError (exit 4) listing the log's topics when a needed role has none; the
-    first of `damage` (the reader's warnings) is named too: a damaged log loses topics."""
+    """MissingDataError (exit 4) listing the log's topics when a needed role has none, or when
+    the image topic holds no message; the first of `damage` (the reader's warnings) is named
+    too: a damaged log loses topics."""
     missing = missing_roles(roles, images)
+    why = f" (the log is damaged: {damage[0]})" if damage else ""
     if missing:
-        why = f" (the log is damaged: {damage[0]})" if damage else ""
         raise MissingDataError(
             f"log has no {' / '.join(missing)} topic{why}; topics: {listing(topics)}; "
             "name them with " + "; ".join(MISSING_HINT[m] for m in missing) + " if present")
+    count = {t.name: t.count for t in topics}
+    if images and count.get(roles.images) == 0:
+        # A camera driver that was started but never published: as good as no camera.
+        raise MissingDataError(
+            f"image topic {roles.images} holds no image (0 messages){why}; topics: {listing(topics)}; "
+            "name another with " + MISSING_HINT["images"])

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from log_fixtures import basic_log, write_log
+from log_fixtures import basic_log, navigation_log, write_log
+from replay.logs import types as T
 from repo import ROOT, SAMPLE
 
 pytestmark = pytest.mark.e2e
@@ -49,6 +50,19 @@ def test_no_dvl_topic(tmp_path: Path) -> None:
     p = run(path, "--out", tmp_path / "out")
     assert_clean_error(p, 4)
     assert "dvl" in p.stderr.lower()
+
+
+@pytest.mark.parametrize("fmt,name", [("ros1", "empty.bag"), ("mcap-ros1", "empty.mcap")])
+def test_an_image_topic_without_images_exits_4_with_the_node_period_hint(tmp_path: Path, fmt: str,
+                                                                          name: str) -> None:
+    """A camera driver that was started but never published: the topic is in the log (these
+    writers declare it), with no message. As a log without a camera topic: exit 4, and the
+    message says how to analyse the navigation alone."""
+    log = navigation_log(duration_s=5.0) + [("/camera/image_raw", T.IMAGE, [])]
+    path = write_log(tmp_path / name, fmt, log)
+    p = run(path, "--out", tmp_path / "out")
+    assert_clean_error(p, 4, "/camera/image_raw", "holds no image", "--node-period S", "--images TOPIC")
+    assert not (tmp_path / "out" / f"{path.stem}.report.json").exists()
 
 
 def test_unwritable_out(tmp_path: Path) -> None:
