@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from log_fixtures import basic_log, navigation_log, write_log
 from replay.logs import types as T
+
+from log_fixtures import basic_log, navigation_log, write_log
 from repo import ROOT, SAMPLE
 
 pytestmark = pytest.mark.e2e
