@@ -81,9 +81,10 @@ error (about 1 deg: 17 cm at 10 m).
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
@@ -97,6 +98,7 @@ from .fisher import camera_jacobians
 from .geometry import wrap_angle
 from .graph import PoseGraph
 from .node_blocks import node_blocks
+from .robust import CauchyRows, cauchy_weights, chi2_gate, false_alarm_probability, link_chi2, robust_scale
 from .sensors import SensorModel
 
 #: Camera links whose Jacobian blocks are formed at a time (about 100 bytes each).
@@ -121,6 +123,23 @@ FAR_REDUCTION = 2.0
 GTOL = 1e-6
 REFRESH_NFEV = 8
 MAX_NFEV = 200
+#: A call that lowers the cost by less than this fraction ends the calls (`_converge`).
+STALL_REDUCTION = 1e-12
+#: Cauchy scale of the robust pass, in robust-scale units of the normalised residuals
+#: (crlb.robust): residuals well inside it count as squares, far beyond it hardly at all.
+ROBUST_C = 3.0
+#: Function evaluations of the Cauchy pass at most: it only has to free the good links from
+#: the false ones' pull before the gate; the gate's least-squares rounds then converge.
+ROBUST_NFEV = 2 * REFRESH_NFEV
+#: The robust heading reference's Cauchy scale starts at half the largest residual and halves
+#: each iteration down to ROBUST_C (graduated: a false link at thousands of sigma first pulls
+#: less, before good links that it dragged are judged); then at most HEADING_FINAL iterations.
+HEADING_FINAL = 8
+#: Levenberg-Marquardt damping of a factorisation that breaks down (`damped_cholesky`): the
+#: first lambda, its growth per failure, and the last (which always factorises).
+DAMPING_START = 1e-10
+DAMPING_GROWTH = 100.0
+DAMPING_MAX = 1.0
 
 
 @dataclass(frozen=True)
@@ -177,41 +196,122 @@ def dead_reckoning_measurements(graph: PoseGraph, camera_rad: np.ndarray,
 
 
 def heading_reference(graph: PoseGraph, compass_rad: np.ndarray, relative_heading_rad: np.ndarray,
-                      sigma_rad: np.ndarray | None = None) -> np.ndarray:
+                      sigma_rad: np.ndarray | None = None, weights: np.ndarray | None = None) -> np.ndarray:
     """(n,) maximum-likelihood headings (rad, ENU yaw, wrapped) from the compass and the relative
     headings of the graph's camera links alone: min sum ((theta_i - c_i) / sigma_h,i)^2 +
     sum ((theta_j - theta_i - dtheta_ij) / sigma_ij)^2, a linear problem on the unwrapped
     differences, solved by one sparse factorisation. No anchor: the compass observes the
-    absolute heading. sigma_rad: (k,) link noise (default the graph's camera_sigma).
+    absolute heading. sigma_rad: (k,) link noise (default the graph's camera_sigma, its
+    relative-heading column if it has two); weights: (k,) factors on the links' information
+    (default 1; the robust reference's IRLS weights).
 
-    Nodes without a finite compass sigma take their heading through the links; a node with
-    neither keeps its compass value (or 0); ValueError if linked nodes have no compass at all."""
+    Nodes without a finite compass sigma take their heading through the links; a group of
+    nodes joined by links without any compass keeps its lowest node's given value (or 0) and
+    the links' differences from it (its own gauge, as `free_parts`); a node with neither keeps
+    its value (or 0)."""
     n = graph.n_nodes
     c = np.asarray(compass_rad, dtype=float).reshape(n)
     links = graph.camera_links
-    sig = graph.camera_sigma if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
+    sig = _heading_sigma(graph) if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
     has = np.isfinite(graph.compass_sigma) & np.isfinite(c)
     w_c = np.where(has, 1.0 / np.where(has, graph.compass_sigma, 1.0) ** 2, 0.0)
     # Linearise about the compass: theta = c + delta, so every residual is a wrapped constant
     # plus a linear term (the problem is then exactly linear in delta).
-    base = np.where(has, c, 0.0)
+    base = np.where(np.isfinite(c), c, 0.0)
     i, j = links[:, 0], links[:, 1]
     z = wrap_angle(np.asarray(relative_heading_rad, dtype=float) - (base[j] - base[i]))
-    w = 1.0 / sig ** 2
+    w = 1.0 / sig ** 2 if weights is None else np.asarray(weights, dtype=float) / sig ** 2
     L = sp.coo_matrix((np.concatenate([-w, -w, w, w]),
                        (np.concatenate([i, j, i, j]), np.concatenate([j, i, i, j]))), shape=(n, n))
     A = (L + sp.diags(w_c)).tocsc()
     b = np.bincount(j, weights=w * z, minlength=n) - np.bincount(i, weights=w * z, minlength=n)
+    held = np.zeros(n)
+    held[_untied_roots(n, links, has)] = 1.0          # a linked group without compass: delta = 0 at its root
     isolated = np.asarray(A.diagonal() == 0)
-    A = A + sp.diags(isolated.astype(float))          # nodes with nothing: delta = 0
+    A = A + sp.diags(isolated.astype(float) + held)   # nodes with nothing: delta = 0
     from scipy.sparse.linalg import splu
 
-    try:
-        delta = splu(A).solve(b)
-    except RuntimeError:            # a linked group of nodes without any compass
-        raise ValueError("the headings are not determined: some nodes joined by camera links have "
-                         "no compass measurement") from None
+    delta = splu(A).solve(b)
     return np.asarray(wrap_angle(base + delta))
+
+
+def _heading_sigma(graph: PoseGraph) -> np.ndarray:
+    """(k,) relative-heading noise of the graph's links, rad: camera_sigma, or its second
+    column where it holds one per component."""
+    sig = np.asarray(graph.camera_sigma, dtype=float)
+    return sig[:, 1] if sig.ndim == 2 else sig
+
+
+def robust_heading_reference(graph: PoseGraph, compass_rad: np.ndarray, relative_heading_rad: np.ndarray,
+                             sigma_rad: np.ndarray | None = None,
+                             gate_sigma: float = GATE_SIGMA) -> tuple[np.ndarray, np.ndarray]:
+    """`heading_reference` with a Cauchy loss on the relative headings, and the links it
+    rejects: ((n,) headings rad, (k,) bool suspects).
+
+    Iteratively reweighted least squares from the plain solution: weights 1 / (1 + (r / c)^2)
+    of each link's normalised residual r = wrap(theta_j - theta_i - dtheta_ij) / sigma_ij, the
+    scale c from half the largest |r| halved each iteration down to ROBUST_C x the residuals'
+    robust scale s (crlb.robust), then at most HEADING_FINAL iterations there (until no weight
+    moves by 1e-3). A false registration's relative heading (up to pi off, at a thousandth
+    of a radian) would otherwise bend the headings of every node around it, and with them
+    every world-frame azimuth built on them. Suspects: |r| beyond gate_sigma x s at the end."""
+    sig = _heading_sigma(graph) if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
+    links = graph.camera_links
+    rel = np.asarray(relative_heading_rad, dtype=float)
+    ref = heading_reference(graph, compass_rad, rel, sig)
+    if not len(links):
+        return ref, np.zeros(0, dtype=bool)
+
+    def normalised(h: np.ndarray) -> np.ndarray:
+        return np.asarray(wrap_angle(h[links[:, 1]] - h[links[:, 0]] - rel)) / sig
+
+    r = normalised(ref)
+    s = robust_scale(r)
+    c = max(ROBUST_C * s, 0.5 * float(np.max(np.abs(r))))
+    w = np.ones(len(links))
+    final = 0
+    while final < HEADING_FINAL:
+        w_new = cauchy_weights(r, c)
+        settled = c <= ROBUST_C * s and np.max(np.abs(w_new - w)) < 1e-3
+        w = w_new
+        ref = heading_reference(graph, compass_rad, rel, sig, weights=np.maximum(w, 1e-12))
+        r = normalised(ref)
+        if settled:
+            break
+        final += c <= ROBUST_C * s
+        c = max(ROBUST_C * s, 0.5 * c)
+    return ref, np.abs(r) > gate_sigma * robust_scale(r)
+
+
+def free_parts(graph: PoseGraph) -> np.ndarray:
+    """(g,) flat state indices 3 i + c (c: 0 x, 1 y, 2 theta) that need a gauge of their own
+    besides node 0's anchor: the parts of the graph its measurements do not tie to node 0.
+
+    Positions: each connected component of the nodes joined by odometry edges or camera links
+    that does not hold node 0 floats as a whole; its lowest node's x and y are held. (A part
+    joined only by camera links is tied in direction, not in scale: that freedom is left to
+    the damped steps, `_Preconditioner`.) Headings: each component of the nodes joined by
+    camera links (relative headings) that holds neither node 0 nor a node with a compass
+    turns freely; its lowest node's theta is held. Empty for every graph the CRLB bounds."""
+    n = graph.n_nodes
+    node0 = np.arange(n) == 0
+    xy = _untied_roots(n, np.vstack([graph.odometry_edges, graph.camera_links]), node0)
+    theta = _untied_roots(n, graph.camera_links, node0 | np.isfinite(graph.compass_sigma))
+    return np.sort(np.concatenate([3 * xy, 3 * xy + 1, 3 * theta + 2])).astype(np.int64)
+
+
+def _untied_roots(n: int, pairs: np.ndarray, tied: np.ndarray) -> np.ndarray:
+    """The lowest node of every connected component of the n nodes joined by `pairs` (k, 2)
+    that holds no node where `tied` (n,) is True."""
+    from scipy.sparse.csgraph import connected_components
+
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    A = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(A, directed=False)
+    held = np.zeros(label.max() + 1 if n else 0, dtype=bool)
+    held[label[tied]] = True
+    roots = np.unique(label, return_index=True)[1]          # lowest node of each component
+    return roots[~held[label[roots]]].astype(np.int64)
 
 
 def camera_measurements_from_registration(bearing_body_rad: np.ndarray, relative_heading_rad: np.ndarray,
@@ -255,6 +355,16 @@ class SlamSolution:
     outliers : (q,) indices into graph.camera_links of the links left out of the final solve
         (beyond the gate; see the module docstring).
     gate_sigma : the gate.
+    robust : whether the Cauchy pass ran (`solve`); residual_scale : (2,) robust scale
+        [azimuth, relative heading] of the normalised camera residuals the gate divides by
+        (crlb.robust; 1 when they scatter as the model says, or without the robust pass);
+        chi2_gate : the gate on link_chi2 (crlb.robust.chi2_gate).
+    gauges : (g,) flat state indices 3 i + c held at their start besides node 0's anchor
+        (`free_parts`: parts of the graph nothing ties to node 0).
+    damping : the largest Levenberg-Marquardt lambda a factorisation needed (0: none).
+    odometry_chi2, odometry_rows : sum of the squared whitened odometry residuals at the
+        solution, and their number: under the model its mean is the odometry's redundancy,
+        at most odometry_rows (far more: the camera links pull against the DVL).
     """
 
     states: np.ndarray
@@ -272,6 +382,19 @@ class SlamSolution:
     camera_residual: np.ndarray
     outliers: np.ndarray
     gate_sigma: float
+    robust: bool = False
+    residual_scale: np.ndarray = field(default_factory=lambda: np.ones(2))
+    chi2_gate: float = math.inf
+    gauges: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    damping: float = 0.0
+    odometry_chi2: float = math.nan
+    odometry_rows: int = 0
+
+    @property
+    def link_chi2(self) -> np.ndarray:
+        """(k,) the gate's statistic of each camera link, (r_a / s_a)^2 + (r_h / s_h)^2 with
+        s = residual_scale (crlb.robust)."""
+        return link_chi2(self.camera_residual, self.residual_scale)
 
     @property
     def link_residual(self) -> np.ndarray:
@@ -287,11 +410,9 @@ class SlamSolution:
 
 def expected_false_alarms(links: int, gate_sigma: float = GATE_SIGMA) -> float:
     """Good links expected above the gate under the model, at most: each of a link's two
-    rows exceeds it with probability erfc(gate / sqrt(2)) (residual variance <= 1)."""
-    from scipy.special import erfc
-
-    p = float(erfc(gate_sigma / np.sqrt(2.0)))
-    return links * (1.0 - (1.0 - p) ** 2)
+    rows exceeds it with probability erfc(gate / sqrt(2)) (residual variance <= 1); the
+    chi-square gate has the same rate (crlb.robust.chi2_gate)."""
+    return 0.0 if math.isinf(gate_sigma) else links * false_alarm_probability(gate_sigma)
 
 
 class SlamProblem:
@@ -300,11 +421,14 @@ class SlamProblem:
     (m, m, rad). `use` (k,) bool keeps a subset of the camera links (default all).
 
     Row order: odometry (2 per edge), compass (nodes with a finite sigma), camera (azimuth,
-    relative heading per used link), anchor (x_0, y_0, theta_0). `m` rows, `shape` (m, 3n).
+    relative heading per used link), anchor (x_0, y_0, theta_0), then one row per extra gauge
+    (`gauges`: flat state indices 3 i + c, held at `gauge_values` with the anchor's weight;
+    `free_parts`). `m` rows, `shape` (m, 3n).
     """
 
     def __init__(self, graph: PoseGraph, z: GraphMeasurements, model: SensorModel,
-                 use: np.ndarray | None = None):
+                 use: np.ndarray | None = None, gauges: np.ndarray | None = None,
+                 gauge_values: np.ndarray | None = None):
         z.check(graph)
         if use is None:
             use = np.ones(len(graph.camera_links), dtype=bool)
@@ -325,7 +449,11 @@ class SlamProblem:
         self.w_cam = 1.0 / graph.camera_sigma[use]
         self.anchor = z.anchor
         self.w_anchor = float(np.sqrt(model.anchor_information))
-        self.m = 2 * len(e) + len(has) + 2 * len(self.links) + 3
+        self.gauges = np.zeros(0, dtype=np.int64) if gauges is None else np.asarray(gauges, dtype=np.int64)
+        self.gauge_values = np.asarray(np.zeros(0) if gauge_values is None else gauge_values, dtype=float)
+        if self.gauge_values.shape != self.gauges.shape:
+            raise ValueError(f"{len(self.gauges)} gauges but {self.gauge_values.size} gauge values")
+        self.m = 2 * len(e) + len(has) + 2 * len(self.links) + 3 + len(self.gauges)
         self._structure()
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
@@ -343,7 +471,25 @@ class SlamProblem:
         r_cam = np.column_stack([r_az, r_rel]).ravel()
         a = X[0] - self.anchor
         a[2] = wrap_angle(a[2])
-        return np.concatenate([r_odo, r_compass, r_cam, self.w_anchor * a])
+        return np.concatenate([r_odo, r_compass, r_cam, self.w_anchor * a, self._gauge_residuals(x)])
+
+    def _gauge_residuals(self, x: np.ndarray) -> np.ndarray:
+        """The extra gauges' rows: anchor weight x (state - held value), headings wrapped."""
+        d = x[self.gauges] - self.gauge_values
+        heading = self.gauges % 3 == 2
+        d[heading] = wrap_angle(d[heading])
+        return self.w_anchor * d
+
+    @property
+    def camera_rows(self) -> slice:
+        """The rows of the camera links (azimuth, relative heading per used link, interleaved)."""
+        start = 2 * len(self.e) + len(self.compass_nodes)
+        return slice(start, start + 2 * len(self.links))
+
+    @property
+    def odometry_rows(self) -> slice:
+        """The rows of the odometry edges (2 per edge)."""
+        return slice(0, 2 * len(self.e))
 
     def _structure(self) -> None:
         """Row and column of every Jacobian entry, in the order `jacobian` fills them."""
@@ -365,9 +511,10 @@ class SlamProblem:
         rel_r = np.repeat((ra + 1)[:, None], 2, axis=1)
         rel_c = np.stack([3 * i + 2, 3 * j + 2], axis=1)
         o += 2 * kc
-        rows = np.concatenate([odo_r.ravel(), cmp_r, az_r.ravel(), rel_r.ravel(), o + np.arange(3)])
+        rows = np.concatenate([odo_r.ravel(), cmp_r, az_r.ravel(), rel_r.ravel(), o + np.arange(3),
+                               o + 3 + np.arange(len(self.gauges))])
         cols = np.concatenate([odo_c.ravel(), cmp_c, np.stack(az_c, axis=1).ravel(), rel_c.ravel(),
-                               np.arange(3)])
+                               np.arange(3), self.gauges])
         self.shape = (self.m, 3 * self.n)
         # The CSR layout, made once: `jacobian` writes each value straight to its CSR position
         # (`_slot`, in the triplet order above) and shares these index arrays, read-only, between
@@ -403,7 +550,7 @@ class SlamProblem:
             G = camera_jacobians(X, c[a:b], self.frame) * self.w_cam[a:b, None, None]
             data[at[o_az + a * len(az_cols):o_az + b * len(az_cols)]] = G[:, 0, az_cols].ravel()
             data[at[o_rel + 2 * a:o_rel + 2 * b]] = G[:, 1, [2, 5]].ravel()
-        data[at[-3:]] = self.w_anchor
+        data[at[len(at) - 3 - len(self.gauges):]] = self.w_anchor       # anchor and extra gauges
         J = sp.csr_matrix((data, self._indices, self._indptr), shape=self.shape, copy=False)
         if self._canonical:
             J.has_canonical_format = True
@@ -466,13 +613,11 @@ class _Preconditioner:
         del values, slots
         dof = np.arange(3 * pattern.n)
         self.blocks = []
+        self.damping = 0.0          # the largest lambda of `damped_cholesky` (0: none needed)
         for name, comps in parts.items():
             part = held.pop(name)
-            try:
-                factor = SparseCholesky(analysis, part)
-            except NotPositiveDefiniteError:
-                raise ValueError("the pose graph's information is not positive definite: some direction "
-                                 "of the graph is not observed") from None
+            factor, lam = damped_cholesky(analysis, part)
+            self.damping = max(self.damping, lam)
             del part
             self.blocks.append((dof[np.isin(dof % 3, comps)], factor))
 
@@ -491,19 +636,59 @@ class _Preconditioner:
         return out
 
 
+def damped_cholesky(analysis: CholeskyAnalysis, values: np.ndarray) -> tuple[SparseCholesky, float]:
+    """The factor of A (node blocks `values` on analysis.pattern), or, where A is not
+    numerically positive definite, of A + lambda diag(A) with the smallest lambda of
+    DAMPING_START x DAMPING_GROWTH^k that factorises (Levenberg-Marquardt's damping: on the
+    equilibrated matrix D A D, unit diagonal, it adds lambda I, so lambda = 1 always
+    factorises). Returns (factor, lambda; 0 when A itself factorised).
+
+    As a preconditioner the damped factor changes only how fast LSMR converges, not the
+    problem least_squares solves: a direction the graph barely observes (a pivot below
+    1e-13 of the diagonal, e.g. links between nodes a step brought within millimetres, or
+    the scale of a part tied by camera links only) keeps its start value instead of ending
+    the solve. ValueError when even lambda = 1 fails (non-finite information)."""
+    lam = 0.0
+    while True:
+        try:
+            return SparseCholesky(analysis, _marquardt(values, analysis.pattern.diag, lam) if lam else values), lam
+        except NotPositiveDefiniteError:
+            if lam >= DAMPING_MAX:
+                raise ValueError("the pose graph's information is not finite: no damping makes it positive "
+                                 "definite") from None
+            lam = DAMPING_START if lam == 0 else min(lam * DAMPING_GROWTH, DAMPING_MAX)
+
+
+def _marquardt(values: np.ndarray, diag: np.ndarray, lam: float) -> np.ndarray:
+    """A copy of the node blocks with each diagonal entry of A scaled by 1 + lam."""
+    out = np.array(values, dtype=float, copy=True)
+    d = diag[diag >= 0]
+    ar = np.arange(out.shape[1])
+    out[d[:, None], ar[None, :], ar[None, :]] *= 1.0 + lam
+    return out
+
+
 def solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, start: np.ndarray | None = None,
-          *, gate_sigma: float = GATE_SIGMA, max_rounds: int = MAX_ROUNDS,
-          xtol: float = 1e-10, ftol: float = 1e-10, max_nfev: int | None = None) -> SlamSolution:
+          *, gate_sigma: float = GATE_SIGMA, max_rounds: int = MAX_ROUNDS, robust: bool = True,
+          suspect: np.ndarray | None = None, xtol: float = 1e-10, ftol: float = 1e-10,
+          max_nfev: int | None = None) -> SlamSolution:
     """Maximum-likelihood states of `graph` given its measurements `z` (see the module docstring).
 
     start : (n, 3) initial states (default graph.states, e.g. the dead reckoning).
-    gate_sigma : leave out camera links whose normalised residual exceeds it, and re-solve
-        (math.inf: no gate, one solve); see the module docstring. max_rounds : solves at most.
+    gate_sigma : leave out camera links beyond the gate, and re-solve (math.inf: no gate, one
+        solve of every link); see the module docstring. max_rounds : solves at most.
+    robust : a Cauchy pass before the gate, which then tests each link's chi-square at the
+        residuals' robust scale (crlb.robust); False: the gate alone, on the larger |row| of
+        each link in sigma, the worst links first. No effect without a gate.
+    suspect : (k,) bool, links left out of the first least-squares pass; the gate re-tests
+        them. Default (robust): the links whose relative heading the robust heading reference
+        of z's compass and relative headings rejects (`robust_heading_reference`).
     xtol, ftol : passed to scipy.optimize.least_squares (a call usually ends first on GTOL).
         max_nfev : function evaluations in all (default MAX_NFEV).
 
-    Raises ValueError for measurements that do not fit the graph, or a graph that does not
-    determine every state.
+    Parts of the graph nothing ties to node 0 get a gauge of their own (`free_parts`), and a
+    factorisation that breaks down is damped (`damped_cholesky`); both are reported. Raises
+    ValueError for measurements that do not fit the graph, or states no measurement touches.
     """
     z.check(graph)
     if max_rounds < 1:
@@ -511,9 +696,15 @@ def solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, start: np.
     x = np.array(graph.states if start is None else start, dtype=float).reshape(graph.n_nodes, 3)
     if not np.all(np.isfinite(x)):
         raise ValueError("the start states hold non-finite values")
+    k = len(graph.camera_links)
+    opts = _Options(gate_sigma, max_rounds, robust and math.isfinite(gate_sigma) and k > 0, xtol, ftol,
+                    MAX_NFEV if max_nfev is None else max_nfev)
+    if suspect is None and opts.robust:
+        suspect = robust_heading_reference(graph, z.compass_rad, z.camera_rad[:, 1], gate_sigma=gate_sigma)[1]
+    first_out = np.zeros(k, dtype=bool) if suspect is None else np.asarray(suspect, dtype=bool).reshape(k).copy()
     t0, c0 = time.perf_counter(), time.process_time()
     with _single_threaded_blas():
-        return _solve(graph, z, model, x, gate_sigma, max_rounds, xtol, ftol, max_nfev, t0, c0)
+        return _solve(graph, z, model, x, first_out, opts, t0, c0)
 
 
 def _single_threaded_blas() -> Any:
@@ -526,55 +717,149 @@ def _single_threaded_blas() -> Any:
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.ndarray, gate_sigma: float,
-           max_rounds: int, xtol: float, ftol: float, max_nfev: int | None, t0: float,
-           c0: float) -> SlamSolution:
-    k = len(graph.camera_links)
-    removed = np.zeros(k, dtype=bool)          # links left out of the current solve
+@dataclass(frozen=True)
+class _Options:
+    gate_sigma: float
+    max_rounds: int
+    robust: bool
+    xtol: float
+    ftol: float
+    max_nfev: int
+
+
+@dataclass
+class _Tally:
+    """What a solve has spent so far, over its least_squares calls."""
+
+    budget: int
+    iterations: int = 0
+    nfev: int = 0
+    factorisations: int = 0
+    damping: float = 0.0
+
+    @property
+    def spent(self) -> bool:
+        return self.nfev >= self.budget
+
+
+def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.ndarray, removed: np.ndarray,
+           opts: _Options, t0: float, c0: float) -> SlamSolution:
+    """The passes of `solve`: least squares without the suspects; the Cauchy pass (robust);
+    then the gate's rounds, each a least-squares solve of the links it keeps."""
+    gauges = free_parts(graph)
+    held = x.ravel()[gauges]
+    tally = _Tally(opts.max_nfev)
     analyses: dict[str, CholeskyAnalysis] = {}  # the factor's symbolic analysis, made once (_Preconditioner)
-    readmitted = np.zeros(k, dtype=bool)       # links that came back once (no second return)
-    budget = max_nfev if max_nfev is not None else MAX_NFEV
-    iterations = nfev = rounds = factorisations = 0
-    while True:                                         # outlier rounds
-        problem = SlamProblem(graph, z, model, ~removed)
-        # A new set of links: M of the old set would leave about 2 x (links changed) slow
-        # LSMR iterations. From dead reckoning the first calls are short: M is exact only
-        # where it was factorised, and the strong camera rows' change over a long step leaks
-        # into the weak directions (the graph's scale) it amplifies; refactorised near the
-        # solution, a call converges in a few evaluations.
-        short = rounds == 0          # one step per factorisation while far (from dead reckoning)
-        while True:                                     # least_squares calls, each re-preconditioned
-            pre = None                                  # one factor in memory at a time
-            pre = _Preconditioner(partial(problem.jacobian, x.ravel()), analyses)
-            factorisations += 1
-            before = float(0.5 * np.sum(problem.residuals(x.ravel()) ** 2))
-            last, x = _least_squares(problem, pre, x, xtol, ftol,
-                                     min(STEP_NFEV if short else REFRESH_NFEV, budget - nfev))
-            iterations += last.njev
-            nfev += last.nfev
-            short = short and last.cost < before / FAR_REDUCTION
-            if last.status != 0 or nfev >= budget:
-                break
-        pre = None
+    make = partial(SlamProblem, graph, z, model, gauges=gauges, gauge_values=held)
+    problem = make(~removed)
+    # From dead reckoning the first calls are short: M is exact only where it was factorised,
+    # and the strong camera rows' change over a long step leaks into the weak directions (the
+    # graph's scale) it amplifies; refactorised near the solution, a call converges in a few
+    # evaluations.
+    last, x = _converge(problem, x, tally, analyses, opts, far=True)
+    rounds, scale = 1, np.ones(2)
+    if opts.robust and not tally.spent:
+        scale = _residual_scales(camera_residuals(graph, z, model, x)[~removed])
+        everything = make(None)
+        loss = CauchyRows(everything.m, everything.camera_rows, np.tile(ROBUST_C * scale, len(removed)))
+        last, x = _converge(everything, x, tally, analyses, opts, far=False, loss=loss, cap=ROBUST_NFEV)
         rounds += 1
+        scale = _residual_scales(camera_residuals(graph, z, model, x))
+    gate = chi2_gate(opts.gate_sigma)
+    readmitted = np.zeros(len(removed), dtype=bool)   # links that came back once (no second return)
+    plain = not opts.robust           # the last solve was least squares of the links kept
+    while True:                                         # outlier rounds
         residual = camera_residuals(graph, z, model, x)
-        worst = np.max(np.abs(residual), axis=1) if k else np.zeros(0)
-        back = removed & ~readmitted & (worst <= gate_sigma)
-        over = ~removed & (worst > gate_sigma)
-        # Only the links near the worst go out in one round: a false link drags its
-        # neighbours beyond the gate too, and they recover once it is out.
-        new = over & (worst >= WORST_FRACTION * worst[over].max()) if over.any() else over
-        if not (back.any() or new.any()) or rounds >= max_rounds or nfev >= budget:
+        back, new = _gate_changes(residual, scale, removed, readmitted, gate, opts)
+        if (not (back.any() or new.any()) and plain) or rounds >= opts.max_rounds or tally.spent:
             break
         readmitted |= back
         removed = (removed & ~back) | new
+        # A new set of links: M of the old set would leave about 2 x (links changed) slow
+        # LSMR iterations; the factor is remade (on the first symbolic analysis).
+        problem = make(~removed)
+        last, x = _converge(problem, x, tally, analyses, opts, far=False)
+        rounds, plain = rounds + 1, True
+    return _solution(problem, x, last, tally, rounds, residual, removed, opts, scale, gate, t0, c0)
+
+
+def _gate_changes(residual: np.ndarray, scale: np.ndarray, removed: np.ndarray, readmitted: np.ndarray,
+                  gate: float, opts: _Options) -> tuple[np.ndarray, np.ndarray]:
+    """(links to take back, links to leave out) at the residuals (k, 2) of a solution.
+
+    Robust: the chi-square of each link at the robust scale against the gate, every link
+    beyond it out at once (the Cauchy pass has already freed the good links from the false
+    ones' pull). Not robust: the larger |row| in sigma against gate_sigma, and in one round
+    only the links within WORST_FRACTION of the worst: a false link drags its neighbours
+    beyond the gate too, and they recover once it is out (tried: 145 of 307 links out in
+    the first round, and the false one at 1100 sigma)."""
+    if opts.robust:
+        q = link_chi2(residual, scale)
+        return removed & ~readmitted & (q <= gate), ~removed & (q > gate)
+    worst = np.max(np.abs(residual), axis=1) if len(residual) else np.zeros(0)
+    back = removed & ~readmitted & (worst <= opts.gate_sigma)
+    over = ~removed & (worst > opts.gate_sigma)
+    new = over & (worst >= WORST_FRACTION * worst[over].max()) if over.any() else over
+    return back, new
+
+
+def _residual_scales(residual: np.ndarray) -> np.ndarray:
+    """(2,) robust scales [azimuth, relative heading] of (k, 2) normalised residuals."""
+    r = np.asarray(residual, dtype=float).reshape(-1, 2)
+    return np.array([robust_scale(r[:, 0]), robust_scale(r[:, 1])])
+
+
+def _solution(problem: SlamProblem, x: np.ndarray, last: _Call, tally: _Tally, rounds: int, residual: np.ndarray,
+              removed: np.ndarray, opts: _Options, scale: np.ndarray, gate: float, t0: float,
+              c0: float) -> SlamSolution:
+    odometry = problem.residuals(x.ravel())[problem.odometry_rows]
     x = x.copy()
     x[:, 2] = wrap_angle(x[:, 2])
     return SlamSolution(states=x, success=last.status > 0, status=last.status, message=last.message,
-                        iterations=iterations, function_evaluations=nfev, cost=last.cost,
+                        iterations=tally.iterations, function_evaluations=tally.nfev, cost=last.cost,
                         dof=int(problem.m - x.size), time_s=time.perf_counter() - t0,
-                        cpu_s=time.process_time() - c0, rounds=rounds, factorisations=factorisations,
-                        camera_residual=residual, outliers=np.flatnonzero(removed), gate_sigma=float(gate_sigma))
+                        cpu_s=time.process_time() - c0, rounds=rounds, factorisations=tally.factorisations,
+                        camera_residual=residual, outliers=np.flatnonzero(removed),
+                        gate_sigma=float(opts.gate_sigma), robust=opts.robust, residual_scale=scale,
+                        chi2_gate=gate, gauges=problem.gauges.copy(), damping=tally.damping,
+                        odometry_chi2=float(odometry @ odometry), odometry_rows=int(odometry.size))
+
+
+def _converge(problem: SlamProblem, x: np.ndarray, tally: _Tally, analyses: dict[str, CholeskyAnalysis],
+              opts: _Options, far: bool, loss: CauchyRows | None = None,
+              cap: int | None = None) -> tuple[_Call, np.ndarray]:
+    """least_squares calls, each in variables preconditioned where it starts, until one
+    converges or the budget (or `cap` more evaluations) is spent. far: one step per
+    factorisation while each step still cuts the cost FAR_REDUCTION-fold (from dead
+    reckoning). loss: the Cauchy pass's."""
+    short = far
+    limit = tally.budget if cap is None else min(tally.budget, tally.nfev + cap)
+    while True:
+        pre = None                                  # one factor in memory at a time
+        pre = _Preconditioner(partial(_weighted_jacobian, problem, x.ravel(), loss), analyses)
+        tally.factorisations += 1
+        tally.damping = max(tally.damping, pre.damping)
+        r = problem.residuals(x.ravel())
+        before = loss.cost(r) if loss is not None else float(0.5 * r @ r)
+        last, x = _least_squares(problem, pre, x, opts.xtol, opts.ftol,
+                                 min(STEP_NFEV if short else REFRESH_NFEV, limit - tally.nfev), loss)
+        tally.iterations += last.njev
+        tally.nfev += last.nfev
+        short = short and last.cost < before / FAR_REDUCTION
+        # A call that lowers the cost by no more than rounding is at the optimum, even when
+        # the gradient's rounding noise keeps it above GTOL (its steps are all rejected).
+        stalled = last.cost >= before * (1.0 - STALL_REDUCTION)
+        if last.status != 0 or tally.nfev >= limit or stalled:
+            return last, x
+
+
+def _weighted_jacobian(problem: SlamProblem, x: np.ndarray, loss: CauchyRows | None) -> sp.csr_matrix:
+    """The Jacobian at x, its rows scaled by the square root of the loss's IRLS weights (the
+    Cauchy pass's normal matrix, which its preconditioner should invert)."""
+    J = problem.jacobian(x)
+    if loss is None:
+        return J
+    return sp.csr_matrix(sp.diags(np.sqrt(loss.weights(problem.residuals(x)))) @ J)
 
 
 @dataclass(frozen=True)
@@ -590,9 +875,10 @@ class _Call:
 
 
 def _least_squares(problem: SlamProblem, pre: _Preconditioner, x: np.ndarray, xtol: float, ftol: float,
-                   max_nfev: int) -> tuple[_Call, np.ndarray]:
+                   max_nfev: int, loss: CauchyRows | None = None) -> tuple[_Call, np.ndarray]:
     """One scipy.optimize.least_squares ('trf', LSMR) call in the preconditioned variables
-    y, x = x_ref + M y, from y = 0; returns its figures and the states (n, 3)."""
+    y, x = x_ref + M y, from y = 0, with the loss (default plain squares); returns its figures
+    and the states (n, 3)."""
     from scipy.sparse.linalg import LinearOperator
 
     x_ref = x.ravel().copy()
@@ -608,9 +894,12 @@ def _least_squares(problem: SlamProblem, pre: _Preconditioner, x: np.ndarray, xt
 
     # The Gauss-Newton step in y is about -(J M)^T r (J M nearly orthogonal): its length sets
     # the variables' scale, so that the first trust region can hold it.
-    step = float(np.linalg.norm(pre.apply_t(problem.jacobian(x_ref).T @ problem.residuals(x_ref))))
+    r0 = problem.residuals(x_ref)
+    g = problem.jacobian(x_ref).T @ (r0 if loss is None else loss.weights(r0) * r0)
+    step = float(np.linalg.norm(pre.apply_t(g)))
     sol = least_squares(residuals, np.zeros(x_ref.size), jac=jacobian, method="trf", tr_solver="lsmr",
-                        x_scale=max(step, 1e-9), xtol=xtol, ftol=ftol, gtol=GTOL, max_nfev=max(1, max_nfev))
+                        x_scale=max(step, 1e-9), xtol=xtol, ftol=ftol, gtol=GTOL, max_nfev=max(1, max_nfev),
+                        loss="linear" if loss is None else loss)
     call = _Call(int(sol.status), str(sol.message), float(sol.cost), int(sol.njev or 0), int(sol.nfev))
     return call, (x_ref + pre.apply(sol.x)).reshape(-1, 3)
 
@@ -621,22 +910,30 @@ def solve_dead_reckoned(graph: PoseGraph, bearing_body_rad: np.ndarray, relative
     by registration (the module docstring derives each step):
 
     1. heading reference: compass (the graph's headings) and relative headings, no anchor;
+       robust (`robust_heading_reference`) unless options say robust=False or there is no
+       gate, and the links whose relative heading it rejects are the solve's suspects;
     2. camera measurements: azimuth = wrap(bearing + reference heading of node i) in the world
        frame (the bearing itself in the body frame), relative heading as measured;
     3. the anchor's heading prior at node 0's reference heading; start: dead-reckoned
        positions with the reference headings;
-    4. `solve` (options: gate_sigma, max_rounds, xtol, ftol, max_nfev).
+    4. `solve` (options: gate_sigma, max_rounds, robust, xtol, ftol, max_nfev).
 
     graph : the flown graph (states = dead reckoning, camera links with their sigma).
     bearing_body_rad, relative_heading_rad : (k,) per camera link of graph, rad.
     Returns (solution, reference headings (n,) rad)."""
     links = graph.camera_links
-    ref = heading_reference(graph, graph.states[:, 2], relative_heading_rad)
+    gate_sigma = float(options.get("gate_sigma", GATE_SIGMA))
+    suspect = None
+    if options.get("robust", True) and math.isfinite(gate_sigma):
+        ref, suspect = robust_heading_reference(graph, graph.states[:, 2], relative_heading_rad,
+                                                gate_sigma=gate_sigma)
+    else:
+        ref = heading_reference(graph, graph.states[:, 2], relative_heading_rad)
     cam = camera_measurements_from_registration(bearing_body_rad, relative_heading_rad, ref[links[:, 0]],
                                                 model.camera_frame)
     z = dead_reckoning_measurements(graph, cam, anchor_heading_rad=float(ref[0]))
     start = np.column_stack([graph.positions, ref])
-    return solve(graph, z, model, start, **options), ref
+    return solve(graph, z, model, start, suspect=suspect, **options), ref
 
 
 def camera_residuals(graph: PoseGraph, z: GraphMeasurements, model: SensorModel,

@@ -31,6 +31,7 @@ from scipy import optimize, stats
 from crlb import PoseGraph, SensorModel, boustrophedon, fisher_information, planned_graph
 from crlb.geometry import world_to_body
 from crlb.slam import (
+    DAMPING_START,
     GraphMeasurements,
     SlamProblem,
     camera_measurements_from_registration,
@@ -227,11 +228,12 @@ def test_heading_reference_is_the_compass_and_link_least_squares() -> None:
         b[3 + k] = (u[j] - u[i] + wrap(rel[k] - wrap(true[j] - true[i]))) / sig[k]
     expected = np.linalg.lstsq(H, b, rcond=None)[0]
     np.testing.assert_allclose(wrap(ref - expected), 0, atol=1e-12)
-    # A linked pair without any compass has no absolute heading.
+    # A linked pair without any compass has no absolute heading: its lowest node keeps the
+    # value given (its own gauge) and the other follows the link.
     g_free = PoseGraph(np.zeros((2, 3)), np.zeros((0, 2)), np.zeros((0, 2, 2)), np.full(2, np.inf),
                        np.array([[0, 1]]), np.array([0.01]))
-    with pytest.raises(ValueError, match="not determined"):
-        heading_reference(g_free, np.array([0.0, 0.0]), np.array([0.1]))
+    np.testing.assert_allclose(heading_reference(g_free, np.array([0.3, -2.0]), np.array([0.1])), [0.3, 0.4],
+                               atol=1e-12)
 
 
 def test_world_azimuth_of_a_registration() -> None:
@@ -250,16 +252,54 @@ def test_world_azimuth_of_a_registration() -> None:
     assert body_frame[0, 0] == pytest.approx(0.3)
 
 
-def test_unobserved_states_and_bad_measurements_raise() -> None:
+def test_bad_measurements_raise_and_an_unmeasured_heading_gets_its_own_gauge() -> None:
     rng = np.random.default_rng(1)
     graph, states = random_graph(rng)
     d = draw(states, graph, MODEL.anchor_information, rng)
     with pytest.raises(ValueError, match="camera_rad has shape"):
         solve(graph, GraphMeasurements(d.odometry, d.compass, d.camera[:-1], d.anchor), MODEL)
-    # Node 3 has no compass; without links its heading is not measured at all.
+    # Node 3 has no compass; without links nothing measures its heading: it is held at its
+    # start (a gauge of its own), and the rest is what odometry and compass alone give: the
+    # chain's positions from the anchor (each edge measured once, so fitted exactly), each
+    # heading its compass, node 0's the two priors' weighted mean.
     free = graph.with_camera_links(np.zeros((0, 2)), np.zeros(0))
-    with pytest.raises(ValueError, match="no measurement"):
-        solve(free, GraphMeasurements(d.odometry, d.compass, np.zeros((0, 2)), d.anchor), MODEL)
+    start = d.start.copy()
+    start[3, 2] = 0.7
+    sol = solve(free, GraphMeasurements(d.odometry, d.compass, np.zeros((0, 2)), d.anchor), MODEL, start=start)
+    assert sol.gauges.tolist() == [3 * 3 + 2]
+    xy = d.anchor[:2] + np.vstack([np.zeros(2), np.cumsum(d.odometry, axis=0)])
+    np.testing.assert_allclose(sol.states[:, :2], xy, atol=1e-9)
+    w0, wc = MODEL.anchor_information, 1 / graph.compass_sigma[0] ** 2
+    heading = np.where(np.isfinite(graph.compass_sigma), d.compass, 0.7)
+    heading[0] = (w0 * d.anchor[2] + wc * d.compass[0]) / (w0 + wc)
+    np.testing.assert_allclose(wrap(sol.states[:, 2] - heading), 0, atol=1e-9)
+
+
+def test_a_graph_with_a_detached_part_and_an_unobserved_direction_is_solved() -> None:
+    """Nodes 0-3 (odometry, compass, links), 4-7 joined to them by one camera link only (its
+    slide along that link is observed by nothing: the information is singular and the
+    factorisation needs damping), 8-10 joined to nothing (their own gauge, held at node 8's
+    start). Measurements without noise: the solution fits every one of them exactly, the
+    anchored part is the truth, and the detached part is the truth moved to node 8's start."""
+    rng = np.random.default_rng(4)
+    n = 11
+    truth = np.column_stack([rng.uniform(0, 2, (n, 2)), rng.uniform(-1, 1, n)])
+    edges = np.array([(0, 1), (1, 2), (2, 3), (4, 5), (5, 6), (6, 7), (8, 9), (9, 10)])
+    cov = np.tile(1e-4 * np.eye(2), (len(edges), 1, 1))
+    links = np.array([(0, 2), (1, 3), (3, 4), (4, 6), (5, 7)])
+    graph = PoseGraph(truth, edges, cov, np.full(n, 0.02), links, np.full(len(links), 1e-3))
+    e, c = edges, links
+    odometry = truth[e[:, 1], :2] - truth[e[:, 0], :2]
+    dxy = truth[c[:, 1], :2] - truth[c[:, 0], :2]
+    camera = np.column_stack([np.arctan2(dxy[:, 1], dxy[:, 0]), truth[c[:, 1], 2] - truth[c[:, 0], 2]])
+    z = GraphMeasurements(odometry, truth[:, 2], camera, truth[0])
+    start = truth + np.column_stack([rng.normal(0, 0.02, (n, 2)), rng.normal(0, 0.01, n)])
+    sol = solve(graph, z, MODEL, start=start, gate_sigma=math.inf)
+    assert sol.gauges.tolist() == [3 * 8, 3 * 8 + 1]
+    assert sol.damping > 0
+    assert sol.cost < 1e-12
+    np.testing.assert_allclose(sol.states[:4], truth[:4], atol=1e-7)
+    np.testing.assert_allclose(sol.states[8:, :2], truth[8:, :2] - truth[8, :2] + start[8, :2], atol=1e-7)
 
 
 @pytest.mark.parametrize("coupled", [False, True])
@@ -313,9 +353,12 @@ def test_preconditioner_is_a_square_root_of_the_inverse_information(coupled: boo
     np.testing.assert_allclose(M1.T @ (J1.T @ J1).toarray() @ M1, eye, atol=1e-9)
 
 
-def test_a_singular_information_is_refused_with_its_reason() -> None:
+def test_a_singular_information_is_damped_as_levenberg_marquardt_does() -> None:
     """Relative rows only (no anchor, no compass): every state is measured, so no diagonal is
-    zero, but a common shift of all nodes is free. The factor breaks down and says why."""
+    zero, but a common shift of all nodes is free, so A itself does not factorise (a damping
+    is only tried then). The factor is that of A + lambda diag(A), lambda the first of
+    DAMPING_START x 100^k that factorises (M^T (A + lambda diag A) M = I to the precision its
+    condition number, about 1 / lambda, allows)."""
     import scipy.sparse as sp
 
     from crlb.slam import _Preconditioner
@@ -327,5 +370,11 @@ def test_a_singular_information_is_refused_with_its_reason() -> None:
         cols += [3 * i + a, 3 * (i + 1) + a]
         vals += [-1.0, 1.0]
     J0 = sp.csr_matrix((vals, (rows, cols)), shape=(max(rows) + 1, 3 * n))
-    with pytest.raises(ValueError, match="not positive definite: some direction of the graph is not observed"):
-        _Preconditioner(lambda: J0)
+    pre = _Preconditioner(lambda: J0)
+    lam = pre.damping
+    assert lam > 0 and np.isclose(math.log(lam / DAMPING_START, 100), round(math.log(lam / DAMPING_START, 100)))
+    A = (J0.T @ J0).toarray()
+    damped = A + lam * np.diag(np.diag(A))
+    eye = np.eye(3 * n)
+    M = np.column_stack([pre.apply(eye[:, k]) for k in range(3 * n)])
+    np.testing.assert_allclose(M.T @ damped @ M, eye, atol=1e5 * np.finfo(float).eps / lam)
