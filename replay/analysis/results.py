@@ -200,12 +200,13 @@ class GroundTruth:
     topic : the ground_truth role's topic. truth : (n, 3) [x, y, yaw] at the nodes as logged
     (ENU m, rad; NaN where the topic does not cover a node). covered : (n,) bool.
     slam, dead_reckoning : errors aligned at node 0, NEES against the flown CRLB and RMS
-        figures (None when node 0 has no truth: the gauge cannot be aligned).
+        figures (None when node 0 has no truth: the gauge cannot be aligned; slam also None
+        when the SLAM stage failed).
     bound_m : (n,) sqrt(trace S_xy) of the flown CRLB, the RMS error magnitude an efficient
         estimator would have at each node, metres.
     heading_error_slam_rad, heading_error_dr_rad : (n,) wrapped heading errors (NaN where
         not covered).
-    note : why nothing was compared, or None.
+    note : why nothing was compared, or None. warnings : e.g. SLAM worse than dead reckoning.
     """
 
     topic: str
@@ -217,11 +218,47 @@ class GroundTruth:
     heading_error_slam_rad: np.ndarray
     heading_error_dr_rad: np.ndarray
     note: str | None = None
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class StageOutcome:
+    """How an optional stage (one after the flown bound, `replay.analysis.run`) ended.
+
+    stage : its name (`replay.analysis.stage_names.Stage`). status : "ok", "failed" (it raised:
+    reason is the exception's type and message; input_problem says whether it is one of the
+    input (a `replay.errors` exception) or a bug, whose traceback is kept) or "skipped" (a
+    result it needs is missing: reason says which). warning : what the run warns (None when
+    ok).
+    """
+
+    stage: str
+    status: str
+    reason: str | None = None
+    input_problem: bool = False
+    traceback: str | None = None
+    warning: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"status": self.status}
+        if self.reason is not None:
+            out["reason"] = self.reason
+        if self.status == "failed":
+            out["input_problem"] = self.input_problem
+            if self.traceback is not None:
+                out["traceback"] = self.traceback
+        return out
 
 
 @dataclass(frozen=True)
 class Analysis:
-    """Every result of one analysis, in the order the stages made them."""
+    """Every result of one analysis, in the order the stages made them. A stage after the
+    flown bound that failed (or was skipped because a result it needs is missing) leaves its
+    result None, and `stages` says why."""
 
     config: AnalysisConfig
     log: LogData
@@ -230,12 +267,13 @@ class Analysis:
     texture: NodeTexture
     links: MeasuredLinks
     bounds: FlownBounds
-    slam: SlamEstimate
+    slam: SlamEstimate | None
     ground_truth: GroundTruth | None
-    replanned: Replanned
-    replanned_bounds: ReplannedBounds
+    replanned: Replanned | None
+    replanned_bounds: ReplannedBounds | None
     mosaic: SeabedMosaic | None
     suggestion: Suggestion | None
+    stages: tuple[StageOutcome, ...] = ()
 
     @property
     def navigation_only(self) -> bool:
@@ -250,9 +288,18 @@ class Analysis:
         if self.mosaic is not None:
             self.mosaic.close()
 
+    def outcome(self, stage: str) -> StageOutcome | None:
+        """How the optional stage `stage` ended (None: it is not optional, or did not run)."""
+        return next((o for o in self.stages if o.stage == stage), None)
+
     @property
     def warnings(self) -> list[str]:
-        """The run's warnings, reader first, then each stage's, in stage order."""
+        """The run's warnings, reader first, then each stage's, in stage order, then those of
+        the optional stages that failed or were skipped."""
         return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
-                *self.camera.warnings, *self.links.warnings, *self.bounds.warnings, *self.slam.warnings,
-                *self.replanned.replan.warnings, *(self.mosaic.mosaic.warnings if self.mosaic is not None else ())]
+                *self.camera.warnings, *self.links.warnings, *self.bounds.warnings,
+                *(self.slam.warnings if self.slam is not None else ()),
+                *(self.ground_truth.warnings if self.ground_truth is not None else ()),
+                *(self.replanned.replan.warnings if self.replanned is not None else ()),
+                *(self.mosaic.mosaic.warnings if self.mosaic is not None else ()),
+                *(o.warning for o in self.stages if o.warning)]

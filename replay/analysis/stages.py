@@ -12,14 +12,14 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from crlb import SensorModel, estimate_pattern, evaluate, replan
-from crlb.consistency import consistency
+from crlb.consistency import Consistency, consistency
 from crlb.design import best_plan, sweep
 from crlb.geometry import wrap_angle
 from crlb.graph import separated
 from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.metrics import Evaluation
 from crlb.replan import cross_track
-from crlb.slam import expected_false_alarms, solve_dead_reckoned
+from crlb.slam import SlamSolution, expected_false_alarms, solve_dead_reckoned
 
 from ..errors import ConfigError, MissingDataError
 from ..logs.logfile import LogFile
@@ -56,6 +56,8 @@ from .stage_names import Stage
 
 #: A warning when more links than this many times the expected false alarms are outliers.
 OUTLIER_EXCESS = 3.0
+#: The odometry residuals' chi-square is warned about above its (1 - this) quantile.
+ODOMETRY_PULL_P = 1e-3
 
 
 def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogData:
@@ -235,8 +237,9 @@ def bound_flown(trajectory: FlownTrajectory, links: MeasuredLinks, cam: Camera,
 def estimate_slam(trajectory: FlownTrajectory, links: MeasuredLinks, bounds: FlownBounds,
                   cam: Camera) -> SlamEstimate:
     """The maximum-likelihood estimate of the flown graph of the bound (odometry, compass and
-    the measured links with their sigma; crlb.slam), started from dead reckoning, with the
-    3-sigma outlier gate. MissingDataError (exit 4) if the graph does not determine it."""
+    the measured links with their sigma; crlb.slam), started from dead reckoning: robust (a
+    Cauchy pass), then a chi-square gate that leaves the false links out. MissingDataError if
+    the graph does not determine it."""
     graph = bounds.graph
     ok = separated(trajectory.graph.positions, links.links)     # the links of the bound's graph
     try:
@@ -244,23 +247,66 @@ def estimate_slam(trajectory: FlownTrajectory, links: MeasuredLinks, bounds: Flo
     except ValueError as exc:
         raise MissingDataError(f"cannot solve the flown pose graph: {exc}") from None
     expected = expected_false_alarms(len(graph.camera_links), sol.gate_sigma)
+    return SlamEstimate(sol, graph.camera_links.copy(), ref, cam.model.camera_frame, expected,
+                        tuple(slam_warnings(sol, len(graph.camera_links), expected)))
+
+
+def slam_warnings(sol: SlamSolution, links: int, expected: float) -> list[str]:
+    """What a solve's figures say is wrong (crlb.slam.SlamSolution): not converged, damped,
+    parts given their own gauge, more links beyond the gate than the model expects, and the
+    odometry pulled off by the camera links (`odometry_pull`)."""
     warnings = []
     if not sol.success:
         warnings.append(f"SLAM: the solve stopped without converging ({sol.message}, "
                         f"{sol.function_evaluations} evaluations); the estimate may be short of the optimum")
+    if sol.damping > 0:
+        warnings.append(f"SLAM: the pose graph's information was not numerically positive definite where the "
+                        f"solve went (a direction it barely observes); its steps were damped as Levenberg-Marquardt "
+                        f"does (lambda up to {sol.damping:.3g}), so that direction keeps its dead-reckoned value")
+    if len(sol.gauges):
+        nodes = np.unique(sol.gauges // 3)
+        warnings.append(f"SLAM: {len(nodes)} part(s) of the pose graph are tied to node 0 by no measurement; each "
+                        f"is held at its dead-reckoned start (nodes {nodes[:10].tolist()}"
+                        f"{' ...' if len(nodes) > 10 else ''}): its estimate is relative to that")
     q = len(sol.outliers)
     if q > max(OUTLIER_EXCESS * expected, 3):
-        warnings.append(f"SLAM: {q} of {len(graph.camera_links)} camera links are beyond "
-                        f"{sol.gate_sigma:g} sigma (at most {expected:.1f} expected under the model): false "
-                        f"registrations, or registration noise above the model's sigma (chi2 per degree "
-                        f"of freedom {sol.chi2_per_dof:.2f} without them)")
-    return SlamEstimate(sol, graph.camera_links.copy(), ref, cam.model.camera_frame, expected, tuple(warnings))
+        warnings.append(f"SLAM: {q} of {links} camera links are beyond the gate ({sol.gate_sigma:g} sigma, "
+                        f"at most {expected:.1f} expected under the model): false registrations, or registration "
+                        f"noise above the model's sigma (chi2 per degree of freedom {sol.chi2_per_dof:.2f} without "
+                        "them)")
+    pull = odometry_pull(sol)
+    if pull is not None:
+        warnings.append(pull)
+    return warnings
+
+
+def odometry_pull(sol: SlamSolution) -> str | None:
+    """A warning when the odometry residuals at the solution are far beyond the model: their
+    chi-square has mean equal to their redundancy, at most their count R, under the model, and
+    lies above the 99.9 % quantile of chi2(R) with probability below 0.1 %. Far beyond it, the
+    camera links pull the estimate against the DVL: registrations noisier than their sigma (or
+    false ones the gate let through) or a DVL noisier than its own: SLAM may then be worse
+    than dead reckoning, and nothing without ground truth says by how much. None otherwise."""
+    from scipy.stats import chi2
+
+    rows = sol.odometry_rows
+    if rows < 2 or not np.isfinite(sol.odometry_chi2):
+        return None
+    limit = float(chi2.isf(ODOMETRY_PULL_P, rows))
+    if sol.odometry_chi2 <= limit:
+        return None
+    return (f"SLAM: the odometry residuals' chi-square is {sol.odometry_chi2:.0f} for {rows} rows (above "
+            f"{limit:.0f} with probability {ODOMETRY_PULL_P:g} under the model): the camera links pull the estimate "
+            "against the DVL (registrations noisier than their sigma, or a DVL noisier than its own); SLAM may be "
+            "worse than dead reckoning here")
 
 
 def compare_ground_truth(data: LogData, trajectory: FlownTrajectory, bounds: FlownBounds,
-                         slam: SlamEstimate) -> GroundTruth | None:
+                         slam: SlamEstimate | None) -> GroundTruth | None:
     """Dead reckoning and the SLAM estimate against the log's ground truth (None without a
-    ground_truth topic): errors with the gauge at node 0, NEES against the flown CRLB."""
+    ground_truth topic): errors with the gauge at node 0, NEES against the flown CRLB; dead
+    reckoning alone when the SLAM stage failed. Warns when SLAM's RMS error exceeds dead
+    reckoning's, with what the solve's figures say about why (`worse_than_dead_reckoning`)."""
     series = data.survey.ground_truth
     if series is None:
         return None
@@ -269,8 +315,9 @@ def compare_ground_truth(data: LogData, trajectory: FlownTrajectory, bounds: Flo
     cov = bounds.measured.cov[:, :2, :2]
     bound = np.sqrt(np.trace(cov, axis1=1, axis2=2))
     topic = data.survey.roles.ground_truth or "ground truth"
-    dr, est = trajectory.graph.states, slam.states
-    h_slam = np.where(covered, wrap_angle(est[:, 2] - truth[:, 2]), np.nan)
+    dr = trajectory.graph.states
+    nan = np.full(len(dr), np.nan)
+    h_slam = np.where(covered, wrap_angle(slam.states[:, 2] - truth[:, 2]), np.nan) if slam is not None else nan
     h_dr = np.where(covered, wrap_angle(dr[:, 2] - truth[:, 2]), np.nan)
     if not covered[0]:
         return GroundTruth(topic, truth, covered, None, None, bound, h_slam, h_dr,
@@ -279,8 +326,33 @@ def compare_ground_truth(data: LogData, trajectory: FlownTrajectory, bounds: Flo
     if covered.sum() < 2:
         return GroundTruth(topic, truth, covered, None, None, bound, h_slam, h_dr,
                            note=f"{topic} covers only node 0: nothing to compare")
-    return GroundTruth(topic, truth, covered, consistency(est, truth, cov), consistency(dr, truth, cov),
-                       bound, h_slam, h_dr)
+    c_dr = consistency(dr, truth, cov)
+    c_slam = consistency(slam.states, truth, cov) if slam is not None else None
+    warnings = () if c_slam is None or slam is None else worse_than_dead_reckoning(c_slam, c_dr, slam)
+    return GroundTruth(topic, truth, covered, c_slam, c_dr, bound, h_slam, h_dr, warnings=warnings)
+
+
+def worse_than_dead_reckoning(c_slam: Consistency, c_dr: Consistency, slam: SlamEstimate) -> tuple[str, ...]:
+    """The warning when SLAM's RMS error against the ground truth exceeds dead reckoning's,
+    with the solve's own evidence of why: the odometry pulled off (`odometry_pull`), the camera
+    residuals' chi-square per degree of freedom above 1, the links beyond the gate."""
+    if not c_slam.rms_error_m > c_dr.rms_error_m:
+        return ()
+    sol = slam.solution
+    why = []
+    if odometry_pull(sol) is not None:
+        why.append(f"the camera links pull against the DVL (odometry chi-square {sol.odometry_chi2:.0f} for "
+                   f"{sol.odometry_rows} rows)")
+    if sol.chi2_per_dof > 1.5:
+        why.append(f"the measurements scatter {math.sqrt(sol.chi2_per_dof):.2f} times their sigma (chi2 per degree "
+                   f"of freedom {sol.chi2_per_dof:.2f})")
+    if len(sol.outliers) > max(OUTLIER_EXCESS * slam.expected_false_alarms, 3):
+        why.append(f"{len(sol.outliers)} links beyond the gate ({slam.expected_false_alarms:.1f} expected)")
+    if not why:
+        why.append("the solve's figures fit the model: the registrations may share an error the model does not "
+                   "have (a camera mount or field of view off, a biased heading)")
+    return (f"SLAM is worse than dead reckoning against the ground truth (RMS {c_slam.rms_error_m:.3g} m against "
+            f"{c_dr.rms_error_m:.3g} m): " + "; ".join(why),)
 
 
 def _aspect_note(shape: tuple[int, int] | None, cam: Camera) -> str:
@@ -353,12 +425,14 @@ def _evaluate(graph, model: SensorModel, what: str, camera_mask: np.ndarray | No
 
 
 def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory: FlownTrajectory,
-                 slam: SlamEstimate, texture: NodeTexture, cam: Camera, observer: Observer) -> SeabedMosaic | None:
+                 slam: SlamEstimate | None, texture: NodeTexture, cam: Camera,
+                 observer: Observer, links: np.ndarray | None = None) -> SeabedMosaic | None:
     """The seabed photomosaic: the images read a second time, decoded at about the mosaic's
     resolution, placed at the SLAM estimate's node poses (the best estimate the run has:
-    dead reckoning corrected by every registration) with the node's altitude (the scene
-    depth where unknown), blended latest on top; the measured links' photometric agreement.
-    None when the mosaic is off or no image was decoded."""
+    dead reckoning corrected by every registration; the dead-reckoned poses when SLAM failed)
+    with the node's altitude (the scene depth where unknown), blended latest on top; the
+    photometric agreement of the links (the SLAM estimate's; `links` (k, 2) without it, the
+    flown bound's). None when the mosaic is off or no image was decoded."""
     from ..mosaic import MosaicBuilder, MosaicParams, footprint_polygons, reduction_for
 
     resolution = config.mosaic_resolution_m
@@ -367,11 +441,16 @@ def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory
         return None
     width = shape[1]
     k = reduction_for(width, cam.c_thresh_m, resolution)
-    states = slam.states
+    if slam is not None:
+        states, pose_source, links = slam.states, "SLAM", slam.links
+    else:
+        states, pose_source = trajectory.graph.states, "dead reckoning (the SLAM stage failed)"
+        if links is None:
+            links = np.zeros((0, 2), dtype=np.int64)
     node_of = {int(img): i for i, img in enumerate(trajectory.image_index)}
     depth = np.where(np.isfinite(trajectory.altitude) & (trajectory.altitude > 0), trajectory.altitude,
                      cam.scene_depth_m)
-    builder = MosaicBuilder(cam.model.fov, cam.mount_yaw_rad, slam.links,
+    builder = MosaicBuilder(cam.model.fov, cam.mount_yaw_rad, links,
                             MosaicParams(resolution_m=resolution), worker_process=config.workers > 1)
     total = len(data.survey.image_t)
 
@@ -389,18 +468,19 @@ def build_mosaic(log: LogFile, config: AnalysisConfig, data: LogData, trajectory
     f = texture.featureless
     footprints = footprint_polygons(states[f], depth[f], cam.model.fov, (shape[1], shape[0]),
                                     cam.mount_yaw_rad)
-    return SeabedMosaic(builder.finish(), resolution, k, "SLAM", footprints)
+    return SeabedMosaic(builder.finish(), resolution, k, pose_source, footprints)
 
 
-def suggest_plan(max_std_m: float, cam: Camera, nodes: int, replanned: Replanned,
+def suggest_plan(max_std_m: float, cam: Camera, nodes: int, replanned: Replanned | None,
                  observer: Observer) -> Suggestion:
     """Design sweep at the mission's scene depth and node count (paper Fig. 6 range, in units
     of the scene depth); the best (d, h) within max_std_m. Trackline length: the flown
-    pattern's, else 20 scene depths."""
+    pattern's (the re-plan's estimate of it), else 20 scene depths (also when the re-plan
+    failed)."""
     z = cam.scene_depth_m
-    pattern = replanned.pattern
-    L = pattern.line_length_m if pattern.kind == "boustrophedon" and pattern.line_length_m > 0 \
-        else 20.0 * z
+    pattern = replanned.pattern if replanned is not None else None
+    L = pattern.line_length_m if pattern is not None and pattern.kind == "boustrophedon" \
+        and pattern.line_length_m > 0 else 20.0 * z
     d_values = np.round(np.arange(0.1, 1.01, 0.1) * z, 6)
     h_values = np.round(np.arange(0.1, 1.51, 0.1) * z, 6)
     total = len(d_values) * len(h_values)

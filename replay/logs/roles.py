@@ -270,7 +270,7 @@ def require_roles(roles: Roles, topics: list[TopicInfo], images: bool = True,
             f"log has no {' / '.join(missing)} topic{why}; topics: {listing(topics)}; "
             "name them with " + "; ".join(MISSING_HINT[m] for m in missing) + " if present")
     count = {t.name: t.count for t in topics}
-    if images and count.get(roles.images) == 0:
+    if images and roles.images is not None and count.get(roles.images) == 0:
         # A camera driver that was started but never published: as good as no camera.
         raise MissingDataError(
             f"image topic {roles.images} holds no image (0 messages){why}; topics: {listing(topics)}; "

@@ -95,9 +95,10 @@ def write_nodes_csv(path: str | Path, a: Analysis) -> Path:
         extra.update(slam_states=a.slam.states,
                      slam_outlier_links=measured_link_counts(g.n_nodes, a.slam.outlier_links))
     gt = a.ground_truth
-    if gt is not None and gt.slam is not None and gt.dead_reckoning is not None:
-        extra.update(truth_xy=gt.truth[:, :2] - gt.truth[0, :2], dr_error_m=gt.dead_reckoning.error_norm_m,
-                     slam_error_m=gt.slam.error_norm_m, slam_nees=gt.slam.nees)
+    if gt is not None and gt.dead_reckoning is not None:
+        extra.update(truth_xy=gt.truth[:, :2] - gt.truth[0, :2], dr_error_m=gt.dead_reckoning.error_norm_m)
+        if gt.slam is not None:
+            extra.update(slam_error_m=gt.slam.error_norm_m, slam_nees=gt.slam.nees)
     return write_atomic(path, nodes_csv_text(
         time_s=np.asarray(a.trajectory.t), states=g.states, std_m=ev.std_m, det_std_m=ev.det_std_m,
         feature_density=a.texture.density, featureless=a.texture.featureless,
@@ -105,6 +106,8 @@ def write_nodes_csv(path: str | Path, a: Analysis) -> Path:
 
 
 def write_waypoints_csv(path: str | Path, a: Analysis) -> Path:
-    """The re-planned survey's waypoints."""
+    """The re-planned survey's waypoints (the header alone when the re-plan failed)."""
+    if a.replanned is None:
+        return write_atomic(path, waypoints_csv_text(np.zeros((0, 2)), np.zeros(0, dtype=bool), ()))
     rp = a.replanned.replan
     return write_atomic(path, waypoints_csv_text(rp.waypoints, rp.waypoint_camera, rp.waypoint_segment))

@@ -21,6 +21,7 @@ from crlb.consistency import CHI2_2DOF_95, Consistency
 from crlb.metrics import FOOTPRINT_AREA_DEFINITION, METRIC_DEFINITION
 
 from ..analysis.results import Analysis
+from ..analysis.stage_names import Stage
 from .csvs import NODES_UNITS
 from .files import write_atomic
 from .paths import OutputPaths
@@ -52,9 +53,22 @@ SLAM_AZIMUTH = {
 }
 HEADING_REFERENCE = ("maximum-likelihood headings of the compass and the links' relative headings alone (no "
                      "anchor); also the prior mean of the anchor's heading and the start headings")
-OUTLIER_DEFINITION = ("a link's normalised residual is the larger |residual| / sigma of its two rows at the "
-                      "solution; links beyond the gate are left out and the graph re-solved, the worst first "
-                      "(those within half the largest residual per round), left-out links re-tested each round")
+OUTLIER_DEFINITION = ("robust solve: the heading reference with a Cauchy loss on the relative headings (the links "
+                      "it rejects left out of the first pass), least squares, then a Cauchy pass over every link at "
+                      "3 x the residuals' robust scale s (1.4826 median |residual|, at least 1); a link is an outlier "
+                      "when its chi2 = (r_azimuth / s_azimuth)^2 + (r_heading / s_heading)^2 at that solution exceeds "
+                      "chi2_gate (the 2-dof quantile with the false-alarm rate of gate_sigma on the larger of two "
+                      "N(0, 1) rows); the graph is re-solved by least squares without the outliers, and links left "
+                      "out re-tested at each new solution (each may come back once); r = residual / sigma")
+OUTLIER_DEFINITION_GATE_ONLY = ("a link's normalised residual is the larger |residual| / sigma of its two rows at "
+                                "the solution; links beyond the gate are left out and the graph re-solved, the "
+                                "worst first (those within half the largest residual per round), left-out links "
+                                "re-tested each round")
+DAMPING_DEFINITION = ("the largest Levenberg-Marquardt lambda of a factorisation of the steps' normal matrix A that "
+                      "broke down (A + lambda diag A factorised instead; 0: none did)")
+ODOMETRY_CHI2_DEFINITION = ("sum of the squared whitened odometry residuals at the solution; under the model its "
+                            "mean is the odometry's redundancy, at most `rows`: far above the chi-square(rows) "
+                            "99.9 % quantile, the camera links pull against the DVL (warned)")
 ALIGNMENT = ("ground truth translated so that it shares node 0 (the anchor) with the estimate: e_i = (x_i - x_0) "
              "- (g_i - g_0); no rotation (the compass and the world-frame odometry observe it, the CRLB counts "
              "it); node 0, zero by construction, is left out of the statistics")
@@ -155,8 +169,29 @@ def _flown(a: Analysis) -> tuple[dict, dict]:
     return flown, predicted
 
 
+def _stage_status(a: Analysis, stage: Stage) -> dict[str, Any]:
+    """The `status` (and `reason`) of an optional stage's block: {"status": "ok"} when it ran."""
+    outcome = a.outcome(stage)
+    if outcome is None:
+        return {"status": "ok"}
+    return {k: v for k, v in outcome.to_dict().items() if k in ("status", "reason")}
+
+
+def _stages(a: Analysis) -> dict[str, Any]:
+    """Every optional stage (after the flown bound) that ran or was skipped: status, reason,
+    whether a failure is a problem of the input, and a bug's traceback."""
+    return {o.stage: o.to_dict() for o in a.stages}
+
+
 def _replanned(a: Analysis) -> dict:
+    if a.replanned is None:
+        return {**dict.fromkeys(GRAPH_KEYS), **_stage_status(a, Stage.REPLAN)}
     rp = a.replanned.replan
+    if a.replanned_bounds is None:           # the re-plan without its bound: std and area unknown
+        return graph_block(nodes=rp.graph.n_nodes, links_predicted=len(rp.graph.camera_links), links_measured=None,
+                           std_m=np.zeros(0), det_std_m=np.zeros(0), area_m2=math.nan,
+                           path_length_m=rp.path_length_m, removed_nodes=rp.removed_nodes,
+                           added_nodes=rp.added_nodes, status="ok", bound=_stage_status(a, Stage.BOUND_REPLANNED))
     return _evaluation_block(
         a.replanned_bounds.evaluation, nodes=rp.graph.n_nodes, links_predicted=len(rp.graph.camera_links),
         links_measured=None, path_length_m=rp.path_length_m, removed_nodes=rp.removed_nodes,
@@ -165,18 +200,20 @@ def _replanned(a: Analysis) -> dict:
         pattern=rp.pattern.as_dict(),
         camera_links="predicted among camera nodes (none in featureless regions)",
         odometry=("flown legs kept, merged across removed nodes (covariances summed); extension "
-                  "legs at the flown median odometry variance per metre"))
+                  "legs at the flown median odometry variance per metre"), status="ok")
 
 
 def _featureless(a: Analysis) -> dict:
     t, n = a.texture, a.trajectory.graph.n_nodes
     count = int(np.count_nonzero(t.featureless))
+    regions = a.replanned.regions if a.replanned is not None else ()
     return {"nodes": count, "fraction": count / n if n else 0.0, "threshold": float(t.threshold),
-            "threshold_kind": t.threshold_kind, "removed_nodes": a.replanned.replan.removed_nodes,
+            "threshold_kind": t.threshold_kind,
+            "removed_nodes": a.replanned.replan.removed_nodes if a.replanned is not None else None,
             "regions": [{"bbox_m": [float(v) for v in r.bbox_m], "nodes": int(len(r.nodes)),
                          "outline_m": np.round(r.outline_m, 6).tolist(),
                          "area_m2": json_float(_polygon_area(r.outline_m))}
-                        for r in a.replanned.regions],
+                        for r in regions],
             "region_shape": ("outline_m: box along the survey's tracklines around the nodes, each "
                              "node standing for half a node spacing along and half a trackline "
                              "spacing across; bbox_m: axis-aligned box of the image centres")}
@@ -190,7 +227,8 @@ def _polygon_area(p: np.ndarray) -> float:
 def _mosaic(a: Analysis) -> dict | None:
     m = a.mosaic
     if m is None:
-        return None
+        failed = a.outcome(Stage.MOSAIC)
+        return None if failed is None or failed.ok else _stage_status(a, Stage.MOSAIC)
     q = m.mosaic.quality
     block: dict[str, Any] = {
         "resolution_m": m.resolution_m, "image_reduce": m.image_reduce, "poses": m.pose_source,
@@ -198,10 +236,10 @@ def _mosaic(a: Analysis) -> dict | None:
         "images_unplaced": m.mosaic.n_unplaced,
         "blend": "feathered, latest on top", "world_file": "PNG world file (.pgw): metres per pixel and "
                  "the ENU position of the top-left pixel centre, local frame of the report",
-        "featureless_footprints_m": np.round(m.featureless_footprints, 4).tolist()}
+        "featureless_footprints_m": np.round(m.featureless_footprints, 4).tolist(), "status": "ok"}
     if q is not None:
         flagged = np.flatnonzero(q.disagree)
-        links = a.slam.links
+        links = a.slam.links if a.slam is not None else a.bounds.graph.camera_links
         block.update({
             "link_ncc_median": json_float(q.median),
             "links_scored": int(np.count_nonzero(np.isfinite(q.ncc))),
@@ -217,13 +255,16 @@ def _mosaic(a: Analysis) -> dict | None:
 def _slam(a: Analysis) -> dict | None:
     e = a.slam
     if e is None:
-        return None
+        failed = a.outcome(Stage.SLAM)
+        return None if failed is None else _stage_status(a, Stage.SLAM)
     s = e.solution
     res = s.camera_residual
+    q = s.link_chi2
     outliers = [{"link": [int(i), int(j)], "azimuth_sigma": json_float(res[k, 0]),
-                 "relative_heading_sigma": json_float(res[k, 1])}
+                 "relative_heading_sigma": json_float(res[k, 1]), "chi2": json_float(q[k])}
                 for k, (i, j) in zip(s.outliers, e.links[s.outliers])]
     return {
+        "status": "ok",
         "method": SLAM_METHOD,
         "camera_frame": e.camera_frame,
         "camera_measurement": SLAM_AZIMUTH.get(e.camera_frame, e.camera_frame),
@@ -232,14 +273,31 @@ def _slam(a: Analysis) -> dict | None:
                    "iterations": s.iterations, "function_evaluations": s.function_evaluations,
                    "rounds": s.rounds, "factorisations": s.factorisations, "cost": json_float(s.cost),
                    "dof": s.dof, "chi2_per_dof": json_float(s.chi2_per_dof), "time_s": json_float(s.time_s),
-                   "cpu_s": json_float(s.cpu_s)},
+                   "cpu_s": json_float(s.cpu_s), "damping": json_float(s.damping),
+                   "damping_definition": DAMPING_DEFINITION},
+        "gauges": _gauges(s.gauges),
+        "odometry_residuals": {"chi2": json_float(s.odometry_chi2), "rows": s.odometry_rows,
+                               "definition": ODOMETRY_CHI2_DEFINITION},
         "links": int(len(e.links)),
         "links_used": int(len(e.links) - len(s.outliers)),
         "outliers": {"gate_sigma": s.gate_sigma, "count": len(outliers),
                      "expected_false_alarms": json_float(e.expected_false_alarms),
-                     "definition": OUTLIER_DEFINITION, "links": outliers},
+                     "robust": s.robust, "chi2_gate": json_float(s.chi2_gate),
+                     "residual_scale": {"azimuth": json_float(s.residual_scale[0]),
+                                        "relative_heading": json_float(s.residual_scale[1])},
+                     "definition": OUTLIER_DEFINITION if s.robust else OUTLIER_DEFINITION_GATE_ONLY,
+                     "links": outliers},
         "path_length_m": json_float(path_length(e.states)),
     }
+
+
+def _gauges(gauges: np.ndarray) -> list[dict[str, Any]]:
+    """The extra gauges of a solve (flat state indices 3 i + c) as nodes and their held states."""
+    names = ("x", "y", "theta")
+    nodes: dict[int, list[str]] = {}
+    for g in np.asarray(gauges, dtype=np.int64):
+        nodes.setdefault(int(g // 3), []).append(names[int(g % 3)])
+    return [{"node": i, "held": held} for i, held in nodes.items()]
 
 
 def _consistency_block(c: Consistency, with_nees: bool) -> dict:
@@ -257,22 +315,27 @@ def _consistency_block(c: Consistency, with_nees: bool) -> dict:
 def _ground_truth(a: Analysis) -> dict:
     g = a.ground_truth
     if g is None:
+        failed = a.outcome(Stage.GROUND_TRUTH)
+        if failed is not None and not failed.ok:
+            return {"available": False, **_stage_status(a, Stage.GROUND_TRUTH)}
         return {"available": False,
                 "reason": "the log has no ground-truth topic (ground_truth role): errors and NEES cannot be "
                           "computed"}
-    if g.slam is None or g.dead_reckoning is None:
+    if g.dead_reckoning is None:
         return {"available": False, "topic": g.topic, "reason": g.note}
     rms_deg = lambda v: json_float(np.degrees(np.sqrt(np.mean(v[g.covered] ** 2))))
     return {
         "available": True, "topic": g.topic, "alignment": ALIGNMENT, "nees_definition": NEES_DEFINITION,
         "ellipse_95_chi2": CHI2_2DOF_95,
-        "nodes": int(len(g.covered)), "nodes_with_truth": int(g.covered.sum()), "nodes_compared": g.slam.nodes,
-        "slam": _consistency_block(g.slam, True),
+        "status": "ok", "nodes": int(len(g.covered)), "nodes_with_truth": int(g.covered.sum()),
+        "nodes_compared": g.dead_reckoning.nodes,
+        "slam": _consistency_block(g.slam, True) if g.slam is not None else None,
         "dead_reckoning": _consistency_block(g.dead_reckoning, False),
         "rms_crlb_std_definition": "sqrt(mean over the compared nodes of trace S_i): the RMS error of an "
                                    "efficient estimator",
-        "heading_rms_error_deg": {"slam": rms_deg(g.heading_error_slam_rad),
+        "heading_rms_error_deg": {"slam": rms_deg(g.heading_error_slam_rad) if g.slam is not None else None,
                                   "dead_reckoning": rms_deg(g.heading_error_dr_rad)},
+        **({} if g.slam is not None else {"slam_note": "the SLAM stage failed: dead reckoning alone is compared"}),
     }
 
 
@@ -308,7 +371,10 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
     if mosaic is not None:
         body["mosaic"] = mosaic
     if a.suggestion is not None:
-        body["suggestion"] = a.suggestion.to_dict()
+        body["suggestion"] = {**a.suggestion.to_dict(), "status": "ok"}
+    elif a.outcome(Stage.SWEEP) is not None:
+        body["suggestion"] = _stage_status(a, Stage.SWEEP)
+    body["stages"] = _stages(a)
     return body
 
 

@@ -56,21 +56,23 @@ def _mosaic_background(a: Analysis, max_pixels: int = 1_000_000) -> tuple[np.nda
 def _error_strip(ax, a: Analysis) -> None:
     """|error| of dead reckoning and SLAM per node against the CRLB's sqrt(trace S) (log y)."""
     gt = a.ground_truth
-    assert gt is not None and gt.slam is not None and gt.dead_reckoning is not None
+    assert gt is not None and gt.dead_reckoning is not None
     c = gt.slam
-    k = np.flatnonzero(c.compared)
+    k = np.flatnonzero(gt.dead_reckoning.compared)
     ax.semilogy(k, gt.dead_reckoning.error_norm_m[k], "-", color="0.55", lw=0.9, label="dead reckoning |error|")
-    ax.semilogy(k, c.error_norm_m[k], "-", color=(0.0, 0.55, 0.85), lw=0.9, label="SLAM |error|")
+    if c is not None:
+        ax.semilogy(k, c.error_norm_m[k], "-", color=(0.0, 0.55, 0.85), lw=0.9, label="SLAM |error|")
     ax.semilogy(k, gt.bound_m[k], "--", color="k", lw=1.0, label="CRLB sqrt(trace S)")
     ax.set_xlim(0, len(gt.covered) - 1)
     ax.set_xlabel("node")
     ax.set_ylabel("m")
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
     ax.legend(loc="upper left", fontsize=8, ncol=3, frameon=False)
+    slam = (f"SLAM: mean NEES {c.mean_nees:.2f} (2 if efficient), {100 * c.fraction_inside_95:.0f} % inside "
+            f"the 95 % ellipse, RMS {c.rms_error_m:.3g} m = {c.rms_ratio:.2f} x RMS CRLB std"
+            if c is not None else "SLAM: the stage failed (see the report)")
     ax.set_title(f"position error against ground truth ({gt.topic}, gauge at node 0)\n"
-                 f"SLAM: mean NEES {c.mean_nees:.2f} (2 if efficient), {100 * c.fraction_inside_95:.0f} % inside "
-                 f"the 95 % ellipse, RMS {c.rms_error_m:.3g} m = {c.rms_ratio:.2f} x RMS CRLB std; "
-                 f"dead reckoning RMS {gt.dead_reckoning.rms_error_m:.3g} m", fontsize=9)
+                 f"{slam}; dead reckoning RMS {gt.dead_reckoning.rms_error_m:.3g} m", fontsize=9)
 
 
 def _std_norm(flown: _Panel, replanned: _Panel) -> Any:
@@ -94,7 +96,7 @@ def _draw_panel(ax: Any, panel: _Panel, a: Analysis, norm: Any, background: tupl
     scale = a.bounds.ellipse_scale
     if background is not None:
         ax.imshow(background[0], extent=background[1], interpolation="nearest", zorder=0)
-    for k, region in enumerate(a.replanned.regions):
+    for k, region in enumerate(a.replanned.regions if a.replanned is not None else ()):
         ax.add_patch(Polygon(region.outline_m, closed=True, facecolor=(0.9, 0.2, 0.2, 0.12),
                              edgecolor=(0.85, 0.1, 0.1), lw=1.2, ls="--",
                              label="featureless region" if k == 0 else None))
@@ -136,6 +138,7 @@ def _draw_flown_layers(ax: Any, a: Analysis, flown: _Panel, strip: bool) -> None
 
 def _draw_replan_layers(ax: Any, a: Analysis, flown: _Panel, replanned: _Panel) -> None:
     """The re-planned panel's own layers: nodes without a camera, added and removed nodes."""
+    assert a.replanned is not None
     rp = a.replanned.replan
     cam = rp.camera
     if (~cam).any():
@@ -171,19 +174,25 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    b, rp = a.bounds, a.replanned.replan
-    ev_rp = a.replanned_bounds.evaluation
+    b = a.bounds
     nav = a.navigation_only
     flown = _Panel("flown, dead reckoning (no images)" if nav else "flown (measured links)",
                    b.graph.positions, b.measured.cov, b.measured.std_m)
-    replanned = _Panel("flown with every predicted link (a camera's bound)" if nav else
-                       "re-planned (predicted links)", rp.graph.positions, ev_rp.cov, ev_rp.std_m)
+    replan_ok = a.replanned is not None and a.replanned_bounds is not None
+    if replan_ok:
+        assert a.replanned is not None and a.replanned_bounds is not None
+        rp, ev_rp = a.replanned.replan, a.replanned_bounds.evaluation
+        replanned = _Panel("flown with every predicted link (a camera's bound)" if nav else
+                           "re-planned (predicted links)", rp.graph.positions, ev_rp.cov, ev_rp.std_m)
+    else:                       # the re-plan (or its bound) failed: the flown track's predicted bound instead
+        replanned = _Panel("re-plan failed (see the report): flown with every predicted link",
+                           b.predicted_graph.positions, b.predicted.cov, b.predicted.std_m)
     allxy = np.vstack([flown.xy, replanned.xy])
     lo, hi = allxy.min(axis=0), allxy.max(axis=0)
     pad = 0.05 * max(hi - lo) + 0.2
     norm = _std_norm(flown, replanned)
     gt = a.ground_truth
-    strip = gt is not None and gt.slam is not None and gt.dead_reckoning is not None
+    strip = gt is not None and gt.dead_reckoning is not None
     w_in, h_in = _figure_size(hi - lo + 2 * pad)
     fig = plt.figure(figsize=(w_in, h_in + (ERROR_STRIP_IN if strip else 0.0)), layout="constrained")
     grid = fig.add_gridspec(2 if strip else 1, 2, height_ratios=[h_in - 2.2, ERROR_STRIP_IN - 0.4] if strip else None)
@@ -196,7 +205,8 @@ def render_summary(path: str | Path, a: Analysis, dpi: int = 110) -> Path:
         sc = _draw_panel(ax, panel, a, norm, background)
     ax_r.tick_params(labelleft=False)
     _draw_flown_layers(ax_f, a, flown, strip)
-    _draw_replan_layers(ax_r, a, flown, replanned)
+    if replan_ok:
+        _draw_replan_layers(ax_r, a, flown, replanned)
     ax_f.set_ylabel("y north (m)")
     ax_f.set_xlim(lo[0] - pad, hi[0] + pad)
     ax_f.set_ylim(lo[1] - pad, hi[1] + pad)

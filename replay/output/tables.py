@@ -26,7 +26,7 @@ def summary_rows(report: Report) -> list[tuple[str, str, str]]:
     rows = [
         ("CRLB computed with", "dead reckoning" if nav else "measured links", "predicted links"),
         ("nodes", _fmt(f["nodes"]), _fmt(r["nodes"])),
-        ("  removed / added", "", f"-{r['removed_nodes']} / +{r['added_nodes']}"),
+        ("  removed / added", "", f"-{_fmt(r.get('removed_nodes'))} / +{_fmt(r.get('added_nodes'))}"),
         ("camera links measured", _fmt(f["links_measured"]), "-"),
         ("camera links predicted", _fmt(f["links_predicted"]), _fmt(r["links_predicted"])),
         ("max std (m)", _fmt(f["max_std_m"]), _fmt(r["max_std_m"])),
@@ -84,7 +84,9 @@ def slam_lines(report: Report) -> list[str]:
     """The SLAM estimate and the ground-truth check in a few lines (terminal and markdown)."""
     sl = report.get("slam")
     lines = []
-    if sl:
+    if sl and sl.get("status", "ok") != "ok":
+        lines.append(f"SLAM: {sl['status']} ({sl.get('reason')})")
+    elif sl:
         v, o = sl["solver"], sl["outliers"]
         state = "converged" if v["success"] else f"NOT converged ({v['message']})"
         lines.append(f"SLAM ({sl['camera_frame']}-frame camera model): {state} in {v['iterations']} iterations, "
@@ -95,6 +97,9 @@ def slam_lines(report: Report) -> list[str]:
     if gt is not None:
         if not gt.get("available"):
             lines.append(f"ground truth: not available ({gt.get('reason')})")
+        elif gt["slam"] is None:
+            lines.append(f"ground truth ({gt['topic']}, {gt['nodes_compared']} nodes): RMS error dead reckoning "
+                         f"{_fmt(gt['dead_reckoning']['rms_error_m'])} m (no SLAM estimate to compare)")
         else:
             s, d = gt["slam"], gt["dead_reckoning"]
             ratio = _fmt(s["rms_error_over_rms_crlb_std"], digits=3)
@@ -119,8 +124,8 @@ def report_markdown(report: Report) -> str:
               f"mount yaw {c.get('mount_yaw_deg', 0.0):g} deg ({c.get('mount_yaw_source', '')})",
               *[f"- {k}: {v}" for k, v in report["model"].get("sources", {}).items()],
              f"- featureless: {f['nodes']} node(s) ({100 * f['fraction']:.1f} %), "
-             f"{len(f['regions'])} region(s); {report['replanned']['removed_nodes']} removed, "
-             f"{report['replanned']['added_nodes']} added",
+             f"{len(f['regions'])} region(s); {_fmt(report['replanned'].get('removed_nodes'))} removed, "
+             f"{_fmt(report['replanned'].get('added_nodes'))} added",
              f"- ellipses: 1-sigma CRLB, drawn x{report['model']['ellipse_scale']:g} for visibility",
              f"- metric: {report['model']['metric']}",
              f"- area: {report['model']['area_definition']}"]
@@ -154,7 +159,9 @@ def print_run_summary(console: Any, report: Report, rrd: Path | None) -> None:
     for k, v in report["model"].get("sources", {}).items():
         console.print(f"  {k}: {v}", markup=False, highlight=False, soft_wrap=True)
     sug = report.get("suggestion")
-    if sug is not None:
+    if sug is not None and sug.get("status", "ok") != "ok":
+        console.print(f"design sweep: {sug['status']} ({sug.get('reason')})", markup=False, highlight=False)
+    elif sug is not None:
         b = sug["best"]
         if b is None:
             console.print(f"design sweep: no plan of {sug['nodes']} nodes keeps max std within "

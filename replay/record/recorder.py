@@ -220,17 +220,20 @@ class Recorder(Observer):
     def ground_truth(self, g: GroundTruth) -> None:
         """`world/truth/path` (translated to share node 0) and the error plots: |error| of dead
         reckoning and SLAM against the bound sqrt(trace S), and the SLAM NEES with the 95 %
-        ellipse's level. Nothing when the gauge could not be aligned."""
-        if g.slam is None or g.dead_reckoning is None:
+        ellipse's level. Nothing when the gauge could not be aligned; dead reckoning alone when
+        the SLAM stage failed."""
+        if g.dead_reckoning is None:
             return
         truth = g.truth[:, :2] - g.truth[0, :2]
         self._path(L.TRUTH_PATH, truth[g.covered], L.PATH_TRUTH)
         t = self._node_t_ns
         self.scalars(L.ERROR_DR, np.where(g.covered, g.dead_reckoning.error_norm_m, np.nan),
                      "dead reckoning |error|", L.ERROR_DR_RGB, t)
+        self.scalars(L.ERROR_BOUND, g.bound_m, "CRLB sqrt(trace S)", L.ERROR_BOUND_RGB, t)
+        if g.slam is None:
+            return
         self.scalars(L.ERROR_SLAM, np.where(g.covered, g.slam.error_norm_m, np.nan), "SLAM |error|",
                      L.ERROR_SLAM_RGB, t)
-        self.scalars(L.ERROR_BOUND, g.bound_m, "CRLB sqrt(trace S)", L.ERROR_BOUND_RGB, t)
         self.scalars(L.NEES_SLAM, g.slam.nees, "SLAM NEES", L.NEES_RGB, t)
         self.scalars(L.NEES_95, np.where(g.covered, CHI2_2DOF_95, np.nan), "95 % ellipse", L.NEES_95_RGB, t)
 

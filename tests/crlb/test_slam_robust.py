@@ -92,7 +92,7 @@ def test_chi2_gate_by_hand() -> None:
     assert chi2_gate(3.0) == pytest.approx(-2 * math.log(p), rel=1e-12)
     assert chi2_gate(3.0) == pytest.approx(stats.chi2.isf(p, 2), rel=1e-9)
     assert chi2_gate(math.inf) == math.inf
-    np.testing.assert_allclose(link_chi2(np.array([[3.0, 4.0], [1.0, 0.0]]), [1.0, 2.0]), [9 + 4, 1])
+    np.testing.assert_allclose(link_chi2(np.array([[3.0, 4.0], [1.0, 0.0]]), np.array([1.0, 2.0])), [9 + 4, 1])
 
 
 def test_robust_scale_of_gaussian_residuals_with_outliers() -> None:
@@ -125,7 +125,7 @@ def test_cauchy_rows_are_scipys_cauchy_loss_on_those_rows() -> None:
     plain = optimize.least_squares(f, [0.0, 0.0], loss=CauchyRows(len(t), slice(0, 0), c), xtol=1e-14, ftol=1e-14)
     np.testing.assert_allclose(plain.x, np.polyfit(t, y, 1)[::-1], rtol=1e-6)
     # rho' and rho'' against central differences of rho
-    loss = CauchyRows(4, slice(1, 3), [2.0, 0.5])
+    loss = CauchyRows(4, slice(1, 3), np.array([2.0, 0.5]))
     zz = np.array([0.3, 1.7, 4.0, 2.0])
     h = 1e-6
     d1 = (loss(zz + h)[0] - loss(zz - h)[0]) / (2 * h)

@@ -4,6 +4,8 @@ flag, two good beams, a garbage velocity), read back invalid, and every other sa
 the same seed without them."""
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -12,13 +14,13 @@ from replay.logs.logfile import open_log
 from replay.sim.mission import MissionConfig, plan_mission
 from replay.sim.writers import write_mission
 
-SMALL = dict(nodes=12, line_length=2.0, d=0.3, h=0.5, image_size=(64, 48), seed=3)
+SMALL: dict[str, Any] = dict(nodes=12, line_length=2.0, d=0.3, h=0.5, image_size=(64, 48), seed=3)
 
 
 def test_the_share_of_pings_is_invalid_and_the_rest_of_the_seed_unchanged() -> None:
     clean = plan_mission(MissionConfig(**SMALL))
     dirty = plan_mission(MissionConfig(**SMALL, dvl_invalid_fraction=0.15))
-    assert clean.dvl_valid is None
+    assert clean.dvl_valid is None and dirty.dvl_valid is not None
     k = len(clean.dvl_t)
     bad = ~dirty.dvl_valid
     assert bad.sum() == round(0.15 * k)
