@@ -131,9 +131,11 @@ ROBUST_C = 3.0
 #: Function evaluations of the Cauchy pass at most: it only has to free the good links from
 #: the false ones' pull before the gate; the gate's least-squares rounds then converge.
 ROBUST_NFEV = 2 * REFRESH_NFEV
-#: The robust heading reference's Cauchy scale starts at half the largest residual and halves
-#: each iteration down to ROBUST_C (graduated: a false link at thousands of sigma first pulls
-#: less, before good links that it dragged are judged); then at most HEADING_FINAL iterations.
+#: The first Cauchy scale of a robust pass started from dead reckoning and the compass (in
+#: sigma units): a good link, its innovation against them some tens of its sigma, still
+#: outweighs them hundreds of times (`robust_heading_reference`); it halves down to ROBUST_C.
+ROBUST_C0 = 30.0
+#: Iterations of the robust heading reference at its final scale, at most.
 HEADING_FINAL = 8
 #: Levenberg-Marquardt damping of a factorisation that breaks down (`damped_cholesky`): the
 #: first lambda, its growth per failure, and the last (which always factorises).
@@ -248,38 +250,48 @@ def robust_heading_reference(graph: PoseGraph, compass_rad: np.ndarray, relative
     """`heading_reference` with a Cauchy loss on the relative headings, and the links it
     rejects: ((n,) headings rad, (k,) bool suspects).
 
-    Iteratively reweighted least squares from the plain solution: weights 1 / (1 + (r / c)^2)
-    of each link's normalised residual r = wrap(theta_j - theta_i - dtheta_ij) / sigma_ij, the
-    scale c from half the largest |r| halved each iteration down to ROBUST_C x the residuals'
-    robust scale s (crlb.robust), then at most HEADING_FINAL iterations there (until no weight
-    moves by 1e-3). A false registration's relative heading (up to pi off, at a thousandth
-    of a radian) would otherwise bend the headings of every node around it, and with them
-    every world-frame azimuth built on them. Suspects: |r| beyond gate_sigma x s at the end."""
+    Iteratively reweighted least squares, weights 1 / (1 + (r / c)^2) of each link's
+    normalised residual r = wrap(theta_j - theta_i - dtheta_ij) / sigma_ij, started from the
+    compass alone (the plain solution where a node has none) at c = ROBUST_C0, then c halved
+    each iteration down to ROBUST_C x the residuals' robust scale s (crlb.robust), and at most
+    HEADING_FINAL iterations there (until no weight moves by 1e-3).
+
+    Why from the compass. A link whose innovation against the compass is nu sigma keeps the
+    weight c^2 / nu^2 of its information 1 / sigma^2; nu sigma is about the compass's own
+    error, so a good link weighs about c^2 / 2 times the compass (450 times at c = 30) and is
+    fitted in one iteration, while a false one, its error e far beyond c sigma_h, weighs
+    (c sigma_h / e)^2 of the compass and stays out. From the plain solution instead, a false
+    link that is the only one between two groups of nodes (a featureless patch) is fitted
+    exactly, its residual 0: no reweighting would see it. Suspects: |r| beyond gate_sigma x s
+    at the end (s recomputed there)."""
     sig = _heading_sigma(graph) if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
     links = graph.camera_links
     rel = np.asarray(relative_heading_rad, dtype=float)
-    ref = heading_reference(graph, compass_rad, rel, sig)
+    c_in = np.asarray(compass_rad, dtype=float).reshape(-1)
+    ref = heading_reference(graph, c_in, rel, sig)
     if not len(links):
         return ref, np.zeros(0, dtype=bool)
 
     def normalised(h: np.ndarray) -> np.ndarray:
         return np.asarray(wrap_angle(h[links[:, 1]] - h[links[:, 0]] - rel)) / sig
 
-    r = normalised(ref)
-    s = robust_scale(r)
-    c = max(ROBUST_C * s, 0.5 * float(np.max(np.abs(r))))
-    w = np.ones(len(links))
+    has = np.isfinite(graph.compass_sigma) & np.isfinite(c_in)
+    r = normalised(np.where(has, c_in, ref))
+    c, floor = ROBUST_C0, None
+    w = np.zeros(len(links))
     final = 0
     while final < HEADING_FINAL:
         w_new = cauchy_weights(r, c)
-        settled = c <= ROBUST_C * s and np.max(np.abs(w_new - w)) < 1e-3
+        settled = floor is not None and c <= floor and np.max(np.abs(w_new - w)) < 1e-3
         w = w_new
-        ref = heading_reference(graph, compass_rad, rel, sig, weights=np.maximum(w, 1e-12))
+        ref = heading_reference(graph, c_in, rel, sig, weights=np.maximum(w, 1e-12))
         r = normalised(ref)
         if settled:
             break
-        final += c <= ROBUST_C * s
-        c = max(ROBUST_C * s, 0.5 * c)
+        if floor is None:                   # the scale of the residuals once the good links fit
+            floor = ROBUST_C * robust_scale(r)
+        final += c <= floor
+        c = max(floor, 0.5 * c)
     return ref, np.abs(r) > gate_sigma * robust_scale(r)
 
 
@@ -751,16 +763,17 @@ def _solve(graph: PoseGraph, z: GraphMeasurements, model: SensorModel, x: np.nda
     tally = _Tally(opts.max_nfev)
     analyses: dict[str, CholeskyAnalysis] = {}  # the factor's symbolic analysis, made once (_Preconditioner)
     make = partial(SlamProblem, graph, z, model, gauges=gauges, gauge_values=held)
-    problem = make(~removed)
+    problem = make(~removed) if not opts.robust else make(None)
     # From dead reckoning the first calls are short: M is exact only where it was factorised,
     # and the strong camera rows' change over a long step leaks into the weak directions (the
     # graph's scale) it amplifies; refactorised near the solution, a call converges in a few
     # evaluations.
-    last, x = _converge(problem, x, tally, analyses, opts, far=True)
+    first = CauchyRows(problem.m, problem.camera_rows, ROBUST_C0) if opts.robust else None
+    last, x = _converge(problem, x, tally, analyses, opts, far=True, loss=first)
     rounds, scale = 1, np.ones(2)
     if opts.robust and not tally.spent:
         scale = _residual_scales(camera_residuals(graph, z, model, x)[~removed])
-        everything = make(None)
+        everything = problem
         loss = CauchyRows(everything.m, everything.camera_rows, np.tile(ROBUST_C * scale, len(removed)))
         last, x = _converge(everything, x, tally, analyses, opts, far=False, loss=loss, cap=ROBUST_NFEV)
         rounds += 1
