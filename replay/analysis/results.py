@@ -16,6 +16,7 @@ import numpy as np
 from crlb import Evaluation, PoseGraph, Replan, SensorModel, SurveyPattern
 from crlb.consistency import Consistency
 from crlb.design import PlanResult
+from crlb.mount import MountEstimate
 from crlb.slam import SlamSolution
 
 from ..logs.samples import LogInfo, SurveyLog
@@ -222,6 +223,34 @@ class GroundTruth:
 
 
 @dataclass(frozen=True)
+class MountCheck:
+    """The camera's mount yaw as the measured links give it (crlb.mount), beside the one the
+    analysis assumed (`Camera.mount_yaw_deg` and its source).
+
+    estimate : the offset (true minus assumed) and its sigma, or None (note says why).
+    Angles in degrees where the name says so; the mount yaw as in `Camera`.
+    """
+
+    estimate: MountEstimate | None
+    assumed_deg: float
+    assumed_source: str
+    note: str | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def estimated_deg(self) -> float | None:
+        """The mount yaw the links measure, degrees (wrapped to (-180, 180])."""
+        if self.estimate is None:
+            return None
+        w = math.remainder(self.assumed_deg + math.degrees(self.estimate.offset_rad), 360.0)
+        return 180.0 if w == -180.0 else w
+
+    @property
+    def sigma_deg(self) -> float | None:
+        return None if self.estimate is None else math.degrees(self.estimate.sigma_rad)
+
+
+@dataclass(frozen=True)
 class StageOutcome:
     """How an optional stage (one after the flown bound, `replay.analysis.run`) ended.
 
@@ -274,6 +303,7 @@ class Analysis:
     mosaic: SeabedMosaic | None
     suggestion: Suggestion | None
     stages: tuple[StageOutcome, ...] = ()
+    mount: MountCheck | None = None
 
     @property
     def navigation_only(self) -> bool:
@@ -299,6 +329,7 @@ class Analysis:
         return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
                 *self.camera.warnings, *self.links.warnings, *self.bounds.warnings,
                 *(self.slam.warnings if self.slam is not None else ()),
+                *(self.mount.warnings if self.mount is not None else ()),
                 *(self.ground_truth.warnings if self.ground_truth is not None else ()),
                 *(self.replanned.replan.warnings if self.replanned is not None else ()),
                 *(self.mosaic.mosaic.warnings if self.mosaic is not None else ()),

@@ -1,7 +1,7 @@
 """`survey-replay LOG` as data flow: stage after stage, each once (docs/architecture.md).
 
     read log + features -> dead reckoning -> camera -> texture -> vision links
-      -> crlb flown -> slam [-> ground truth] -> featureless + re-plan -> crlb re-planned
+      -> crlb flown -> slam [-> ground truth] [-> camera mount] -> featureless + re-plan -> crlb re-planned
       -> mosaic (on the SLAM poses) [-> design sweep]
       -> Analysis
 
@@ -61,6 +61,8 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
     slam = stage.optional(Stage.SLAM, S.estimate_slam, trajectory, links, bounds, cam)
     truth = (stage.optional(Stage.GROUND_TRUTH, S.compare_ground_truth, data, trajectory, bounds, slam)
              if data.survey.ground_truth is not None else None)
+    mount = (stage.optional(Stage.MOUNT, S.check_mount, trajectory, links, bounds, slam, cam)
+             if not data.navigation_only else None)
     replanned = stage.optional(Stage.REPLAN, S.replan_survey, bounds, texture, cam)
     replanned_bounds = stage.optional(Stage.BOUND_REPLANNED, S.bound_replanned, replanned, cam,
                                       needs={Stage.REPLAN: replanned})
@@ -71,7 +73,7 @@ def run_analysis(log: LogFile, config: AnalysisConfig, observer: Observer | None
         suggestion = stage.optional(Stage.SWEEP, S.suggest_plan, config.suggest_max_std_m, cam,
                                     trajectory.graph.n_nodes, replanned, stage.observer)
     return Analysis(config, data, trajectory, cam, texture, links, bounds, slam, truth, replanned,
-                    replanned_bounds, mosaic, suggestion, tuple(stage.outcomes))
+                    replanned_bounds, mosaic, suggestion, tuple(stage.outcomes), mount=mount)
 
 
 #: What the rest of the run does without a stage's result (for its warning).
@@ -79,6 +81,7 @@ WITHOUT = {
     Stage.SLAM: "the report has no SLAM estimate, ground truth compares dead reckoning alone and the mosaic "
                 "is placed at the dead-reckoned poses",
     Stage.GROUND_TRUTH: "the report has no comparison with the ground truth",
+    Stage.MOUNT: "the camera mount is not checked against the links",
     Stage.REPLAN: "the report has no re-planned survey (nor its bound), and waypoints.csv has no waypoint",
     Stage.BOUND_REPLANNED: "the report has the re-planned survey without its bound",
     Stage.MOSAIC: "no photomosaic is written",

@@ -7,7 +7,8 @@ from enum import StrEnum
 
 class Stage(StrEnum):
     """One stage of `run_analysis`, in the order they run (ground truth and the design sweep
-    only when the log has ground truth, or a sweep was asked for)."""
+    only when the log has ground truth, or a sweep was asked for; the camera mount only when
+    images were measured)."""
 
     READ = "read log + features"
     DEAD_RECKONING = "dead reckoning"
@@ -16,6 +17,7 @@ class Stage(StrEnum):
     MATCH = "vision links"
     BOUND_FLOWN = "crlb flown"
     SLAM = "slam"
+    MOUNT = "camera mount"
     GROUND_TRUTH = "ground truth"
     REPLAN = "featureless + re-plan"
     BOUND_REPLANNED = "crlb re-planned"

@@ -6,6 +6,7 @@ Frames and units: see `replay.analysis.results`.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,8 +19,9 @@ from crlb.geometry import wrap_angle
 from crlb.graph import separated
 from crlb.marginals import SingularInformationError, UnboundedNodesError
 from crlb.metrics import Evaluation
+from crlb.mount import mount_offset
 from crlb.replan import cross_track
-from crlb.slam import SlamSolution, expected_false_alarms, solve_dead_reckoned
+from crlb.slam import SlamSolution, expected_false_alarms, robust_heading_reference, solve_dead_reckoned
 
 from ..errors import ConfigError, MissingDataError
 from ..logs.logfile import LogFile
@@ -45,6 +47,7 @@ from .results import (
     FlownBounds,
     GroundTruth,
     LogData,
+    MountCheck,
     NodeTexture,
     Replanned,
     ReplannedBounds,
@@ -58,6 +61,8 @@ from .stage_names import Stage
 OUTLIER_EXCESS = 3.0
 #: The odometry residuals' chi-square is warned about above its (1 - this) quantile.
 ODOMETRY_PULL_P = 1e-3
+#: An assumed camera mount this many sigma from the one the links measure is warned about.
+MOUNT_SIGMA = 3.0
 
 
 def read_log(log: LogFile, config: AnalysisConfig, observer: Observer) -> LogData:
@@ -353,6 +358,44 @@ def worse_than_dead_reckoning(c_slam: Consistency, c_dr: Consistency, slam: Slam
                    "have (a camera mount or field of view off, a biased heading)")
     return (f"SLAM is worse than dead reckoning against the ground truth (RMS {c_slam.rms_error_m:.3g} m against "
             f"{c_dr.rms_error_m:.3g} m): " + "; ".join(why),)
+
+
+def check_mount(trajectory: FlownTrajectory, links: MeasuredLinks, bounds: FlownBounds, slam: SlamEstimate | None,
+                cam: Camera) -> MountCheck:
+    """The mount yaw the measured links give against the dead reckoning (crlb.mount), and a
+    warning when the assumed one (--camera-yaw, /tf_static or the default 0) is more than
+    MOUNT_SIGMA sigma from it. The links the SLAM gate left out are not used; without SLAM,
+    those the robust heading reference rejects. The headings are the SLAM's heading reference
+    (compass and relative headings only: no bearing), or the robust one made here. The run
+    does not re-match with the measured mount: the warning says how to."""
+    graph = bounds.graph
+    assumed, source = cam.mount_yaw_deg, cam.mount_yaw_source
+    if not len(graph.camera_links):
+        return MountCheck(None, assumed, source, note="no measured link")
+    ok = separated(trajectory.graph.positions, links.links)
+    bearing, rel = links.bearing_body[ok], links.rel_heading[ok]
+    if slam is not None:
+        ref, use = slam.heading_reference, ~np.isin(np.arange(len(graph.camera_links)), slam.solution.outliers)
+    else:
+        ref, suspect = robust_heading_reference(graph, graph.states[:, 2], rel)
+        use = ~suspect
+    tg = trajectory.graph
+    compass = tg.compass_sigma[np.isfinite(tg.compass_sigma)]
+    common = float(np.median(compass) / math.sqrt(len(compass))) if len(compass) else 0.0
+    sigma = np.asarray(graph.camera_sigma, dtype=float)
+    est = mount_offset(bearing, graph.camera_links, tg.positions, ref, sigma[:, 0] if sigma.ndim == 2 else sigma,
+                       tg.odometry_cov, common, use)
+    if est is None:
+        return MountCheck(None, assumed, source, note="too few usable links to measure the mount")
+    check = MountCheck(est, assumed, source)
+    if not est.disagrees(MOUNT_SIGMA):
+        return check
+    n_sigma = abs(est.offset_rad) / est.sigma_rad
+    return dataclasses.replace(check, warnings=(
+        f"camera mount: the measured links put image +u at {check.estimated_deg:.2f} +- {check.sigma_deg:.2f} deg "
+        f"from body forward, {n_sigma:.0f} sigma from the "
+        f"{assumed:g} deg assumed ({source}); if the mount is not known, re-run with --camera-yaw "
+        f"{check.estimated_deg:.1f} (the links were matched with the assumed one)",))
 
 
 def _aspect_note(shape: tuple[int, int] | None, cam: Camera) -> str:

@@ -64,6 +64,13 @@ OUTLIER_DEFINITION_GATE_ONLY = ("a link's normalised residual is the larger |res
                                 "the solution; links beyond the gate are left out and the graph re-solved, the "
                                 "worst first (those within half the largest residual per round), left-out links "
                                 "re-tested each round")
+MOUNT_METHOD = ("each measured link's body-frame bearing against the bearing the dead-reckoned positions and the "
+                "heading reference (compass and relative headings, no bearing) predict; weighted circular mean of "
+                "the differences (weights: the link's bearing variance plus the dead-reckoned offset's variance "
+                "across the line of sight over the distance squared), links beyond 3 robust scales left out; "
+                "sigma: the larger of the model's and the scatter's, with the heading reference's common error; "
+                "`disagrees`: the assumed mount_yaw_deg is more than 3 sigma from it (warned). The links are not "
+                "matched again with it")
 DAMPING_DEFINITION = ("the largest Levenberg-Marquardt lambda of a factorisation of the steps' normal matrix A that "
                       "broke down (A + lambda diag A factorised instead; 0: none did)")
 ODOMETRY_CHI2_DEFINITION = ("sum of the squared whitened odometry residuals at the solution; under the model its "
@@ -291,6 +298,27 @@ def _slam(a: Analysis) -> dict | None:
     }
 
 
+def _mount(a: Analysis) -> dict[str, Any]:
+    """The camera block's `mount_yaw_measured`: the mount yaw the links give (crlb.mount), when
+    the stage ran."""
+    m = a.mount
+    if m is None:
+        outcome = a.outcome(Stage.MOUNT)
+        return {} if outcome is None else {"mount_yaw_measured": _stage_status(a, Stage.MOUNT)}
+    block: dict[str, Any] = {"status": "ok"}
+    if m.estimate is None:
+        block["note"] = m.note
+    else:
+        e = m.estimate
+        block.update({"deg": json_float(m.estimated_deg), "sigma_deg": json_float(m.sigma_deg),
+                      "offset_from_assumed_deg": json_float(math.degrees(e.offset_rad)),
+                      "disagrees": e.disagrees(), "links_used": e.links, "links": e.links_given,
+                      "scatter": json_float(e.scatter),
+                      "sigma_common_deg": json_float(math.degrees(e.sigma_common_rad)),
+                      "method": MOUNT_METHOD})
+    return {"mount_yaw_measured": block}
+
+
 def _gauges(gauges: np.ndarray) -> list[dict[str, Any]]:
     """The extra gauges of a solve (flat state indices 3 i + c) as nodes and their held states."""
     names = ("x", "y", "theta")
@@ -351,7 +379,7 @@ def report_body(a: Analysis, paths: OutputPaths) -> dict:
         "camera": {"fov_deg": float(c.fov_deg), "fov_source": c.fov_source,
                    "scene_depth_m": float(c.scene_depth_m), "scene_depth_source": c.scene_depth_source,
                    "c_thresh_m": float(c.c_thresh_m), "mount_yaw_deg": float(c.mount_yaw_deg),
-                   "mount_yaw_source": c.mount_yaw_source},
+                   "mount_yaw_source": c.mount_yaw_source, **_mount(a)},
         "model": {**model_dict(c.model), "sigma_h_nodes_deg": [json_float(sig_h.min()), json_float(sig_h.max())],
                   "sources": dict(c.model_sources), "area_definition": AREA_DEFINITION,
                   "ellipse_scale": a.bounds.ellipse_scale},

@@ -40,6 +40,7 @@ def fail_with(exc: Exception):
 @pytest.mark.parametrize("function,stage,key", [
     ("estimate_slam", "slam", "slam"),
     ("compare_ground_truth", "ground truth", "ground_truth"),
+    ("check_mount", "camera mount", "camera"),
     ("replan_survey", "featureless + re-plan", "replanned"),
     ("bound_replanned", "crlb re-planned", "replanned"),
     ("build_mosaic", "mosaic", "mosaic"),
@@ -58,7 +59,8 @@ def test_a_failing_stage_leaves_every_other_output_written(log, tmp_path, monkey
     tb = outcome["traceback"].splitlines()
     assert outcome["input_problem"] is False and tb[0].startswith("Traceback") and tb[-1] == outcome["reason"]
     assert any("in raising" in line for line in tb)
-    block = rep[key] if key != "replanned" or function == "replan_survey" else rep[key]["bound"]
+    block = {"replanned": rep["replanned"] if function == "replan_survey" else rep["replanned"].get("bound"),
+             "camera": rep["camera"].get("mount_yaw_measured")}.get(key, rep.get(key))
     assert block["status"] == "failed" and block["reason"] == outcome["reason"]
     warning = next(w for w in rep["warnings"] if w.startswith(f"{stage}: failed"))
     assert "RuntimeError: injected" in warning and "bug in survey-replay" in warning
@@ -89,8 +91,8 @@ def test_when_every_stage_runs_each_says_ok(log, tmp_path) -> None:
     code, rep = run(log, tmp_path)
     assert code == 0
     assert rep["stages"] == {name: {"status": "ok"} for name in
-                             ("slam", "ground truth", "featureless + re-plan", "crlb re-planned", "mosaic",
-                              "design sweep")}
+                             ("slam", "ground truth", "camera mount", "featureless + re-plan", "crlb re-planned",
+                              "mosaic", "design sweep")}
     for key in ("slam", "ground_truth", "replanned", "mosaic", "suggestion"):
         assert rep[key]["status"] == "ok", key
     rows = list(csv.DictReader((tmp_path / "m.waypoints.csv").open()))
