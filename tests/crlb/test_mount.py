@@ -54,11 +54,11 @@ def test_the_offset_and_its_sigma_match_monte_carlo(survey, dr_noise: bool) -> N
         assert e is not None and e.links_given == len(graph.camera_links)
         est.append(e.offset_rad)
         sig.append(e.sigma_rad)
-    est = np.array(est)
+    values = np.array(est)
     # unbiased, and the stated sigma is the scatter over draws (the sampling error of 150
     # draws is about 6 % on a standard deviation)
-    assert abs(est.mean() - offset) < 4 * est.std() / math.sqrt(len(est))
-    assert 0.8 < est.std() / np.median(sig) < 1.2
+    assert abs(values.mean() - offset) < 4 * values.std() / math.sqrt(len(values))
+    assert 0.8 < values.std() / np.median(sig) < 1.2
 
 
 def test_false_links_are_left_out_and_the_common_heading_error_counted(survey) -> None:

@@ -61,7 +61,7 @@ def test_a_failing_stage_leaves_every_other_output_written(log, tmp_path, monkey
     assert any("in raising" in line for line in tb)
     block = {"replanned": rep["replanned"] if function == "replan_survey" else rep["replanned"].get("bound"),
              "camera": rep["camera"].get("mount_yaw_measured")}.get(key, rep.get(key))
-    assert block["status"] == "failed" and block["reason"] == outcome["reason"]
+    assert block is not None and block["status"] == "failed" and block["reason"] == outcome["reason"]
     warning = next(w for w in rep["warnings"] if w.startswith(f"{stage}: failed"))
     assert "RuntimeError: injected" in warning and "bug in survey-replay" in warning
     others = {name: o["status"] for name, o in rep["stages"].items() if name != stage}
