@@ -97,7 +97,7 @@ from .cholesky import CholeskyAnalysis, NotPositiveDefiniteError, SparseCholesky
 from .fisher import camera_jacobians
 from .geometry import wrap_angle
 from .graph import PoseGraph
-from .node_blocks import node_blocks
+from .node_blocks import NodePattern, node_blocks
 from .robust import CauchyRows, cauchy_weights, chi2_gate, false_alarm_probability, link_chi2, robust_scale
 from .sensors import SensorModel
 
@@ -130,7 +130,7 @@ STALL_REDUCTION = 1e-12
 ROBUST_C = 3.0
 #: Function evaluations of the Cauchy pass at most: it only has to free the good links from
 #: the false ones' pull before the gate; the gate's least-squares rounds then converge.
-ROBUST_NFEV = 2 * REFRESH_NFEV
+ROBUST_NFEV = REFRESH_NFEV
 #: The first Cauchy scale of a robust pass started from dead reckoning and the compass (in
 #: sigma units): a good link, its innovation against them some tens of its sigma, still
 #: outweighs them hundreds of times (`robust_heading_reference`); it halves down to ROBUST_C.
@@ -202,39 +202,65 @@ def heading_reference(graph: PoseGraph, compass_rad: np.ndarray, relative_headin
     """(n,) maximum-likelihood headings (rad, ENU yaw, wrapped) from the compass and the relative
     headings of the graph's camera links alone: min sum ((theta_i - c_i) / sigma_h,i)^2 +
     sum ((theta_j - theta_i - dtheta_ij) / sigma_ij)^2, a linear problem on the unwrapped
-    differences, solved by one sparse factorisation. No anchor: the compass observes the
-    absolute heading. sigma_rad: (k,) link noise (default the graph's camera_sigma, its
-    relative-heading column if it has two); weights: (k,) factors on the links' information
-    (default 1; the robust reference's IRLS weights).
+    differences, solved by one sparse factorisation (`HeadingSolver`). No anchor: the compass
+    observes the absolute heading. sigma_rad: (k,) link noise (default the graph's
+    camera_sigma, its relative-heading column if it has two); weights: (k,) factors on the
+    links' information (default 1; the robust reference's IRLS weights).
 
     Nodes without a finite compass sigma take their heading through the links; a group of
     nodes joined by links without any compass keeps its lowest node's given value (or 0) and
     the links' differences from it (its own gauge, as `free_parts`); a node with neither keeps
     its value (or 0)."""
-    n = graph.n_nodes
-    c = np.asarray(compass_rad, dtype=float).reshape(n)
-    links = graph.camera_links
-    sig = _heading_sigma(graph) if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
-    has = np.isfinite(graph.compass_sigma) & np.isfinite(c)
-    w_c = np.where(has, 1.0 / np.where(has, graph.compass_sigma, 1.0) ** 2, 0.0)
-    # Linearise about the compass: theta = c + delta, so every residual is a wrapped constant
-    # plus a linear term (the problem is then exactly linear in delta).
-    base = np.where(np.isfinite(c), c, 0.0)
-    i, j = links[:, 0], links[:, 1]
-    z = wrap_angle(np.asarray(relative_heading_rad, dtype=float) - (base[j] - base[i]))
-    w = 1.0 / sig ** 2 if weights is None else np.asarray(weights, dtype=float) / sig ** 2
-    L = sp.coo_matrix((np.concatenate([-w, -w, w, w]),
-                       (np.concatenate([i, j, i, j]), np.concatenate([j, i, i, j]))), shape=(n, n))
-    A = (L + sp.diags(w_c)).tocsc()
-    b = np.bincount(j, weights=w * z, minlength=n) - np.bincount(i, weights=w * z, minlength=n)
-    held = np.zeros(n)
-    held[_untied_roots(n, links, has)] = 1.0          # a linked group without compass: delta = 0 at its root
-    isolated = np.asarray(A.diagonal() == 0)
-    A = A + sp.diags(isolated.astype(float) + held)   # nodes with nothing: delta = 0
-    from scipy.sparse.linalg import splu
+    return HeadingSolver(graph, compass_rad, relative_heading_rad, sigma_rad).solve(weights)
 
-    delta = splu(A).solve(b)
-    return np.asarray(wrap_angle(base + delta))
+
+class HeadingSolver:
+    """The heading reference's linear problem (`heading_reference`), solved for any link
+    weights on one symbolic analysis of its pattern (crlb.cholesky): the robust reference
+    solves it a dozen times with new weights (on 10,000 nodes and 120,000 links, 0.12 s a
+    solve against 0.4 s for SuperLU's).
+
+    Linearised about the compass, theta = c + delta: every residual is a wrapped constant plus
+    a linear term, so the problem is exactly linear in delta."""
+
+    def __init__(self, graph: PoseGraph, compass_rad: np.ndarray, relative_heading_rad: np.ndarray,
+                 sigma_rad: np.ndarray | None = None):
+        n = self.n = graph.n_nodes
+        c = np.asarray(compass_rad, dtype=float).reshape(n)
+        self.links = graph.camera_links
+        sig = _heading_sigma(graph) if sigma_rad is None else np.asarray(sigma_rad, dtype=float)
+        has = np.isfinite(graph.compass_sigma) & np.isfinite(c)
+        self.w_compass = np.where(has, 1.0 / np.where(has, graph.compass_sigma, 1.0) ** 2, 0.0)
+        self.base = np.where(np.isfinite(c), c, 0.0)
+        i, j = self.links[:, 0], self.links[:, 1]
+        self.z = np.asarray(wrap_angle(np.asarray(relative_heading_rad, dtype=float) - (self.base[j] - self.base[i])))
+        self.w_links = 1.0 / sig ** 2
+        self.held = np.zeros(n)
+        self.held[_untied_roots(n, self.links, has)] = 1.0     # a linked group without compass: delta = 0 at its root
+        self._analysis: CholeskyAnalysis | None = None
+
+    def solve(self, weights: np.ndarray | None = None) -> np.ndarray:
+        """(n,) headings (rad, wrapped) with the links' information times `weights` (k,) > 0."""
+        n, (i, j) = self.n, self.links.T
+        w = self.w_links if weights is None else self.w_links * np.asarray(weights, dtype=float)
+        d = self.w_compass + self.held + np.bincount(i, w, minlength=n) + np.bincount(j, w, minlength=n)
+        d[d == 0] = 1.0                                     # nodes with nothing: delta = 0
+        ar = np.arange(n)
+        A = sp.coo_matrix((np.concatenate([-w, -w, d]), (np.concatenate([i, j, ar]), np.concatenate([j, i, ar]))),
+                          shape=(n, n)).tocsr()
+        A.sum_duplicates()
+        A.sort_indices()
+        wz = w * self.z
+        b = np.bincount(j, weights=wz, minlength=n) - np.bincount(i, weights=wz, minlength=n)
+        if self._analysis is None:
+            self._analysis = CholeskyAnalysis(NodePattern(A.indptr, A.indices, n), 1)
+        try:
+            delta = SparseCholesky(self._analysis, A.data.reshape(-1, 1, 1)).solve(b)
+        except NotPositiveDefiniteError:    # weights spanning beyond the factor's pivot tolerance
+            from scipy.sparse.linalg import splu
+
+            delta = splu(A.tocsc()).solve(b)
+        return np.asarray(wrap_angle(self.base + delta))
 
 
 def _heading_sigma(graph: PoseGraph) -> np.ndarray:
@@ -268,7 +294,8 @@ def robust_heading_reference(graph: PoseGraph, compass_rad: np.ndarray, relative
     links = graph.camera_links
     rel = np.asarray(relative_heading_rad, dtype=float)
     c_in = np.asarray(compass_rad, dtype=float).reshape(-1)
-    ref = heading_reference(graph, c_in, rel, sig)
+    solver = HeadingSolver(graph, c_in, rel, sig)
+    ref = solver.solve()
     if not len(links):
         return ref, np.zeros(0, dtype=bool)
 
@@ -284,7 +311,7 @@ def robust_heading_reference(graph: PoseGraph, compass_rad: np.ndarray, relative
         w_new = cauchy_weights(r, c)
         settled = floor is not None and c <= floor and np.max(np.abs(w_new - w)) < 1e-3
         w = w_new
-        ref = heading_reference(graph, c_in, rel, sig, weights=np.maximum(w, 1e-12))
+        ref = solver.solve(np.maximum(w, 1e-12))
         r = normalised(ref)
         if settled:
             break

@@ -292,12 +292,12 @@ def odometry_pull(sol: SlamSolution) -> str | None:
     camera links pull the estimate against the DVL: registrations noisier than their sigma (or
     false ones the gate let through) or a DVL noisier than its own: SLAM may then be worse
     than dead reckoning, and nothing without ground truth says by how much. None otherwise."""
-    from scipy.stats import chi2
+    from scipy.special import chdtri     # chi-square's inverse survival (scipy.stats takes 0.5 s to import)
 
     rows = sol.odometry_rows
     if rows < 2 or not np.isfinite(sol.odometry_chi2):
         return None
-    limit = float(chi2.isf(ODOMETRY_PULL_P, rows))
+    limit = float(chdtri(rows, ODOMETRY_PULL_P))
     if sol.odometry_chi2 <= limit:
         return None
     return (f"SLAM: the odometry residuals' chi-square is {sol.odometry_chi2:.0f} for {rows} rows (above "
