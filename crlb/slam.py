@@ -32,19 +32,36 @@ a handful of iterations converge. The factorisation is exact only where it was m
 long mission's dead reckoning (metres off) each step is taken with a factor made where it
 starts, as long as each step still halves the cost (Gauss-Newton with a trust region),
 then one call converges near the solution (`STEP_NFEV`, `REFRESH_NFEV`); the factor is remade
-when an outlier round changes the links.
+when an outlier round changes the links. A call that lowers the cost by no more than rounding
+ends the calls (`STALL_REDUCTION`): at the optimum the gradient's rounding noise can stay just
+above GTOL and every step be rejected (tried: 173 evaluations spent so on a 1,000-node graph).
 
-Outliers. A false registration gives a camera link whose residual is many sigma. A link's
-normalised residual is the larger |r| of its two rows at the solution. Links above `gate_sigma`
-are left out and the graph re-solved (from the last solution), but in each round only those
-within a factor WORST_FRACTION of the worst: a false link drags its neighbours beyond the gate
-as well, and removing them with it leaves the false link even freer to pull (tried: 145 of
-307 links out in the first round, and the false one at 1100 sigma). Links left out are
-re-tested on each new solution and come back once if they are within the gate; the rounds end
-when nothing changes (at most `max_rounds`). The links left out at the end are the outliers.
-Under the model a row's residual at the solution has variance 1 - leverage <= 1, so a good
-link is flagged with probability below 1 - (1 - 0.0027)^2 = 0.54 % at 3 sigma
-(`expected_false_alarms`).
+Outliers: the robust solve (`solve`, robust=True, the default). A false registration claims a
+relative pose that may be anywhere at the sigma of a good one, so least squares bends around
+it by tens of sigma, and a gate applied to that solution sees its neighbours beyond it too
+(tried: 145 of 307 links out in the first round, and the false one at 1100 sigma). The passes:
+
+1. the links whose relative heading the robust heading reference rejects are suspects
+   (`robust_heading_reference`: a Cauchy loss on the relative headings, started from the
+   compass alone; its docstring says why from there);
+2. least squares with a Cauchy loss (crlb.robust.CauchyRows) on the camera rows at ROBUST_C0
+   sigma, from the start: a good link still outweighs the odometry and compass hundreds of
+   times, a false one far beyond ROBUST_C0 sigma of its dead-reckoned prediction hardly counts;
+3. the Cauchy loss at ROBUST_C robust scales s of the residuals (crlb.robust.robust_scale: s = 1
+   when they scatter as the model says), at most ROBUST_NFEV evaluations;
+4. the gate: a link whose chi-square (r_azimuth / s_a)^2 + (r_heading / s_h)^2 exceeds
+   crlb.robust.chi2_gate(gate_sigma) is left out, and the graph solved by least squares without
+   the links left out; they are re-tested on each new solution and come back once if within
+   the gate, the rounds ending when nothing changes (at most `max_rounds`). The links left out
+   at the end are the outliers; the estimate is the maximum-likelihood estimate of the others.
+
+The loss works in the solve's preconditioned variables as any residual function does (a row's
+weight does not depend on the variables' parametrisation); the preconditioner of a Cauchy pass
+is factorised from the Jacobian with its rows scaled by the square roots of their IRLS weights,
+the normal matrix the pass's steps solve. Under the model a row's residual at the solution has
+variance 1 - leverage <= 1, so a good link is flagged with probability below 1 - (1 -
+0.0027)^2 = 0.54 % at 3 sigma (`expected_false_alarms`). robust=False keeps the gate alone,
+on the larger |row| of each link in sigma and the worst links first (`_gate_changes`).
 
 Measured links (`camera_measurements_from_registration`). The vision stage measures, per link,
 the relative heading dtheta = theta_j - theta_i (rad, CCW positive: the similarity fitted from
@@ -76,7 +93,14 @@ model's information as in crlb.fisher. The model also anchors theta_0 (informati
 absolute heading, so there is no heading gauge. `solve_dead_reckoned` centres that prior on
 node 0's reference heading, the compass averaged through the links, and not on its single
 compass reading, which in the body frame would rotate the whole estimate by that reading's
-error (about 1 deg: 17 cm at 10 m).
+error (about 1 deg: 17 cm at 10 m). A part of the graph joined to node 0 by no odometry edge
+and no camera link, or a group of linked nodes without any compass, has a gauge of its own
+(`free_parts`): its lowest node held at its start with the anchor's information, reported.
+
+Steps always factorise. Where the preconditioner's factorisation breaks down (a direction the
+graph barely observes: links between nodes a step brought within millimetres of each other, the
+scale of a part held by camera links only) it is damped as Levenberg-Marquardt does
+(`damped_cholesky`); as a preconditioner that changes how fast LSMR converges, not the problem.
 """
 from __future__ import annotations
 
