@@ -17,6 +17,7 @@ from crlb import Evaluation, PoseGraph, Replan, SensorModel, SurveyPattern
 from crlb.calibration import Calibration, CameraLaw
 from crlb.consistency import Consistency
 from crlb.design import PlanResult
+from crlb.mount import MountEstimate
 from crlb.slam import SlamSolution
 
 from ..coverage import Coverage
@@ -248,12 +249,13 @@ class GroundTruth:
     topic : the ground_truth role's topic. truth : (n, 3) [x, y, yaw] at the nodes as logged
     (ENU m, rad; NaN where the topic does not cover a node). covered : (n,) bool.
     slam, dead_reckoning : errors aligned at node 0, NEES against the flown CRLB and RMS
-        figures (None when node 0 has no truth: the gauge cannot be aligned).
+        figures (None when node 0 has no truth: the gauge cannot be aligned; slam also None
+        when the SLAM stage failed).
     bound_m : (n,) sqrt(trace S_xy) of the flown CRLB, the RMS error magnitude an efficient
         estimator would have at each node, metres.
     heading_error_slam_rad, heading_error_dr_rad : (n,) wrapped heading errors (NaN where
         not covered).
-    note : why nothing was compared, or None.
+    note : why nothing was compared, or None. warnings : e.g. SLAM worse than dead reckoning.
     """
 
     topic: str
@@ -265,11 +267,75 @@ class GroundTruth:
     heading_error_slam_rad: np.ndarray
     heading_error_dr_rad: np.ndarray
     note: str | None = None
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class MountCheck:
+    """The camera's mount yaw as the measured links give it (crlb.mount), beside the one the
+    analysis assumed (`Camera.mount_yaw_deg` and its source).
+
+    estimate : the offset (true minus assumed) and its sigma, or None (note says why).
+    Angles in degrees where the name says so; the mount yaw as in `Camera`.
+    """
+
+    estimate: MountEstimate | None
+    assumed_deg: float
+    assumed_source: str
+    note: str | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def estimated_deg(self) -> float | None:
+        """The mount yaw the links measure, degrees (wrapped to (-180, 180])."""
+        if self.estimate is None:
+            return None
+        w = math.remainder(self.assumed_deg + math.degrees(self.estimate.offset_rad), 360.0)
+        return 180.0 if w == -180.0 else w
+
+    @property
+    def sigma_deg(self) -> float | None:
+        return None if self.estimate is None else math.degrees(self.estimate.sigma_rad)
+
+
+@dataclass(frozen=True)
+class StageOutcome:
+    """How an optional stage (one after the flown bound, `replay.analysis.run`) ended.
+
+    stage : its name (`replay.analysis.stage_names.Stage`). status : "ok", "failed" (it raised:
+    reason is the exception's type and message; input_problem says whether it is one of the
+    input (a `replay.errors` exception) or a bug, whose traceback is kept) or "skipped" (a
+    result it needs is missing: reason says which). warning : what the run warns (None when
+    ok).
+    """
+
+    stage: str
+    status: str
+    reason: str | None = None
+    input_problem: bool = False
+    traceback: str | None = None
+    warning: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"status": self.status}
+        if self.reason is not None:
+            out["reason"] = self.reason
+        if self.status == "failed":
+            out["input_problem"] = self.input_problem
+            if self.traceback is not None:
+                out["traceback"] = self.traceback
+        return out
 
 
 @dataclass(frozen=True)
 class Analysis:
-    """Every result of one analysis, in the order the stages made them."""
+    """Every result of one analysis, in the order the stages made them. A stage after the
+    flown bound that failed (or was skipped because a result it needs is missing) leaves its
+    result None, and `stages` says why."""
 
     config: AnalysisConfig
     log: LogData
@@ -278,16 +344,18 @@ class Analysis:
     texture: NodeTexture
     links: MeasuredLinks
     bounds: FlownBounds
-    slam: SlamEstimate
+    slam: SlamEstimate | None
     ground_truth: GroundTruth | None
-    replanned: Replanned
-    replanned_bounds: ReplannedBounds
+    replanned: Replanned | None
+    replanned_bounds: ReplannedBounds | None
     mosaic: SeabedMosaic | None
     suggestion: Suggestion | None
     # Geo-referencing and coverage (replay.geo, replay.coverage), after the stages above.
     geo: GeoReference | None = None
     coverage: Coverage | None = None
     noise: NoiseCalibration | None = None
+    stages: tuple[StageOutcome, ...] = ()
+    mount: MountCheck | None = None
 
     @property
     def navigation_only(self) -> bool:
@@ -302,12 +370,22 @@ class Analysis:
         if self.mosaic is not None:
             self.mosaic.close()
 
+    def outcome(self, stage: str) -> StageOutcome | None:
+        """How the optional stage `stage` ended (None: it is not optional, or did not run)."""
+        return next((o for o in self.stages if o.stage == stage), None)
+
     @property
     def warnings(self) -> list[str]:
-        """The run's warnings, reader first, then each stage's, in stage order."""
+        """The run's warnings, reader first, then each stage's, in stage order, then those of
+        the optional stages that failed or were skipped."""
         return [*self.log.survey.warnings, *self.log.warnings, *self.trajectory.warnings,
                 *self.camera.warnings, *self.links.warnings,
-                *(self.noise.warnings if self.noise is not None else ()), *self.bounds.warnings, *self.slam.warnings,
-                *self.replanned.replan.warnings, *(self.mosaic.mosaic.warnings if self.mosaic is not None else ()),
+                *(self.noise.warnings if self.noise is not None else ()), *self.bounds.warnings,
+                *(self.slam.warnings if self.slam is not None else ()),
+                *(self.mount.warnings if self.mount is not None else ()),
+                *(self.ground_truth.warnings if self.ground_truth is not None else ()),
+                *(self.replanned.replan.warnings if self.replanned is not None else ()),
+                *(self.mosaic.mosaic.warnings if self.mosaic is not None else ()),
                 *(self.geo.warnings if self.geo is not None else ()),
-                *(self.coverage.warnings if self.coverage is not None else ())]
+                *(self.coverage.warnings if self.coverage is not None else ()),
+                *(o.warning for o in self.stages if o.warning)]

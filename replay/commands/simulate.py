@@ -91,6 +91,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="DVL velocity noise per axis, m/s (default 0.012)")
     s.add_argument("--heading-rate", type=float, default=10.0, metavar="HZ", help="heading (IMU) rate, Hz (default 10)")
     s.add_argument("--sigma-h", type=float, default=1.0, metavar="DEG", help="heading noise, deg (default 1)")
+    s.add_argument("--dvl-invalid", type=float, default=0.0, metavar="FRACTION",
+                   help="share of the DVL pings written invalid (no bottom lock, garbage velocity), "
+                        "as real drivers do (default 0)")
     s.add_argument("--origin", type=lat_lon, default=None, metavar="LAT,LON",
                    help="WGS 84 position of node 0 (the world's 0,0), decimal degrees: also write a "
                    "sensor_msgs/NavSatFix on /gps/fix, a fix at the surface at the log start and no fix "
@@ -109,7 +112,8 @@ FLAGS = {"nodes": "--nodes", "d": "--d", "h": "--h", "line_length": "--line-leng
          "image_size": "--image-size",
          "featureless": "--featureless", "current": "--current", "heading_wander_deg": "--heading-wander",
          "sigma_v": "--sigma-v", "sigma_h_deg": "--sigma-h", "dvl_rate": "--dvl-rate",
-         "heading_rate": "--heading-rate", "jpeg_quality": "--jpeg-quality", "seed": "--seed",
+         "heading_rate": "--heading-rate", "dvl_invalid_fraction": "--dvl-invalid",
+         "jpeg_quality": "--jpeg-quality", "seed": "--seed",
          "format": "--format", "origin": "--origin", "drop_images": "--drop-images",
          "vehicle_depth": "--vehicle-depth"}
 
@@ -136,8 +140,9 @@ def _mission_config(args: argparse.Namespace) -> MissionConfig:
         featureless=tuple(_floats("--featureless", f, 4) for f in args.featureless),  # type: ignore[misc]
         current=_floats("--current", args.current, 2),  # type: ignore[arg-type]
         heading_wander_deg=args.heading_wander, sigma_v=args.sigma_v, sigma_h_deg=args.sigma_h,
-        dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, jpeg_quality=args.jpeg_quality,
-        seed=args.seed, origin=args.origin, drop_images=tuple(args.drop_images), vehicle_depth=args.vehicle_depth)
+        dvl_rate=args.dvl_rate, heading_rate=args.heading_rate, dvl_invalid_fraction=args.dvl_invalid,
+        jpeg_quality=args.jpeg_quality, seed=args.seed, origin=args.origin, drop_images=tuple(args.drop_images),
+        vehicle_depth=args.vehicle_depth)
 
 
 def run(args: argparse.Namespace) -> int:
