@@ -72,7 +72,7 @@ def analyse_mission(log: Path, out: Path, workers: int) -> dict:
         raise SystemExit(f"{log}: no ground truth to compare with ({gt.get('reason')})")
     s, dr = gt["slam"], gt["dead_reckoning"]
     nees_paper = float("nan")
-    if a.bounds.paper is not None and a.ground_truth is not None:
+    if a.bounds.paper is not None and a.ground_truth is not None and a.slam is not None:
         c = consistency(a.slam.states, a.ground_truth.truth, a.bounds.paper.cov[:, :2, :2])
         nees_paper = c.mean_nees
     # the plain SLAM stage: the same flown graph with the paper's noise, solved from dead reckoning

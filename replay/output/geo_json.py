@@ -54,6 +54,8 @@ def _polygon(geo: GeoReference, xy: np.ndarray) -> dict:
 
 
 def _replan_features(a: Analysis, geo: GeoReference) -> list[dict]:
+    if a.replanned is None:             # the re-plan stage did not complete
+        return []
     rp = a.replanned.replan
     wp, cam, seg = rp.waypoints, np.asarray(rp.waypoint_camera, bool), list(rp.waypoint_segment)
     out = []
@@ -87,7 +89,7 @@ def geojson_document(a: Analysis, geo: GeoReference) -> dict:
             if np.all(np.isfinite(fp)):
                 feats.append(_feature(_polygon(geo, fp), layer="image_footprint", node=i, segment="flown",
                                       std_m=float(b.measured.std_m[i]), featureless=bool(fl[i])))
-    for k, r in enumerate(a.replanned.regions):
+    for k, r in enumerate(a.replanned.regions if a.replanned is not None else ()):
         feats.append(_feature(_polygon(geo, r.outline_m), layer="featureless_region", region=k, featureless=True,
                               nodes=int(len(r.nodes))))
     if a.coverage is not None:

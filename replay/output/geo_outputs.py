@@ -68,9 +68,12 @@ def flown_depth(a: Analysis) -> tuple[float, str]:
     return float(np.median(values)), f"median of {d.topic} over the nodes ({int(len(values))} samples)"
 
 
-def route_for(a: Analysis, kind: str) -> Route:
+def route_for(a: Analysis, kind: str) -> Route | None:
     """The re-plan with its altitude from the log: the scene depth (median altitude above the
-    seabed of the nodes, or its stated source) for terrain, the median flown depth for depth."""
+    seabed of the nodes, or its stated source) for terrain, the median flown depth for depth.
+    None when the re-plan stage did not complete (the report's `stages` says why)."""
+    if a.replanned is None:
+        return None
     rp = a.replanned.replan
     cam = a.camera
     if kind == "depth":
@@ -90,6 +93,9 @@ def write_geo_outputs(a: Analysis, paths: GeoPaths, outputs: OutputConfig, pictu
     warnings: list[str] = []
     wanted = set(outputs.exports)
     route = route_for(a, outputs.export_altitude) if wanted & {"qgc", "wpl", "moos"} else None
+    if wanted & {"qgc", "wpl", "moos"} and route is None:
+        warnings.append("--export: no re-planned survey to export (the re-plan stage did not complete; see the "
+                        "report's stages block)")
     if "moos" in wanted and route is not None:
         written["moos"] = str(write_atomic(paths.files["moos"], moos_text(route, geo, Path(a.config.log).name)))
     if geo.available:

@@ -474,7 +474,8 @@ def geo_blocks(a: Analysis) -> dict[str, Any]:
     if a.geo is not None:
         out["geo"] = a.geo.as_dict()
     if a.coverage is not None:
-        out["coverage"] = {**a.coverage.as_dict(), "holiday_infill": a.replanned.holiday_infill}
+        infill = a.replanned.holiday_infill if a.replanned is not None else None
+        out["coverage"] = {**a.coverage.as_dict(), "holiday_infill": infill}
     return out
 
 
