@@ -411,9 +411,8 @@ def check_mount(trajectory: FlownTrajectory, links: MeasuredLinks, bounds: Flown
     tg = trajectory.graph
     compass = tg.compass_sigma[np.isfinite(tg.compass_sigma)]
     common = float(np.median(compass) / math.sqrt(len(compass))) if len(compass) else 0.0
-    sigma = np.asarray(graph.camera_sigma, dtype=float)
-    est = mount_offset(bearing, graph.camera_links, tg.positions, ref, sigma[:, 0] if sigma.ndim == 2 else sigma,
-                       tg.odometry_cov, common, use)
+    est = mount_offset(bearing, graph.camera_links, tg.positions, ref, graph.bearing_sigma, tg.odometry_cov,
+                       common, use)
     if est is None:
         return MountCheck(None, assumed, source, note="too few usable links to measure the mount")
     check = MountCheck(est, assumed, source)

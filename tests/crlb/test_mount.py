@@ -30,7 +30,7 @@ def draw(truth, graph, offset: float, rng, dr_noise: bool):
     c = graph.camera_links
     d = truth[c[:, 1], :2] - truth[c[:, 0], :2]
     true_bearing = np.arctan2(d[:, 1], d[:, 0]) - truth[c[:, 0], 2]
-    sig = graph.camera_sigma
+    sig = graph.bearing_sigma
     bearing = wrap(true_bearing - offset + sig * rng.standard_normal(len(c)))
     pos = truth[:, :2].copy()
     if dr_noise:
@@ -50,7 +50,7 @@ def test_the_offset_and_its_sigma_match_monte_carlo(survey, dr_noise: bool) -> N
     est, sig = [], []
     for _ in range(150):
         bearing, pos = draw(truth, graph, offset, rng, dr_noise)
-        e = mount_offset(bearing, graph.camera_links, pos, truth[:, 2], graph.camera_sigma, C)
+        e = mount_offset(bearing, graph.camera_links, pos, truth[:, 2], graph.bearing_sigma, C)
         assert e is not None and e.links_given == len(graph.camera_links)
         est.append(e.offset_rad)
         sig.append(e.sigma_rad)
@@ -67,17 +67,17 @@ def test_false_links_are_left_out_and_the_common_heading_error_counted(survey) -
     rng = np.random.default_rng(8)
     offset = math.radians(-30.0)
     bearing, pos = draw(truth, graph, offset, rng, True)
-    clean = mount_offset(bearing, graph.camera_links, pos, truth[:, 2], graph.camera_sigma, C)
+    clean = mount_offset(bearing, graph.camera_links, pos, truth[:, 2], graph.bearing_sigma, C)
     false = rng.choice(len(bearing), len(bearing) // 20, replace=False)
     bearing[false] = rng.uniform(-np.pi, np.pi, len(false))
-    e = mount_offset(bearing, graph.camera_links, pos, truth[:, 2], graph.camera_sigma, C, sigma_common_rad=0.002)
+    e = mount_offset(bearing, graph.camera_links, pos, truth[:, 2], graph.bearing_sigma, C, sigma_common_rad=0.002)
     assert clean is not None and e is not None
     assert e.links <= e.links_given - len(false) + 2
     assert abs(e.offset_rad - clean.offset_rad) < 0.5 * clean.sigma_rad
     assert e.sigma_rad == pytest.approx(math.sqrt(clean.sigma_rad ** 2 + 0.002 ** 2), rel=0.2)
     assert e.disagrees() and abs(e.offset_rad - offset) < 3 * e.sigma_rad
     # too few links: no estimate
-    assert mount_offset(bearing[:2], graph.camera_links[:2], pos, truth[:, 2], graph.camera_sigma[:2], C) is None
+    assert mount_offset(bearing[:2], graph.camera_links[:2], pos, truth[:, 2], graph.bearing_sigma[:2], C) is None
 
 
 def test_cumulative_odometry_cov_by_hand() -> None:
