@@ -91,8 +91,8 @@ def test_when_every_stage_runs_each_says_ok(log, tmp_path) -> None:
     code, rep = run(log, tmp_path)
     assert code == 0
     assert rep["stages"] == {name: {"status": "ok"} for name in
-                             ("slam", "ground truth", "camera mount", "featureless + re-plan", "crlb re-planned",
-                              "mosaic", "design sweep")}
+                             ("slam", "ground truth", "camera mount", "coverage", "featureless + re-plan",
+                              "crlb re-planned", "mosaic", "design sweep")}
     for key in ("slam", "ground_truth", "replanned", "mosaic", "suggestion"):
         assert rep[key]["status"] == "ok", key
     rows = list(csv.DictReader((tmp_path / "m.waypoints.csv").open()))
