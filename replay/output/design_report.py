@@ -15,8 +15,9 @@ from crlb.design import footprint_area_m2
 from crlb.metrics import FOOTPRINT_AREA_DEFINITION
 
 from .files import write_atomic
+from .plain_json import json_float
 from .provenance import DESIGN_LIBRARIES, provenance
-from .report import json_float, model_dict
+from .report import model_dict
 
 SCHEMA = "survey-replay/design/1"
 

@@ -7,10 +7,9 @@ from __future__ import annotations
 import platform
 from collections.abc import Iterable, Mapping
 from importlib import metadata
-from pathlib import Path
 from typing import Any
 
-import numpy as np
+from .plain_json import plain_json
 
 TOOL = "survey-replay"
 
@@ -67,26 +66,10 @@ def library_versions(libraries: Iterable[str] = ANALYSIS_LIBRARIES) -> dict[str,
     return out
 
 
-def plain(value: Any) -> Any:
-    """A value as plain JSON: paths as strings, tuples and arrays as lists, numpy scalars as
-    Python numbers, mappings with string keys."""
-    if isinstance(value, Mapping):
-        return {str(k): plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return plain(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
 def provenance(configuration: Mapping[str, Any] | None,
                libraries: Iterable[str] = ANALYSIS_LIBRARIES) -> dict[str, Any]:
     """The `provenance` block: `tool` {`name`, `version`}, `python` (its version), `libraries`
     {name: version} and `configuration` (plain JSON; None when the document has none)."""
     return {"tool": {"name": TOOL, "version": tool_version()}, "python": platform.python_version(),
             "libraries": library_versions(libraries),
-            "configuration": None if configuration is None else plain(configuration)}
+            "configuration": None if configuration is None else plain_json(configuration)}

@@ -25,6 +25,7 @@ from ..analysis.stage_names import Stage
 from .csvs import NODES_UNITS
 from .files import write_atomic
 from .paths import OutputPaths
+from .plain_json import json_float, plain_json
 
 SCHEMA = "survey-replay/report/1"
 
@@ -88,15 +89,6 @@ OWN_SIGMA_RULE = ("a link uses its registration's bearing and relative-heading s
                   "and lateral_floor / r for the bearing); otherwise the paper's law on both")
 NEES_DEFINITION = ("NEES_i = e_i^T S_i^-1 e_i with S_i the node's xy block of the flown CRLB (measured links); "
                    "chi-square with 2 degrees of freedom for an efficient estimator (mean 2)")
-
-
-def json_float(x: Any) -> float | None:
-    """JSON-safe float (NaN / inf become null)."""
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
 
 
 def _degrees(rad: float) -> float:
@@ -492,30 +484,12 @@ def final_report(body: Mapping[str, Any], timings: Mapping[str, float],
     return report
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return json_float(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
 def report_json(report: Mapping[str, Any]) -> str:
     """The report as JSON text (NaN -> null, numpy -> plain)."""
     missing = [k for k in TOP_KEYS if k not in report]
     if missing:
         raise ValueError(f"report lacks contract keys {missing}")
-    return json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n"
+    return json.dumps(plain_json(report), indent=2, allow_nan=False) + "\n"
 
 
 def write_report(path: str | Path, report: Mapping[str, Any]) -> Path:
